@@ -1,0 +1,5 @@
+import sys
+
+from fmnet.cli import main
+
+sys.exit(main())

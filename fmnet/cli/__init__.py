@@ -1,0 +1,66 @@
+"""The ``fmd`` console entry point: one module per subcommand.
+
+Each subcommand module exposes ``add_parser(subparsers)`` (registers its parser and sets
+``func`` to its runner) and is imported lazily so ``fmd --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+# name -> (module, one-line help)
+SUBCOMMANDS = {
+    "demo": ("fmnet.cli.demo", "generate a scene, run the shipped weights and the classic baseline, print errors"),
+    "infer": ("fmnet.cli.infer", "estimate depth, flow and poses for your own images"),
+    "generate": ("fmnet.cli.generate", "render a synthetic SfM dataset with ground truth (GTA-SfM layout)"),
+    "train": ("fmnet.cli.train", "train the flow-motion, depth and fusion networks"),
+    "eval": ("fmnet.cli.eval", "evaluate a method with the DeMoN protocol on any loader"),
+    "compare": ("fmnet.cli.compare", "run fmd, classic and COLMAP on the same samples side by side"),
+}
+
+__all__ = ["main", "SUBCOMMANDS"]
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fmd",
+        description="Flow-Motion and Depth networks: learned monocular stereo and multi-view SfM.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'fmd SUBCOMMAND --help' for the options and examples of each subcommand.",
+    )
+    parser.add_argument("--version", action="version", version="fmd 0.1.0")
+    sub = parser.add_subparsers(dest="command", metavar="SUBCOMMAND")
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:  # a subcommand not built yet
+            if exc.name != module_name:
+                raise
+            continue
+        module.add_parser(sub, name=name, help=help_text)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 1
+    level = logging.WARNING if getattr(args, "quiet", False) else logging.INFO
+    if getattr(args, "verbose", False):
+        level = logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        rc = args.func(args)
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        logging.getLogger("fmd").error("%s", exc)
+        return 2
+    return int(rc or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
