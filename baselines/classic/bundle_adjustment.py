@@ -1,0 +1,193 @@
+"""Two-view bundle adjustment: Levenberg-Marquardt on the reprojection error of matches in both views.
+
+Unknowns: the rotation (axis-angle update on the left, 3 dof), the unit translation (2 dof on the sphere) and one
+point per match in inverse-depth form ``X = (a, b, 1) / rho`` in the source frame (3 dof). The camera block is
+solved by the Schur complement of the block-diagonal point block, so a step costs O(N). Jacobians come from
+``torch.func.jvp`` (8 forward-mode passes over all points at once). A Huber loss limits the pull of residual outliers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from fmgeo import axis_angle_to_matrix
+from torch.func import jvp
+
+from baselines.classic.triangulation import normalized_from_pixels, triangulate_matches
+
+
+@dataclass(frozen=True)
+class BundleAdjustmentConfig:
+    """Options of :func:`refine_two_view`.
+
+    Attributes:
+        iterations: Levenberg-Marquardt iterations at most.
+        huber: Huber threshold on a 2D residual, pixels.
+        initial_damping: initial LM damping (relative to the diagonal).
+        tolerance: stop when the relative cost decrease of an accepted step is below this.
+    """
+
+    iterations: int = 30
+    huber: float = 1.0
+    initial_damping: float = 1e-3
+    tolerance: float = 1e-10
+
+
+@dataclass(frozen=True)
+class BundleAdjustmentResult:
+    """Outcome of :func:`refine_two_view`.
+
+    Attributes:
+        R: ``(3, 3)`` refined rotation of ``T_tgt_src``.
+        t: ``(3,)`` refined unit translation.
+        points: ``(N, 3)`` refined points in the source frame (may be very far for rho ~ 0).
+        inv_depth: ``(N,)`` refined inverse depths ``rho`` (z-depth = 1 / rho).
+        error_before: mean reprojection error (pixels, over both views) at the start, DLT points.
+        error_after: mean reprojection error after refinement.
+        iterations: LM iterations run.
+    """
+
+    R: torch.Tensor
+    t: torch.Tensor
+    points: torch.Tensor
+    inv_depth: torch.Tensor
+    error_before: float
+    error_after: float
+    iterations: int
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    z = torch.zeros_like(v[..., 0])
+    return torch.stack([
+        torch.stack([z, -v[..., 2], v[..., 1]], -1),
+        torch.stack([v[..., 2], z, -v[..., 0]], -1),
+        torch.stack([-v[..., 1], v[..., 0], z], -1),
+    ], -2)
+
+
+def _tangent_basis(t: torch.Tensor) -> torch.Tensor:
+    """``(3, 2)`` orthonormal basis of the plane orthogonal to unit ``t``."""
+    a = torch.zeros(3, dtype=t.dtype)
+    a[int(t.abs().argmin())] = 1.0
+    b1 = torch.linalg.cross(t, a)
+    b1 = b1 / b1.norm()
+    b2 = torch.linalg.cross(t, b1)
+    return torch.stack([b1, b2], dim=1)
+
+
+def _residuals(cam: torch.Tensor, pts: torch.Tensor, R0: torch.Tensor, t0: torch.Tensor, B: torch.Tensor,
+               K: torch.Tensor, obs_src: torch.Tensor, obs_tgt: torch.Tensor) -> torch.Tensor:
+    """``(N, 4)`` residuals (source u, v, target u, v) for a camera update ``cam`` (5,) at the linearisation point."""
+    R = (torch.eye(3, dtype=cam.dtype) + _skew(cam[:3])) @ R0  # first order: exact Jacobian at cam = 0
+    t = t0 + B @ cam[3:]
+    ray = torch.cat([pts[:, :2], torch.ones_like(pts[:, :1])], dim=1)
+    fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    r_src = torch.stack([fx * pts[:, 0] + s * pts[:, 1] + cx, fy * pts[:, 1] + cy], dim=1) - obs_src
+    h = ray @ R.T + pts[:, 2:3] * t
+    z = h[:, 2].clamp(min=1e-9)
+    r_tgt = torch.stack([fx * h[:, 0] / z + s * h[:, 1] / z + cx, fy * h[:, 1] / z + cy], dim=1) - obs_tgt
+    return torch.cat([r_src, r_tgt], dim=1)
+
+
+def _robust_cost_and_weights(r: torch.Tensor, delta: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Huber cost of each 2D residual pair and IRLS weights ``(N, 4)``."""
+    n = torch.stack([r[:, :2].norm(dim=1), r[:, 2:].norm(dim=1)], dim=1)  # (N, 2)
+    cost = torch.where(n <= delta, n**2, 2 * delta * n - delta**2)
+    w = torch.where(n <= delta, torch.ones_like(n), delta / n.clamp(min=1e-12))
+    return cost.sum(), w.repeat_interleave(2, dim=1)
+
+
+def _mean_error(r: torch.Tensor) -> float:
+    return float(torch.cat([r[:, :2].norm(dim=1), r[:, 2:].norm(dim=1)]).mean())
+
+
+def refine_two_view(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts_tgt: torch.Tensor,
+                    K: torch.Tensor, config: BundleAdjustmentConfig | None = None) -> BundleAdjustmentResult:
+    """Refine a two-view motion and its points by minimising the reprojection error in both images.
+
+    Args:
+        R: ``(3, 3)`` initial rotation of ``T_tgt_src``.
+        t: ``(3,)`` initial translation (normalised internally to unit length).
+        pts_src: ``(N, 2)`` inlier source pixels, ``N >= 5``.
+        pts_tgt: ``(N, 2)`` inlier target pixels.
+        K: ``(3, 3)`` intrinsics shared by both views.
+        config: LM options.
+
+    Returns:
+        The refined motion (unit ``t``), points, and the mean reprojection errors before and after.
+    """
+    config = config or BundleAdjustmentConfig()
+    dt = torch.float64
+    R, t, K = R.to(dt), t.to(dt), K.to(dt)
+    obs_src, obs_tgt = pts_src.to(dt), pts_tgt.to(dt)
+    t = t / t.norm().clamp(min=1e-12)
+    X, _ = triangulate_matches(obs_src, obs_tgt, K, R, t)
+    z = X[:, 2]
+    good = z > 1e-6
+    ray_obs = normalized_from_pixels(obs_src, K)
+    ab = torch.where(good[:, None], X[:, :2] / torch.where(good, z, torch.ones_like(z))[:, None], ray_obs)
+    rho = torch.where(good, 1.0 / torch.where(good, z, torch.ones_like(z)), torch.full_like(z, 1e-6))
+    pts = torch.cat([ab, rho[:, None]], dim=1)
+    n = pts.shape[0]
+    zero_cam = torch.zeros(5, dtype=dt)
+
+    def res(cam, p, R0, t0, B):
+        return _residuals(cam, p, R0, t0, B, K, obs_src, obs_tgt)
+
+    B = _tangent_basis(t)
+    r = res(zero_cam, pts, R, t, B)
+    error_before = _mean_error(r)
+    cost, w = _robust_cost_and_weights(r, config.huber)
+    lam = config.initial_damping
+    it = 0
+    for it in range(1, config.iterations + 1):
+        B = _tangent_basis(t)
+        f = lambda cam, p: res(cam, p, R, t, B)  # noqa: E731
+        Jc = torch.stack([jvp(f, (zero_cam, pts), (torch.eye(5, dtype=dt)[k], torch.zeros_like(pts)))[1]
+                          for k in range(5)], dim=2)  # (N, 4, 5)
+        Jp = torch.stack([jvp(f, (zero_cam, pts), (zero_cam, torch.eye(3, dtype=dt)[k].expand(n, 3)))[1]
+                          for k in range(3)], dim=2)  # (N, 4, 3)
+        wJc = Jc * w[:, :, None]
+        wJp = Jp * w[:, :, None]
+        U = torch.einsum("nrc,nrd->cd", wJc, Jc)
+        V = torch.einsum("nrc,nrd->ncd", wJp, Jp)
+        Wm = torch.einsum("nrc,nrd->ncd", wJc, Jp)  # (N, 5, 3)
+        gc = torch.einsum("nrc,nr->c", wJc, r)
+        gp = torch.einsum("nrc,nr->nc", wJp, r)
+        accepted = False
+        for _ in range(10):
+            Ua = U + lam * torch.diag(torch.diagonal(U).clamp(min=1e-9))
+            Va = V + lam * torch.diag_embed(torch.diagonal(V, dim1=1, dim2=2).clamp(min=1e-9))
+            Vinv = torch.linalg.inv(Va)
+            WVinv = Wm @ Vinv  # (N, 5, 3)
+            S = Ua - torch.einsum("nij,nkj->ik", WVinv, Wm)
+            b = -gc + torch.einsum("nij,nj->i", WVinv, gp)
+            try:
+                dc = torch.linalg.solve(S, b)
+            except RuntimeError:
+                lam *= 10
+                continue
+            dp = -torch.einsum("nij,nj->ni", Vinv, gp + torch.einsum("nji,j->ni", Wm, dc))
+            R_new = axis_angle_to_matrix(dc[:3]) @ R
+            t_new = t + B @ dc[3:]
+            t_new = t_new / t_new.norm()
+            pts_new = pts + dp
+            pts_new[:, 2] = pts_new[:, 2].clamp(min=1e-9)
+            r_new = res(zero_cam, pts_new, R_new, t_new, _tangent_basis(t_new))
+            cost_new, w_new = _robust_cost_and_weights(r_new, config.huber)
+            if torch.isfinite(cost_new) and cost_new < cost:
+                rel = float((cost - cost_new) / cost.clamp(min=1e-30))
+                R, t, pts, r, cost, w = R_new, t_new, pts_new, r_new, cost_new, w_new
+                lam = max(lam / 10, 1e-12)
+                accepted = True
+                break
+            lam *= 10
+        if not accepted or rel < config.tolerance:
+            break
+    U_, _, Vh_ = torch.linalg.svd(R)
+    R = U_ @ Vh_
+    rho = pts[:, 2]
+    points = torch.cat([pts[:, :2], torch.ones_like(rho[:, None])], dim=1) / rho[:, None]
+    return BundleAdjustmentResult(R=R, t=t, points=points, inv_depth=rho, error_before=error_before,
+                                  error_after=_mean_error(r), iterations=it)

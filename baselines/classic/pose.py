@@ -1,0 +1,155 @@
+"""Classic relative pose: SIFT matches, 8-point RANSAC, essential matrix, cheirality, two-view bundle adjustment."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from baselines.classic._inputs import check_intrinsics_3x3, image_to_gray_tensor
+from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, refine_two_view
+from baselines.classic.errors import ClassicFailure
+from baselines.classic.essential import essential_from_fundamental_k, pose_from_essential
+from baselines.classic.features import SiftConfig, SiftFeatures, match_descriptors, sift_features
+from baselines.classic.ransac import RansacConfig, fundamental_ransac
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """Options of the classic pose estimator.
+
+    Attributes:
+        sift: feature detection and matching options.
+        ransac: fundamental-matrix RANSAC options.
+        bundle_adjustment: two-view refinement options.
+        refine: run the two-view bundle adjustment (otherwise the RANSAC pose is returned).
+        min_matches: fail with fewer putative matches than this.
+        min_inliers: fail with fewer RANSAC inliers than this.
+        min_front_ratio: fail when fewer than this fraction of inliers triangulate in front of both cameras.
+    """
+
+    sift: SiftConfig = field(default_factory=SiftConfig)
+    ransac: RansacConfig = field(default_factory=RansacConfig)
+    bundle_adjustment: BundleAdjustmentConfig = field(default_factory=BundleAdjustmentConfig)
+    refine: bool = True
+    min_matches: int = 30
+    min_inliers: int = 20
+    min_front_ratio: float = 0.6
+
+
+@dataclass(frozen=True)
+class TwoViewGeometry:
+    """Everything the classic two-view estimate produces.
+
+    Attributes:
+        R: ``(3, 3)`` float64 rotation of ``T_tgt_src``.
+        t: ``(3,)`` float64 unit translation of ``T_tgt_src``.
+        pts_src: ``(M, 2)`` source pixels of the inlier matches.
+        pts_tgt: ``(M, 2)`` target pixels of the inlier matches.
+        src_index: ``(M,)`` indices of the inliers' source keypoints in the source features.
+        depth: ``(M,)`` z-depth of the inliers in the source frame, in units of ``|t| = 1`` (0 where at infinity).
+        info: diagnostics (``num_matches``, ``num_inliers``, ``reproj_error_before``, ``reproj_error_after``, ...).
+    """
+
+    R: torch.Tensor
+    t: torch.Tensor
+    pts_src: torch.Tensor
+    pts_tgt: torch.Tensor
+    src_index: torch.Tensor
+    depth: torch.Tensor
+    info: dict
+
+
+def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torch.Tensor,
+                      K: np.ndarray | torch.Tensor, config: PoseConfig | None = None,
+                      features_src: SiftFeatures | None = None) -> TwoViewGeometry:
+    """Estimate ``T_tgt_src`` and the inlier structure of two views (see :func:`estimate_pose`).
+
+    Args:
+        img_src: ``(H, W, 3)`` uint8 array or ``(3, H, W)`` float tensor in [0, 1].
+        img_tgt: the target image, same format and size.
+        K: ``(3, 3)`` intrinsics of both images.
+        config: estimator options.
+        features_src: precomputed source features (reused when one source is matched to several targets).
+
+    Returns:
+        The motion, the inlier matches with their depths, and the diagnostics.
+
+    Raises:
+        ValueError: bad images or intrinsics.
+        ClassicFailure: too few matches or inliers, or no motion consistent with cheirality.
+    """
+    config = config or PoseConfig()
+    g_src = image_to_gray_tensor(img_src, "img_src")
+    g_tgt = image_to_gray_tensor(img_tgt, "img_tgt")
+    if g_src.shape != g_tgt.shape:
+        raise ValueError(f"img_src/img_tgt: image sizes differ, {tuple(g_src.shape)} vs {tuple(g_tgt.shape)}")
+    Kd = check_intrinsics_3x3(K, "K")
+    f_src = features_src if features_src is not None else sift_features(g_src, config.sift)
+    f_tgt = sift_features(g_tgt, config.sift)
+    idx = match_descriptors(f_src.descriptors, f_tgt.descriptors, config.sift.ratio, config.sift.mutual)
+    info: dict = {"num_keypoints_src": len(f_src), "num_keypoints_tgt": len(f_tgt), "num_matches": int(len(idx))}
+    if len(idx) < max(8, config.min_matches):
+        raise ClassicFailure(f"too few matches: {len(idx)} < {max(8, config.min_matches)}", "matches", info)
+    p_src = torch.from_numpy(f_src.keypoints[idx[:, 0]])
+    p_tgt = torch.from_numpy(f_tgt.keypoints[idx[:, 1]])
+    rs = fundamental_ransac(p_src, p_tgt, config.ransac)
+    inl = rs.inliers
+    info.update(num_inliers=int(inl.sum()), ransac_iterations=rs.iterations)
+    if info["num_inliers"] < max(8, config.min_inliers):
+        raise ClassicFailure(f"too few inliers: {info['num_inliers']} < {max(8, config.min_inliers)}", "inliers",
+                             info)
+    s_in, t_in = p_src[inl], p_tgt[inl]
+    E = essential_from_fundamental_k(rs.F, Kd)
+    R, t, n_front = pose_from_essential(E, Kd, s_in, t_in)
+    info["num_in_front"] = n_front
+    if n_front < config.min_front_ratio * len(s_in):
+        raise ClassicFailure(f"no motion puts enough inliers in front of both cameras: {n_front} of {len(s_in)}",
+                             "cheirality", info)
+    if config.refine:
+        ba = refine_two_view(R, t, s_in, t_in, Kd, config.bundle_adjustment)
+        if not (torch.isfinite(ba.R).all() and torch.isfinite(ba.t).all()):
+            raise ClassicFailure("bundle adjustment diverged", "refinement", info)
+        R, t = ba.R, ba.t
+        depth = torch.where(ba.inv_depth > 1e-6, 1.0 / ba.inv_depth, torch.zeros_like(ba.inv_depth))
+        info.update(reproj_error_before=ba.error_before, reproj_error_after=ba.error_after,
+                    ba_iterations=ba.iterations)
+    else:
+        from baselines.classic.triangulation import triangulate_matches
+
+        X, finite = triangulate_matches(s_in, t_in, Kd, R, t)
+        depth = torch.where(finite & (X[:, 2] > 0), X[:, 2], torch.zeros_like(X[:, 2]))
+    logger.debug("classic pose: %s", info)
+    src_index = torch.from_numpy(idx[:, 0])[inl]
+    return TwoViewGeometry(R=R, t=t, pts_src=s_in, pts_tgt=t_in, src_index=src_index, depth=depth, info=info)
+
+
+def estimate_pose(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torch.Tensor,
+                  K: np.ndarray | torch.Tensor, config: PoseConfig | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """Relative pose of two calibrated views by the classic pipeline.
+
+    SIFT keypoints (OpenCV) matched with the ratio test and a mutual check; the normalised 8-point algorithm inside
+    LO-RANSAC (kornia, vectorised hypotheses, Sampson error); ``E = K^T F K``; the decomposition with the most
+    points in front of both cameras; then two-view bundle adjustment of the inliers' reprojection error.
+
+    Args:
+        img_src: source image, ``(H, W, 3)`` uint8 array or ``(3, H, W)`` float tensor in [0, 1].
+        img_tgt: target image, same size.
+        K: ``(3, 3)`` intrinsics of both images, in their pixels.
+        config: estimator options.
+
+    Returns:
+        ``(R (3, 3), t (3,), info)``: float32 ``T_tgt_src`` (``X_t = R X_s + t``) with ``|t| = 1``, and a dict with
+        ``num_matches``, ``num_inliers``, ``reproj_error_before``, ``reproj_error_after`` (mean pixels) and more.
+
+    Raises:
+        ValueError: bad images (type, shape, size mismatch, non-finite) or intrinsics.
+        ClassicFailure: too few matches or inliers, or no motion consistent with cheirality.
+    """
+    geo = estimate_two_view(img_src, img_tgt, K, config)
+    return geo.R.float(), geo.t.float(), dict(geo.info)

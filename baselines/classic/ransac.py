@@ -1,0 +1,141 @@
+"""RANSAC for the fundamental matrix with vectorised 8-point hypotheses, MSAC scoring and local optimisation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from baselines.classic.eight_point import fundamental_from_matches, sampson_error_sq, sampson_gradient_norm_sq
+
+
+@dataclass(frozen=True)
+class RansacConfig:
+    """Options of the fundamental-matrix RANSAC.
+
+    Attributes:
+        threshold: inlier threshold on the Sampson distance, pixels.
+        confidence: stop when the probability of having drawn an all-inlier sample reaches this.
+        max_iterations: hypotheses at most.
+        min_iterations: hypotheses at least.
+        batch_size: hypotheses solved together per 8-point call.
+        lo_iterations: iteratively reweighted 8-point refits (LO-RANSAC) run on every new best hypothesis.
+        seed: seed of the sampler, so results are reproducible.
+    """
+
+    threshold: float = 1.0
+    confidence: float = 0.9999
+    max_iterations: int = 5000
+    min_iterations: int = 256
+    batch_size: int = 256
+    lo_iterations: int = 8
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RansacResult:
+    """Outcome of :func:`fundamental_ransac`.
+
+    Attributes:
+        F: ``(3, 3)`` float64 fundamental matrix, ``[x_t, 1]^T F [x_s, 1] = 0``.
+        inliers: ``(N,)`` bool mask of the correspondences within the threshold.
+        iterations: hypotheses drawn.
+        score: MSAC cost (sum of truncated squared Sampson distances) of ``F``.
+    """
+
+    F: torch.Tensor
+    inliers: torch.Tensor
+    iterations: int
+    score: float
+
+
+def _msac_score(err_sq: torch.Tensor, thr_sq: float) -> torch.Tensor:
+    return err_sq.clamp(max=thr_sq).sum(dim=-1)
+
+
+def _local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, F: torch.Tensor, thr_sq: float,
+                        iterations: int) -> tuple[torch.Tensor, float]:
+    """Refit F to its inliers by iteratively reweighted 8-point steps that approximate Sampson minimisation."""
+    best_F = F
+    best_score = float(_msac_score(sampson_error_sq(pts_src, pts_tgt, F[None]), thr_sq))
+    cur = F
+    for _ in range(iterations):
+        err = sampson_error_sq(pts_src, pts_tgt, cur[None])[0]
+        inl = err < thr_sq
+        if int(inl.sum()) < 8:
+            break
+        # Tukey-like robust weight times 1 / (Sampson denominator): the algebraic fit then approximates
+        # the Sampson (first-order geometric) error of the inliers.
+        robust = (1.0 - err[inl] / thr_sq) ** 2 + 1e-3
+        grad = sampson_gradient_norm_sq(pts_src[inl], pts_tgt[inl], cur).clamp(min=1e-12)
+        w = robust / grad
+        cand = fundamental_from_matches(pts_src[inl][None], pts_tgt[inl][None], (w / w.max())[None])[0]
+        if not torch.isfinite(cand).all():
+            break
+        score = float(_msac_score(sampson_error_sq(pts_src, pts_tgt, cand[None]), thr_sq))
+        if score < best_score - 1e-12:
+            best_score, best_F = score, cand
+            cur = cand
+        else:
+            break
+    return best_F, best_score
+
+
+def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor,
+                       config: RansacConfig | None = None) -> RansacResult:
+    """Robustly estimate the fundamental matrix of two views from putative matches.
+
+    Minimal samples of 8 correspondences are drawn in batches and solved together by the normalised 8-point
+    algorithm; each hypothesis is scored by MSAC on the Sampson distance of all matches; every improvement of
+    the best hypothesis is locally optimised by reweighted 8-point refits on its inliers (LO-RANSAC). The number of
+    hypotheses adapts to the inlier ratio of the best model.
+
+    Args:
+        pts_src: ``(N, 2)`` source pixels, ``N >= 8``.
+        pts_tgt: ``(N, 2)`` target pixels.
+        config: RANSAC options.
+
+    Returns:
+        The best fundamental matrix, its inlier mask, the iterations used and the score.
+
+    Raises:
+        ValueError: fewer than 8 correspondences, or shapes that differ.
+    """
+    config = config or RansacConfig()
+    if pts_src.ndim != 2 or pts_src.shape[-1] != 2 or pts_src.shape != pts_tgt.shape:
+        raise ValueError(f"pts_src/pts_tgt: expected two (N, 2) tensors of the same shape, got "
+                         f"{tuple(pts_src.shape)} and {tuple(pts_tgt.shape)}")
+    n = pts_src.shape[0]
+    if n < 8:
+        raise ValueError(f"pts_src: need at least 8 correspondences, got {n}")
+    pts_src = pts_src.to(torch.float64)
+    pts_tgt = pts_tgt.to(torch.float64)
+    thr_sq = float(config.threshold) ** 2
+    gen = torch.Generator().manual_seed(int(config.seed))
+    best_F = torch.eye(3, dtype=torch.float64)
+    best_score = float("inf")
+    needed = float(config.max_iterations)
+    drawn = 0
+    log_fail = math.log(max(1e-12, 1.0 - config.confidence))
+    while drawn < min(max(needed, config.min_iterations), config.max_iterations):
+        b = int(min(config.batch_size, config.max_iterations - drawn))
+        idx = torch.rand(b, n, generator=gen).argsort(dim=1)[:, :8]
+        F = fundamental_from_matches(pts_src[idx], pts_tgt[idx])
+        ok = torch.isfinite(F).flatten(1).all(dim=1)
+        F = torch.where(ok[:, None, None], F, torch.zeros_like(F))
+        scores = _msac_score(sampson_error_sq(pts_src, pts_tgt, F), thr_sq)
+        scores = torch.where(ok, scores, torch.full_like(scores, float("inf")))
+        drawn += b
+        k = int(scores.argmin())
+        if float(scores[k]) < best_score:
+            F_lo, s_lo = _local_optimisation(pts_src, pts_tgt, F[k], thr_sq, config.lo_iterations)
+            best_F, best_score = F_lo, min(s_lo, float(scores[k]))
+            n_in = int((sampson_error_sq(pts_src, pts_tgt, best_F[None])[0] < thr_sq).sum())
+            w8 = (n_in / n) ** 8
+            if w8 >= 1.0:
+                needed = 0.0
+            elif w8 > 0.0:
+                needed = log_fail / math.log(1.0 - w8)
+    inliers = sampson_error_sq(pts_src, pts_tgt, best_F[None])[0] < thr_sq
+    return RansacResult(F=best_F, inliers=inliers, iterations=drawn, score=best_score)

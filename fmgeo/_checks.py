@@ -1,0 +1,162 @@
+"""Argument checks for the public boundary of fmgeo.
+
+Every check raises ``ValueError`` whose message names the argument and the problem, so that a wrong call fails
+at the boundary with a readable message instead of a NaN or a stack trace from deep inside.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence, Union
+
+import torch
+
+Dim = Union[int, str, None]
+
+
+def _fmt(shape: Sequence[Dim]) -> str:
+    return "(" + ", ".join("*" if d is None else str(d) for d in shape) + ")"
+
+
+def check_tensor(x: object, name: str, shape: Sequence[Dim], *, finite: bool = True,
+                 floating: bool = True) -> Dict[str, int]:
+    """Check that ``x`` is a tensor of the given shape and return the sizes bound to named dimensions.
+
+    Args:
+        x: the value to check.
+        name: the argument name used in error messages.
+        shape: expected shape; an int must match exactly, a str (e.g. ``"B"``) binds a size that must be the same
+            wherever that name occurs, ``None`` accepts any size. A leading ``"..."`` accepts any number of
+            leading dimensions (bound to ``"..."`` as the product of their sizes).
+        finite: also require all values to be finite.
+        floating: require a floating-point dtype.
+
+    Returns:
+        Mapping from dimension names to sizes.
+
+    Raises:
+        ValueError: if ``x`` is not a tensor, has the wrong shape, is not floating point or holds non-finite values.
+    """
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    dims = list(shape)
+    sizes: Dict[str, int] = {}
+    actual = list(x.shape)
+    if dims and dims[0] == "...":
+        dims = dims[1:]
+        if x.ndim < len(dims):
+            raise ValueError(f"{name} must have shape (..., {_fmt(dims)[1:]}, got {tuple(actual)}")
+        lead = actual[: x.ndim - len(dims)]
+        actual = actual[x.ndim - len(dims):]
+        n = 1
+        for s in lead:
+            n *= s
+        sizes["..."] = n
+    elif x.ndim != len(dims):
+        raise ValueError(f"{name} must have shape {_fmt(dims)}, got {tuple(x.shape)}")
+    for d, s in zip(dims, actual):
+        if isinstance(d, int) and d != s:
+            raise ValueError(f"{name} must have shape {_fmt(shape)}, got {tuple(x.shape)}")
+        if isinstance(d, str):
+            if d in sizes and sizes[d] != s:
+                raise ValueError(f"{name} must have shape {_fmt(shape)} with equal {d} dims, got {tuple(x.shape)}")
+            sizes[d] = s
+    if floating and not x.is_floating_point():
+        raise ValueError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
+    if finite and x.numel() > 0 and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} contains non-finite values (NaN or inf)")
+    return sizes
+
+
+def check_batch(names: Dict[str, int], *, allow_one: bool = True) -> int:
+    """Check that batch sizes agree and return the common batch size.
+
+    Args:
+        names: mapping from argument names to their batch sizes.
+        allow_one: whether a batch of 1 broadcasts against any other batch size.
+
+    Returns:
+        The common batch size.
+
+    Raises:
+        ValueError: naming the arguments whose batch sizes differ.
+    """
+    big = sorted({v for v in names.values() if not (allow_one and v == 1)})
+    if len(big) > 1 or (not allow_one and len(set(names.values())) > 1):
+        desc = ", ".join(f"{k}: {v}" for k, v in names.items())
+        raise ValueError(f"batch sizes do not match ({desc})")
+    if big:
+        return big[0]
+    return max(names.values()) if names else 1
+
+
+def check_same_size(a: torch.Tensor, a_name: str, b: torch.Tensor, b_name: str) -> None:
+    """Check that two ``(..., H, W)`` tensors have the same spatial size."""
+    if a.shape[-2:] != b.shape[-2:]:
+        raise ValueError(
+            f"{a_name} and {b_name} must have the same spatial size, got {tuple(a.shape[-2:])} and "
+            f"{tuple(b.shape[-2:])}"
+        )
+
+
+def check_positive_int(value: object, name: str, *, allow_zero: bool = True) -> int:
+    """Check that ``value`` is a non-negative (or positive) int."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{name} must be an int, got {type(value).__name__}")
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
+    return value
+
+
+def check_intrinsics(K: object, name: str = "K", *, batched: Optional[bool] = True) -> torch.Tensor:
+    """Check a pinhole intrinsics matrix.
+
+    Args:
+        K: intrinsics ``(B, 3, 3)`` (or ``(3, 3)`` when ``batched`` is False, either when None) in pixels.
+        name: the argument name used in error messages.
+        batched: True requires ``(B, 3, 3)``, False requires ``(3, 3)``, None accepts both.
+
+    Returns:
+        ``K`` unchanged.
+
+    Raises:
+        ValueError: wrong shape, non-finite values, bottom row not ``[0, 0, 1]``, non-positive focal lengths, or a
+            (numerically) singular matrix.
+    """
+    if batched is None:
+        shape: Sequence[Dim] = ("...", 3, 3)
+    elif batched:
+        shape = ("B", 3, 3)
+    else:
+        shape = (3, 3)
+    check_tensor(K, name, shape)
+    assert isinstance(K, torch.Tensor)
+    if K.numel() == 0:
+        return K
+    bottom = K[..., 2, :]
+    expected = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
+    if not bool(torch.allclose(bottom, expected.expand_as(bottom), atol=1e-6)):
+        raise ValueError(f"{name} must have the bottom row [0, 0, 1], got {bottom.reshape(-1, 3)[0].tolist()}")
+    fx, fy = K[..., 0, 0], K[..., 1, 1]
+    if not bool(((fx > 0) & (fy > 0)).all()):
+        raise ValueError(f"{name} is not invertible: focal lengths must be > 0, got fx={fx.min().item()}, "
+                         f"fy={fy.min().item()}")
+    det = torch.linalg.det(K.double())
+    scale = K[..., :2, :2].double().abs().amax(dim=(-2, -1)) ** 2
+    if not bool((det.abs() > 1e-12 * scale).all()):
+        raise ValueError(f"{name} is not invertible (determinant {det.abs().min().item():.3g})")
+    return K
+
+
+def check_rotation(R: object, name: str = "R", shape: Sequence[Dim] = ("B", 3, 3), atol: float = 1e-3) -> None:
+    """Check that ``R`` holds rotation matrices (orthonormal, det +1) within ``atol``."""
+    check_tensor(R, name, shape)
+    assert isinstance(R, torch.Tensor)
+    if R.numel() == 0:
+        return
+    Rd = R.double()
+    eye = torch.eye(3, dtype=Rd.dtype, device=Rd.device)
+    err = (Rd.transpose(-2, -1) @ Rd - eye).abs().amax()
+    det = torch.linalg.det(Rd)
+    if err > atol or ((det - 1).abs() > atol).any():
+        raise ValueError(f"{name} is not a rotation matrix (|R^T R - I| = {err.item():.3g}, "
+                         f"det = {det.reshape(-1)[0].item():.4g})")

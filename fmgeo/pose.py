@@ -1,0 +1,258 @@
+"""Rotations and rigid poses: axis-angle, quaternions, 4x4 poses, relative poses and pose errors.
+
+A pose is named by its direction: ``T_tgt_src`` maps source-camera points to the target camera,
+``X_t = R X_s + t``; ``T_world_cam`` (cam2world) maps camera points to the world.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Tuple
+
+import torch
+
+from ._checks import check_tensor
+
+__all__ = [
+    "axis_angle_to_matrix",
+    "matrix_to_axis_angle",
+    "quaternion_to_matrix",
+    "matrix_to_quaternion",
+    "pose_from_rt",
+    "rt_from_pose",
+    "invert_pose",
+    "relative_pose",
+    "rotation_error_deg",
+    "translation_error_deg",
+]
+
+_SMALL = 1e-6  # theta^2 below which the Taylor branches are used
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(v.shape[:-1] + (3, 3))
+
+
+def axis_angle_to_matrix(r: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices from axis-angle vectors (Rodrigues' formula).
+
+    ``r = theta * axis``; ``R = I + A [r]_x + B [r]_x^2`` with ``A = sin(theta)/theta`` and
+    ``B = (1 - cos(theta))/theta^2``, using Taylor series for small ``theta`` so values and gradients are finite at
+    ``r = 0``.
+
+    Args:
+        r: ``(..., 3)`` axis-angle vectors (radians).
+
+    Returns:
+        ``(..., 3, 3)`` rotation matrices.
+
+    Example:
+        >>> axis_angle_to_matrix(torch.tensor([0., 0., math.pi / 2])).round()
+        tensor([[ 0., -1.,  0.],
+                [ 1.,  0.,  0.],
+                [ 0.,  0.,  1.]])
+    """
+    check_tensor(r, "r", ("...", 3))
+    th2 = (r * r).sum(-1, keepdim=True)
+    small = th2 < _SMALL
+    th2_safe = torch.where(small, torch.ones_like(th2), th2)
+    th = th2_safe.sqrt()
+    a = torch.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, torch.sin(th) / th)
+    b = torch.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - torch.cos(th)) / th2_safe)
+    Kx = _skew(r)
+    eye = torch.eye(3, dtype=r.dtype, device=r.device).expand(Kx.shape)
+    return eye + a.unsqueeze(-1) * Kx + b.unsqueeze(-1) * (Kx @ Kx)
+
+
+def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions ``(w, x, y, z)`` (kornia's order, ``w >= 0``) of rotation matrices.
+
+    TUM RGB-D trajectory files store ``qx qy qz qw`` (xyzw): reorder with ``q[..., [1, 2, 3, 0]]``.
+
+    Args:
+        R: ``(..., 3, 3)`` rotation matrices.
+
+    Returns:
+        ``(..., 4)`` quaternions ``(w, x, y, z)`` with ``w >= 0``.
+    """
+    check_tensor(R, "R", ("...", 3, 3))
+    m = R
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    # Four candidate (unnormalised) quaternions, each well conditioned when its leading term is large
+    # (Shepperd's method); pick the best per element.
+    cands = torch.stack([
+        torch.stack([1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], -1),
+        torch.stack([m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20], -1),
+        torch.stack([m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21], -1),
+        torch.stack([m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22], -1),
+    ], -2)  # (..., 4, 4)
+    diag = torch.stack([m00 + m11 + m22, m00, m11, m22], -1)
+    idx = diag.argmax(-1)
+    q = torch.gather(cands, -2, idx[..., None, None].expand(idx.shape + (1, 4))).squeeze(-2)
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices from quaternions ``(w, x, y, z)`` (normalised first).
+
+    Args:
+        q: ``(..., 4)`` quaternions in ``(w, x, y, z)`` order (kornia's). For TUM's ``xyzw`` pass
+            ``q[..., [3, 0, 1, 2]]``.
+
+    Returns:
+        ``(..., 3, 3)`` rotation matrices.
+
+    Raises:
+        ValueError: if ``q`` has the wrong shape, non-finite values or a zero-norm quaternion.
+    """
+    check_tensor(q, "q", ("...", 4))
+    n = q.norm(dim=-1, keepdim=True)
+    if q.numel() and bool((n < 1e-12).any()):
+        raise ValueError("q contains a zero-norm quaternion")
+    w, x, y, z = (q / n).unbind(-1)
+    R = torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], -1)
+    return R.reshape(q.shape[:-1] + (3, 3))
+
+
+def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
+    """Axis-angle vectors ``theta * axis`` (``theta`` in ``[0, pi]``) of rotation matrices.
+
+    Goes through the unit quaternion ``(w, v)``: ``r = 2 atan2(|v|, w) v / |v|`` with a Taylor branch near
+    ``|v| = 0``, so the identity gives ``r = 0`` with finite gradients.
+
+    Args:
+        R: ``(..., 3, 3)`` rotation matrices.
+
+    Returns:
+        ``(..., 3)`` axis-angle vectors.
+    """
+    q = matrix_to_quaternion(R)
+    w, v = q[..., :1], q[..., 1:]
+    n2 = (v * v).sum(-1, keepdim=True)
+    small = n2 < _SMALL
+    n = torch.where(small, torch.ones_like(n2), n2).sqrt()
+    w_safe = torch.where(small, w.clamp_min(0.5), w)
+    factor = torch.where(small, 2.0 / w_safe - 2.0 * n2 / (3.0 * w_safe ** 3), 2.0 * torch.atan2(n, w) / n)
+    return factor * v
+
+
+def pose_from_rt(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """4x4 rigid poses from rotations and translations.
+
+    Args:
+        R: ``(..., 3, 3)`` rotations.
+        t: ``(..., 3)`` translations.
+
+    Returns:
+        ``(..., 4, 4)`` poses ``[[R, t], [0, 1]]``.
+    """
+    check_tensor(R, "R", ("...", 3, 3))
+    check_tensor(t, "t", ("...", 3))
+    if R.shape[:-2] != t.shape[:-1]:
+        raise ValueError(f"R and t must have the same leading dims, got R {tuple(R.shape)} and t {tuple(t.shape)}")
+    top = torch.cat([R, t.unsqueeze(-1)], dim=-1)
+    bottom = torch.zeros(R.shape[:-2] + (1, 4), dtype=R.dtype, device=R.device)
+    bottom[..., 0, 3] = 1.0
+    return torch.cat([top, bottom], dim=-2)
+
+
+def rt_from_pose(T: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Rotations and translations of 4x4 rigid poses.
+
+    Args:
+        T: ``(..., 4, 4)`` poses.
+
+    Returns:
+        ``R (..., 3, 3)`` and ``t (..., 3)``.
+    """
+    check_tensor(T, "T", ("...", 4, 4))
+    return T[..., :3, :3], T[..., :3, 3]
+
+
+def invert_pose(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of rigid poses, ``[[R^T, -R^T t], [0, 1]]`` (e.g. ``T_src_tgt`` from ``T_tgt_src``).
+
+    Args:
+        T: ``(..., 4, 4)`` rigid poses.
+
+    Returns:
+        ``(..., 4, 4)`` inverse poses.
+    """
+    R, t = rt_from_pose(T)
+    Rt = R.transpose(-2, -1)
+    return pose_from_rt(Rt, -(Rt @ t.unsqueeze(-1)).squeeze(-1))
+
+
+def relative_pose(T_world_src: torch.Tensor, T_world_tgt: torch.Tensor) -> torch.Tensor:
+    """Relative pose ``T_tgt_src = inv(T_world_tgt) @ T_world_src`` from two camera-to-world poses.
+
+    Args:
+        T_world_src: ``(..., 4, 4)`` camera-to-world pose of the source camera.
+        T_world_tgt: ``(..., 4, 4)`` camera-to-world pose of the target camera (same leading dims, or
+            broadcastable).
+
+    Returns:
+        ``(..., 4, 4)`` ``T_tgt_src`` with ``X_t = R X_s + t``.
+    """
+    check_tensor(T_world_src, "T_world_src", ("...", 4, 4))
+    check_tensor(T_world_tgt, "T_world_tgt", ("...", 4, 4))
+    try:
+        torch.broadcast_shapes(T_world_src.shape, T_world_tgt.shape)
+    except RuntimeError as err:
+        raise ValueError(f"T_world_src {tuple(T_world_src.shape)} and T_world_tgt {tuple(T_world_tgt.shape)} "
+                         "have mismatched batch dims") from err
+    return invert_pose(T_world_tgt) @ T_world_src
+
+
+def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """Angle of ``R_pred^T R_gt`` in degrees (DeMoN's rotation error).
+
+    Computed as ``atan2(|vee(M - M^T)| / 2, (tr M - 1) / 2)``, which is accurate for small and large angles.
+
+    Args:
+        R_pred: ``(..., 3, 3)`` predicted rotations.
+        R_gt: ``(..., 3, 3)`` ground-truth rotations.
+
+    Returns:
+        ``(...)`` angles in degrees, in ``[0, 180]``.
+    """
+    check_tensor(R_pred, "R_pred", ("...", 3, 3))
+    check_tensor(R_gt, "R_gt", ("...", 3, 3))
+    if R_pred.shape != R_gt.shape:
+        raise ValueError(f"R_pred {tuple(R_pred.shape)} and R_gt {tuple(R_gt.shape)} must have the same shape")
+    M = R_pred.transpose(-2, -1) @ R_gt
+    s = torch.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
+    sin = 0.5 * s.norm(dim=-1)
+    cos = 0.5 * (M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2] - 1.0)
+    return torch.rad2deg(torch.atan2(sin, cos))
+
+
+def translation_error_deg(t_pred: torch.Tensor, t_gt: torch.Tensor) -> torch.Tensor:
+    """Angle between translation directions in degrees (scale-free; DeMoN's translation error).
+
+    Args:
+        t_pred: ``(..., 3)`` predicted translations.
+        t_gt: ``(..., 3)`` ground-truth translations.
+
+    Returns:
+        ``(...)`` angles in degrees in ``[0, 180]``; NaN where either vector has zero length (the direction is
+        undefined, and a silent 0 would score a degenerate prediction as perfect).
+    """
+    check_tensor(t_pred, "t_pred", ("...", 3))
+    check_tensor(t_gt, "t_gt", ("...", 3))
+    if t_pred.shape != t_gt.shape:
+        raise ValueError(f"t_pred {tuple(t_pred.shape)} and t_gt {tuple(t_gt.shape)} must have the same shape")
+    cross = torch.linalg.cross(t_pred, t_gt, dim=-1).norm(dim=-1)
+    dot = (t_pred * t_gt).sum(-1)
+    ang = torch.rad2deg(torch.atan2(cross, dot))
+    zero = (t_pred.norm(dim=-1) == 0) | (t_gt.norm(dim=-1) == 0)
+    return torch.where(zero, torch.full_like(ang, math.nan), ang)

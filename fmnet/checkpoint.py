@@ -1,0 +1,178 @@
+"""Checkpoints of FMD models: state_dict + config dict + format version + optional extra, written atomically.
+
+File layout (a ``torch.save`` of plain containers, readable with ``torch.load(..., weights_only=True)``)::
+
+    {"format": "fmd-checkpoint", "version": 1, "config": FMDConfig.to_dict(),
+     "state_dict": {name: tensor}, "dtype": "float32" | "float16", "extra": {...} | None}
+
+``extra`` holds anything the caller wants to keep (metrics, the command line, optimizer state) as long as it is
+made of tensors, numbers, strings, lists and dicts. Keys never carry DDP's ``module.`` (or ``torch.compile``'s
+``_orig_mod.``) prefix. ``half=True`` stores floating tensors as float16; they load back as float32.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+__all__ = ["FORMAT", "VERSION", "save_checkpoint", "read_checkpoint", "load_into", "config_differences",
+           "unwrap_model"]
+
+FORMAT = "fmd-checkpoint"
+VERSION = 1
+_PREFIXES = ("module.", "_orig_mod.")
+
+
+def unwrap_model(model: nn.Module) -> nn.Module:
+    """The bare model inside DDP / DataParallel / ``torch.compile`` wrappers."""
+    while True:
+        inner = getattr(model, "module", None) or getattr(model, "_orig_mod", None)
+        if not isinstance(inner, nn.Module):
+            return model
+        model = inner
+
+
+def _strip(key: str) -> str:
+    changed = True
+    while changed:
+        changed = False
+        for p in _PREFIXES:
+            if key.startswith(p):
+                key, changed = key[len(p):], True
+    return key
+
+
+def save_checkpoint(model: nn.Module, path: str | os.PathLike, extra: dict | None = None,
+                    half: bool = False) -> Path:
+    """Write ``model`` (an FMD, possibly DDP-wrapped) to ``path`` atomically (temporary file + ``os.replace``).
+
+    Args:
+        model: module with a ``config`` attribute (an :class:`~fmnet.config.FMDConfig`).
+        path: destination file; its folder is created if missing.
+        extra: optional dict saved alongside (metrics, command, optimizer state...).
+        half: store floating tensors as float16 (half the size; loads back as float32).
+
+    Returns:
+        The path written.
+    """
+    bare = unwrap_model(model)
+    config = getattr(bare, "config", None)
+    if config is None or not hasattr(config, "to_dict"):
+        raise ValueError(f"save_checkpoint: model of type {type(bare).__name__} has no FMDConfig 'config'")
+    if extra is not None and not isinstance(extra, dict):
+        raise ValueError(f"save_checkpoint: extra must be a dict or None, got {type(extra).__name__}")
+    state = {}
+    for k, v in bare.state_dict().items():
+        v = v.detach().cpu()
+        if half and v.is_floating_point():
+            v = v.half()
+        state[_strip(k)] = v.clone()
+    payload = {"format": FORMAT, "version": VERSION, "config": config.to_dict(), "state_dict": state,
+               "dtype": "float16" if half else "float32", "extra": extra}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read and validate a checkpoint written by :func:`save_checkpoint`.
+
+    Args:
+        path: the checkpoint file.
+        map_location: device for the tensors.
+
+    Returns:
+        The checkpoint dict, floating tensors converted to float32.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        ValueError: not an FMD checkpoint, or an unsupported format version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # corrupt file, pickle of arbitrary objects...
+        raise ValueError(f"{path} is not a readable FMD checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ValueError(f"{path} is not an FMD checkpoint (missing format '{FORMAT}')")
+    if ckpt.get("version") != VERSION:
+        raise ValueError(f"{path}: checkpoint format version {ckpt.get('version')!r} is not supported "
+                         f"(this code reads version {VERSION})")
+    for key in ("config", "state_dict"):
+        if not isinstance(ckpt.get(key), dict):
+            raise ValueError(f"{path}: checkpoint has no '{key}' dict")
+    ckpt["state_dict"] = {_strip(k): (v.float() if v.is_floating_point() else v)
+                          for k, v in ckpt["state_dict"].items()}
+    return ckpt
+
+
+def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Human-readable differences between two config dicts, e.g. ``["joint: True != False"]``."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        name = f"{prefix}{k}"
+        if k not in a or k not in b:
+            out.append(f"{name}: {'missing' if k not in a else a[k]!r} != {'missing' if k not in b else b[k]!r}")
+        elif isinstance(a[k], dict) and isinstance(b[k], dict):
+            out += config_differences(a[k], b[k], prefix=f"{name}.")
+        elif a[k] != b[k]:
+            out.append(f"{name}: {a[k]!r} != {b[k]!r}")
+    return out
+
+
+def load_into(model: nn.Module, checkpoint: str | os.PathLike | dict, strict_config: bool = True) -> dict:
+    """Load a checkpoint's weights into an existing model, with a strict key and shape check.
+
+    Args:
+        model: the (possibly wrapped) FMD.
+        checkpoint: a path or a dict from :func:`read_checkpoint`.
+        strict_config: the checkpoint's config must equal the model's (ignoring the informational ``preset``).
+
+    Returns:
+        The checkpoint dict (``extra`` etc.).
+
+    Raises:
+        ValueError: the configs differ (the message lists each differing field), keys are missing or unexpected,
+            or a tensor has the wrong shape.
+    """
+    ckpt = read_checkpoint(checkpoint) if not isinstance(checkpoint, dict) else checkpoint
+    bare = unwrap_model(model)
+    if strict_config:
+        mine = {k: v for k, v in bare.config.to_dict().items() if k != "preset"}
+        theirs = {k: v for k, v in ckpt["config"].items() if k != "preset"}
+        diff = config_differences(theirs, mine)
+        if diff:
+            raise ValueError("checkpoint config differs from the model's (checkpoint != model): " + "; ".join(diff))
+    state = ckpt["state_dict"]
+    own = bare.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing or unexpected:
+        raise ValueError(f"checkpoint keys do not match the model: missing {missing[:8]}"
+                         f"{' ...' if len(missing) > 8 else ''} ({len(missing)}), unexpected {unexpected[:8]}"
+                         f"{' ...' if len(unexpected) > 8 else ''} ({len(unexpected)})")
+    wrong = [f"{k}: {tuple(state[k].shape)} != {tuple(v.shape)}" for k, v in own.items()
+             if tuple(state[k].shape) != tuple(v.shape)]
+    if wrong:
+        raise ValueError("checkpoint tensor shapes do not match the model (checkpoint != model): " +
+                         "; ".join(wrong[:8]))
+    bare.load_state_dict(state, strict=True)
+    return ckpt

@@ -1,0 +1,118 @@
+"""Shared pieces of ``fmd eval`` and ``fmd compare``: dataset and method options, and the evaluation run."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["FORMATS", "METHODS", "add_data_arguments", "parse_views", "parse_options", "build_methods",
+           "run_evaluation"]
+
+log = logging.getLogger("fmd.eval")
+
+FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "colmap", "synthetic")
+METHODS = ("fmd", "classic", "colmap")
+
+
+def add_data_arguments(p: argparse.ArgumentParser) -> None:
+    """Dataset, size, sample-limit, weights and device options."""
+    p.add_argument("--format", required=True, choices=FORMATS, help="dataset loader")
+    p.add_argument("--data", default=None, help="dataset path (not needed for --format synthetic)")
+    p.add_argument("--size", default="320x256", help="evaluation size WxH (default 320x256)")
+    p.add_argument("--limit", type=int, default=None, metavar="K", help="evaluate the first K samples only")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra make_dataset keyword argument, TOML-typed (e.g. seed=1000 for synthetic)")
+    p.add_argument("--weights", default=None, help="FMD weights: an FMD.save file, a training checkpoint or a "
+                   "run folder (default: the shipped fmnet/weights/fmd_default.pt)")
+    p.add_argument("--device", default="cpu", help="device of the network (cpu, cuda, cuda:K)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
+
+
+def parse_views(text: str) -> list[int]:
+    """``"2,4,6"`` -> ``[2, 4, 6]`` (each >= 2)."""
+    try:
+        views = [int(v) for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"--views: expected comma-separated integers such as 2,4,6, got {text!r}") from None
+    if not views or any(v < 2 for v in views):
+        raise ValueError(f"--views: every number of views must be >= 2 (source + targets), got {text!r}")
+    return views
+
+
+def parse_options(items: list[str]) -> dict[str, Any]:
+    """``["seed=3", "scene=room"]`` -> ``{"seed": 3, "scene": "room"}`` (values parsed as TOML, else strings)."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--option: expected KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = tomllib.loads(f"v = {v}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[k.strip()] = v
+    return out
+
+
+def build_methods(names: list[str], weights: str | None, device: str) -> dict[str, Callable]:
+    """Method callables by name: ``fmd`` (``FMDMethod``), ``classic``, ``colmap`` (imported lazily)."""
+    methods: dict[str, Callable] = {}
+    for name in names:
+        if name == "fmd":
+            from fmnet.evaluate import FMDMethod
+            from fmnet.train.export import load_any_model
+
+            methods[name] = FMDMethod(load_any_model(weights, device=device), device=device)
+        elif name == "classic":
+            from baselines.classic import ClassicMethod
+
+            methods[name] = ClassicMethod()
+        elif name == "colmap":
+            from baselines.colmap import ColmapMethod
+
+            methods[name] = ColmapMethod()
+        else:
+            raise ValueError(f"--method: unknown method {name!r} (known: {', '.join(METHODS)})")
+    return methods
+
+
+def parse_methods(text: str) -> list[str]:
+    """``"fmd,classic"`` -> ``["fmd", "classic"]`` with a clear error for unknown names."""
+    names = [m.strip() for m in str(text).split(",") if m.strip()]
+    unknown = [m for m in names if m not in METHODS]
+    if not names or unknown:
+        raise ValueError(f"--method(s): unknown or missing method {unknown or text!r} (known: {', '.join(METHODS)})")
+    return names
+
+
+def run_evaluation(args: argparse.Namespace, method_names: list[str], views: list[int]) -> dict:
+    """Builds the dataset for each number of views and evaluates all methods on the same samples."""
+    from fmnet.evaluate import evaluate, merge_results
+    from fmnet.train.config import parse_size
+
+    size = parse_size(args.size, "--size")
+    if args.format != "synthetic":
+        if not args.data:
+            raise ValueError(f"--data: the {args.format!r} format needs a dataset path")
+        if not Path(args.data).exists():
+            raise FileNotFoundError(f"--data: dataset not found: {args.data}")
+    if args.limit is not None and args.limit < 1:
+        raise ValueError(f"--limit must be >= 1, got {args.limit}")
+    options = parse_options(args.option)
+    methods = build_methods(method_names, args.weights, args.device)
+    from fmnet.data import make_dataset
+
+    parts = []
+    for v in views:
+        dataset = make_dataset(args.format, args.data, num_views=v, size=size, **options)
+        if len(dataset) == 0:
+            log.warning("%s at %s has no samples with %d views; skipped", args.format, args.data, v)
+            continue
+        log.info("%d views: %d samples%s", v, len(dataset), f" (first {args.limit})" if args.limit else "")
+        parts.append(evaluate(methods, dataset, limit=args.limit, progress=not args.quiet, desc=f"{v} views"))
+    if not parts:
+        raise ValueError(f"no samples to evaluate in {args.data or args.format} for views {views}")
+    return merge_results(*parts)

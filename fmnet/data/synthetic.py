@@ -1,0 +1,72 @@
+"""On-the-fly synthetic training data: a map-style dataset whose item ``i`` is the scene of a fixed seed."""
+
+from __future__ import annotations
+
+from typing import Callable, Dict, Optional, Tuple
+
+from torch.utils.data import Dataset
+
+from fmnet.data.config import GeneratorConfig
+from fmnet.data.generator import SceneGenerator, scene_seed
+
+__all__ = ["SyntheticDataset"]
+
+
+class SyntheticDataset(Dataset):
+    """Rendered scenes with full ground truth, generated when indexed (no disk).
+
+    Item ``i`` is scene ``scene_seed(seed, offset + i)``, so the same index always gives the same sample, in any
+    DataLoader worker and after a resume; use ``offset`` (e.g. ``epoch * length``) for fresh scenes per epoch.
+
+    Args:
+        length: number of items.
+        num_views: views per sample, the source included (``N = num_views - 1`` targets).
+        size: image size ``(W, H)``.
+        seed: base seed.
+        offset: index offset added before seeding.
+        config: generator options; ``num_views`` and ``size`` override its fields.
+        transform: optional callable applied to each sample dict (e.g. :class:`PhotometricAugmentation`).
+    """
+
+    def __init__(self, length: int = 10000, num_views: int = 2, size: Tuple[int, int] = (320, 256), seed: int = 0,
+                 offset: int = 0, config: Optional[GeneratorConfig] = None,
+                 transform: Optional[Callable[[Dict[str, object]], Dict[str, object]]] = None):
+        if length < 1:
+            raise ValueError(f"length must be >= 1, got {length}")
+        if num_views < 2:
+            raise ValueError(f"num_views counts all views (source + targets) and must be >= 2, got {num_views}")
+        if offset < 0:
+            raise ValueError(f"offset must be >= 0, got {offset}")
+        base = GeneratorConfig() if config is None else config
+        self.config = base.replace(num_views=int(num_views), size=(int(size[0]), int(size[1])))
+        self.length = int(length)
+        self.seed = int(seed)
+        self.offset = int(offset)
+        self.transform = transform
+        self._generator: Optional[SceneGenerator] = None  # built lazily, once per worker process
+
+    @property
+    def generator(self) -> SceneGenerator:
+        if self._generator is None:
+            self._generator = SceneGenerator(self.config)
+        return self._generator
+
+    def __len__(self) -> int:
+        return self.length
+
+    def scene_seed(self, index: int) -> int:
+        """The scene seed of item ``index``."""
+        return scene_seed(self.seed, self.offset + index)
+
+    def __getitem__(self, index: int) -> Dict[str, object]:
+        if not -self.length <= index < self.length:
+            raise IndexError(f"index {index} out of range for SyntheticDataset of length {self.length}")
+        index = index % self.length
+        s = self.scene_seed(index)
+        sample = self.generator.sample(s, name=f"synthetic/{self.seed}/{self.offset + index}")
+        return self.transform(sample) if self.transform is not None else sample
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_generator"] = None  # workers rebuild the (cached) texture bank instead of pickling it
+        return state

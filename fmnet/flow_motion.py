@@ -1,0 +1,181 @@
+"""The flow-motion network: coarse-to-fine flow with pose heads and epipolar cost volumes.
+
+Per level ``l`` from 5 to 1 (``1 / 2**l`` of the input):
+
+1. the coarser flow is upsampled (``x2``, vectors ``x2``); levels 5..3 (no pose yet) search a 9x9 window
+   around it (``fmgeo.window_cost_volume``);
+2. at a level below a pose head (levels 2 and 1 with the paper's ``pose_levels = (3, 2, 1)``), the previous
+   level's pose (or a known pose) gives ``F = fmgeo.fundamental_from_pose(K_l, K_l, R, t)`` with ``K_l`` the
+   intrinsics scaled to the level; the upsampled flow is regularised onto the epipolar lines
+   (``fmgeo.regularize_flow``) and the cost volume is sampled along them (``fmgeo.epipolar_cost_volume``,
+   ``(2 h_max + 1)(2 v_max + 1)`` samples). R comes from ``fmgeo.axis_angle_to_matrix``, so the gradient of the
+   flow loss reaches the coarser pose heads through the sampling positions;
+3. a dense flow estimator predicts a residual over the (regularised) upsampled flow;
+4. at a pose level, a pose head regresses the relative pose from the estimator features and the
+   correspondences ``[x, x + w]`` in calibrated coordinates (``K_l^-1``), so any camera works.
+
+The source pyramid is computed once and shared by the ``N`` targets, which are processed as a batch of ``B*N``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.profiler import record_function
+
+import fmgeo
+from fmnet.blocks import upsample_flow
+from fmnet.config import FMDConfig
+from fmnet.estimator import FlowEstimator
+from fmnet.pose_head import PoseHead
+from fmnet.pyramid import FeaturePyramid
+
+__all__ = ["FlowMotionNet", "calibrated_correspondences"]
+
+
+def calibrated_correspondences(flow: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Correspondences ``[x, x + w]`` in calibrated (normalised camera) coordinates.
+
+    ``x_n = (K^-1 [x, 1])_xy`` from ``fmgeo.unproject_depth`` at unit depth; the flow is mapped by the linear
+    part of ``K^-1`` (``K`` has the bottom row ``[0, 0, 1]``).
+
+    Args:
+        flow: ``(M, 2, h, w)`` flow in pixels of its resolution.
+        K: ``(M, 3, 3)`` intrinsics of that resolution.
+
+    Returns:
+        ``(M, 4, h, w)``: ``[x_n, y_n, x_n + w_n, y_n + w_n]``.
+    """
+    M, _, h, w = flow.shape
+    rays = fmgeo.unproject_depth(flow.new_ones(M, 1, h, w), K)[:, :2]
+    A = torch.linalg.inv(K)[:, :2, :2]
+    flow_n = torch.einsum("mij,mjhw->mihw", A, flow)
+    return torch.cat([rays, rays + flow_n], dim=1)
+
+
+class FlowMotionNet(nn.Module):
+    """Flow-motion network of Wang & Shen (RA-L 2020), with the ``joint=False`` ablation.
+
+    Args:
+        config: the full :class:`~fmnet.config.FMDConfig` (uses ``config.flow`` and ``config.joint``).
+
+    Attributes:
+        pose_levels: levels with a pose head, coarse to fine (``(1,)`` when ``joint`` is False).
+        epipolar_levels: levels whose cost volume is sampled along epipolar lines (empty when ``joint`` is False).
+    """
+
+    def __init__(self, config: FMDConfig | None = None) -> None:
+        super().__init__()
+        config = config or FMDConfig()
+        cfg = config.flow
+        self.config = config
+        self.joint = config.joint
+        self.pose_levels = config.pose_levels
+        self.epipolar_levels = tuple(lv for lv in range(1, 5) if self.joint and lv + 1 in self.pose_levels)
+        slope = cfg.leaky_slope
+        self.pyramid = FeaturePyramid(cfg.pyramid_channels, slope)
+        self.estimators = nn.ModuleDict()
+        self.pose_heads = nn.ModuleDict()
+        upfeat_in = 0
+        for i, level in enumerate(range(5, 0, -1)):
+            cost = self.cost_channels(level)
+            upfeat_out = cfg.upfeat_channels if level > 1 else 0
+            est = FlowEstimator(cost, cfg.pyramid_channels[level - 1], cfg.estimator_channels[i], upfeat_in,
+                                upfeat_out, slope)
+            self.estimators[str(level)] = est
+            if level in self.pose_levels:
+                self.pose_heads[str(level)] = PoseHead(est.out_channels, cfg.pose_feature_channels,
+                                                       cfg.pose_conv_channels, cfg.pose_fc_channels, slope)
+            upfeat_in = upfeat_out
+        self.feature_channels = self.estimators["1"].out_channels
+
+    def cost_channels(self, level: int) -> int:
+        """Samples per pixel of the cost volume at ``level`` (81 for a 9x9 window, 45 / 21 at epipolar levels)."""
+        cfg = self.config.flow
+        if level in self.epipolar_levels:
+            i = 5 - level
+            return (2 * cfg.h_max[i] + 1) * (2 * cfg.v_max[i] + 1)
+        return (2 * cfg.window_radius + 1) ** 2
+
+    def forward(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                R_known: torch.Tensor | None = None, t_known: torch.Tensor | None = None,
+                pose_known: torch.Tensor | None = None) -> dict:
+        """Flow and pose of every target relative to the source (inputs are assumed checked by the caller).
+
+        Args:
+            source: ``(B, 3, H, W)`` in [0, 1], ``H, W`` multiples of 32.
+            targets: ``(B, N, 3, H, W)``.
+            K: ``(B, 3, 3)`` intrinsics of the input resolution (shared by source and targets).
+            R_known: ``(B, N, 3, 3)`` known rotations, used where ``pose_known``.
+            t_known: ``(B, N, 3)`` known translations, used where ``pose_known``.
+            pose_known: ``(B, N)`` bool.
+
+        Returns:
+            dict with ``flows`` (5 tensors, level 5 -> 1, ``(B, N, 2, H / 2**l, W / 2**l)``), ``rotations`` and
+            ``translations`` (one ``(B, N, 3)`` per pose level, coarse to fine: network outputs), ``R``
+            ``(B, N, 3, 3)`` and ``t`` ``(B, N, 3)`` (level-1 pose with the known poses substituted) and
+            ``features`` ``(B*N, C, H / 2, W / 2)`` (level-1 estimator features).
+        """
+        B, N = targets.shape[:2]
+        M = B * N
+        with record_function("fmd.pyramid"):
+            f_src = self.pyramid(source - 0.5)
+            f_tgt = self.pyramid(targets.flatten(0, 1) - 0.5)
+        K_m = K.unsqueeze(1).expand(B, N, 3, 3).reshape(M, 3, 3)
+        known = None
+        if pose_known is not None and R_known is not None and t_known is not None:
+            known = pose_known.reshape(M)
+            R_known = R_known.reshape(M, 3, 3).to(source.dtype)
+            t_known = t_known.reshape(M, 3).to(source.dtype)
+
+        def used_pose(r: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            R = fmgeo.axis_angle_to_matrix(r)
+            if known is None:
+                return R, t
+            return (torch.where(known[:, None, None], R_known, R), torch.where(known[:, None], t_known, t))
+
+        flows: list[torch.Tensor] = []
+        rotations: list[torch.Tensor] = []
+        translations: list[torch.Tensor] = []
+        pose: tuple[torch.Tensor, torch.Tensor] | None = None  # (R, t) used for sampling, (M, 3, 3), (M, 3)
+        flow = upfeat = feats = None
+        for level in range(5, 0, -1):
+            fs = f_src[level - 1]
+            fs = fs.unsqueeze(1).expand(B, N, *fs.shape[1:]).reshape(M, *fs.shape[1:])
+            ft = f_tgt[level - 1]
+            h, w = fs.shape[-2:]
+            if flow is None:
+                flow_init = fs.new_zeros(M, 2, h, w)
+            else:
+                flow_init = upsample_flow(flow)
+            K_l = fmgeo.scale_intrinsics(K_m, 2.0 ** -level, 2.0 ** -level)
+            if level in self.epipolar_levels:
+                assert pose is not None
+                with record_function("fmd.cost_volume.epipolar"):
+                    F_l = fmgeo.fundamental_from_pose(K_l, K_l, pose[0], pose[1])
+                    flow_init = fmgeo.regularize_flow(flow_init, F_l)
+                    i = 5 - level
+                    cost = fmgeo.epipolar_cost_volume(fs, ft, flow_init, F_l, self.config.flow.h_max[i],
+                                                      self.config.flow.v_max[i])
+            else:
+                with record_function("fmd.cost_volume.window"):
+                    cost = fmgeo.window_cost_volume(fs, ft, flow_init, self.config.flow.window_radius)
+            with record_function("fmd.estimator"):
+                flow, feats, upfeat = self.estimators[str(level)](cost, fs, flow_init, upfeat)
+            flows.append(flow.reshape(B, N, 2, h, w))
+            if level in self.pose_levels:
+                with record_function("fmd.pose_head"):
+                    coords = calibrated_correspondences(flow, K_l)
+                    r, t = self.pose_heads[str(level)](feats, coords)
+                rotations.append(r.reshape(B, N, 3))
+                translations.append(t.reshape(B, N, 3))
+                pose = used_pose(r, t)
+        assert pose is not None and feats is not None
+        return {
+            "flows": flows,
+            "rotations": rotations,
+            "translations": translations,
+            "R": pose[0].reshape(B, N, 3, 3),
+            "t": pose[1].reshape(B, N, 3),
+            "features": feats,
+        }

@@ -1,0 +1,234 @@
+"""Reading the user's images: decoding, conversion to RGB float, size checks and resizing.
+
+Every image leaves this module as a ``(H, W, 3)`` float32 RGB array in ``[0, 1]``:
+
+- 8-bit images are divided by 255, 16-bit images by 65535 (logged);
+- grayscale images are repeated to three channels (logged);
+- RGBA / grayscale-alpha images lose their alpha channel (a warning: transparent pixels keep their colour);
+- floating-point images (TIFF/EXR) must already be in ``[0, 1]``.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+__all__ = [
+    "IMAGE_EXTENSIONS",
+    "list_images",
+    "read_image",
+    "read_images",
+    "resize_image",
+    "default_size",
+    "parse_size",
+    "tensor_from_image",
+    "image_from_tensor",
+    "write_image",
+]
+
+log = logging.getLogger(__name__)
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pnm")
+
+
+def _natural_key(path: Path) -> list:
+    return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", path.name)]
+
+
+def list_images(folder: str | Path) -> list[Path]:
+    """The image files of a folder (not recursive), in natural order (``img2`` before ``img10``).
+
+    Args:
+        folder: a directory.
+
+    Returns:
+        The paths whose suffix is one of :data:`IMAGE_EXTENSIONS` (case-insensitive).
+
+    Raises:
+        FileNotFoundError: ``folder`` does not exist or is not a directory.
+        ValueError: ``folder`` holds no image file.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"image folder {str(folder)!r} does not exist or is not a directory")
+    paths = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
+                   key=_natural_key)
+    if not paths:
+        raise ValueError(f"image folder {str(folder)!r} holds no image file (looked for {', '.join(IMAGE_EXTENSIONS)})")
+    return paths
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Decode one image file into RGB float32 in ``[0, 1]``.
+
+    Args:
+        path: an image file readable by OpenCV (PNG, JPEG, BMP, TIFF, WebP, PNM).
+
+    Returns:
+        ``(H, W, 3)`` float32 RGB array in ``[0, 1]``.
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: the file cannot be decoded as an image, or holds values outside ``[0, 1]`` / non-finite
+            values (floating-point images), or has an unsupported channel count.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image {str(path)!r} does not exist")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise ValueError(f"image {str(path)!r} is not a readable image file (OpenCV could not decode it)")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    if img.dtype == np.uint8:
+        out = img.astype(np.float32) / 255.0
+    elif img.dtype == np.uint16:
+        log.info("%s: 16-bit image, scaled by 1/65535", path.name)
+        out = img.astype(np.float32) / 65535.0
+    elif img.dtype in (np.float32, np.float64):
+        out = img.astype(np.float32)
+        if not np.isfinite(out).all():
+            raise ValueError(f"image {str(path)!r} holds non-finite values")
+        if out.min() < 0.0 or out.max() > 1.0:
+            raise ValueError(f"image {str(path)!r} is floating point with values in [{out.min():g}, {out.max():g}]; "
+                             "expected [0, 1]")
+    else:
+        raise ValueError(f"image {str(path)!r} has unsupported pixel type {img.dtype}")
+    if out.ndim == 2:
+        log.info("%s: grayscale image, repeated to 3 channels", path.name)
+        return np.repeat(out[..., None], 3, axis=2)
+    channels = out.shape[2]
+    if channels == 2:  # grayscale + alpha
+        log.warning("%s: grayscale image with an alpha channel; alpha dropped", path.name)
+        return np.repeat(out[..., :1], 3, axis=2)
+    if channels == 4:
+        log.warning("%s: RGBA image; alpha channel dropped (transparent pixels keep their colour)", path.name)
+        out = out[..., :3]
+    elif channels != 3:
+        raise ValueError(f"image {str(path)!r} has {channels} channels; expected 1 (gray), 3 (RGB) or 4 (RGBA)")
+    return np.ascontiguousarray(out[..., ::-1])  # OpenCV decodes BGR
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Parse a ``WxH`` string such as ``320x256`` into ``(W, H)``.
+
+    Raises:
+        ValueError: not two positive integers separated by ``x``.
+    """
+    match = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if match is None or int(match.group(1)) <= 0 or int(match.group(2)) <= 0:
+        raise ValueError(f"size {text!r} is not WxH with positive integers (for example 320x256)")
+    return int(match.group(1)), int(match.group(2))
+
+
+def default_size(width: int, height: int, pixels: int = 320 * 256, multiple: int = 32) -> tuple[int, int]:
+    """The network input size for an image: about ``pixels`` pixels, sides multiples of ``multiple``, same aspect.
+
+    A 640x480 image gives 320x256, a 1920x1080 one 384x224, a 320x256 one stays 320x256.
+
+    Args:
+        width: image width in pixels.
+        height: image height in pixels.
+        pixels: the pixel count to aim for (the model's training resolution).
+        multiple: both sides are rounded to a multiple of this (at least ``multiple``).
+
+    Returns:
+        ``(W, H)``.
+    """
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {width}x{height}")
+    aspect = width / height
+    w_exact = (pixels * aspect) ** 0.5
+    h_exact = w_exact / aspect
+    w = max(multiple, int(round(w_exact / multiple)) * multiple)
+    h = max(multiple, int(round(h_exact / multiple)) * multiple)
+    return w, h
+
+
+def resize_image(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize an ``(H, W, C)`` image to ``size = (W, H)``: area averaging when shrinking, bilinear otherwise.
+
+    The matching intrinsics are ``fmgeo.scale_intrinsics(K, W'/W, H'/H)``.
+    """
+    w, h = size
+    if img.shape[1] == w and img.shape[0] == h:
+        return img
+    shrink = w < img.shape[1] and h < img.shape[0]
+    out = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    if out.ndim == 2:
+        out = out[..., None]
+    return np.clip(out, 0.0, 1.0) if out.dtype.kind == "f" else out
+
+
+def read_images(paths: Sequence[str | Path], size: tuple[int, int] | None = None
+                ) -> tuple[np.ndarray, tuple[int, int]]:
+    """Read views of one scene and bring them to one size.
+
+    All images must have the same size. With ``size`` given, images of different sizes are accepted when their
+    aspect ratios agree (within 1%), and every image is resized to ``size``; otherwise differing sizes are
+    refused, naming the files and their sizes.
+
+    Args:
+        paths: the image files (source first, by convention).
+        size: ``(W, H)`` to resize to, or ``None`` to keep the common size.
+
+    Returns:
+        ``(images, original_size)``: ``(V, H, W, 3)`` float32 RGB in ``[0, 1]`` and the ``(W, H)`` of the first
+        image as read from disk (the size its intrinsics refer to).
+
+    Raises:
+        FileNotFoundError: an image does not exist.
+        ValueError: an image cannot be read, or the sizes differ (see above), or ``paths`` is empty.
+    """
+    if len(paths) == 0:
+        raise ValueError("paths is empty: give at least one image")
+    imgs = [read_image(p) for p in paths]
+    sizes = [(im.shape[1], im.shape[0]) for im in imgs]
+    if len(set(sizes)) > 1:
+        listing = ", ".join(f"{Path(p).name} {w}x{h}" for p, (w, h) in zip(paths, sizes))
+        if size is None:
+            raise ValueError(f"images have different sizes ({listing}); give --size WxH to resize them all "
+                             "(only possible when their aspect ratios agree)")
+        aspects = [w / h for w, h in sizes]
+        if max(aspects) / min(aspects) > 1.01:
+            raise ValueError(f"images have different sizes and aspect ratios ({listing}); resizing would "
+                             "distort them differently, so they cannot share one camera")
+    if size is not None:
+        imgs = [resize_image(im, size) for im in imgs]
+    return np.stack(imgs).astype(np.float32), sizes[0]
+
+
+def tensor_from_image(img: np.ndarray) -> torch.Tensor:
+    """``(H, W, 3)`` or ``(V, H, W, 3)`` array -> ``(3, H, W)`` or ``(V, 3, H, W)`` float32 tensor."""
+    t = torch.from_numpy(np.ascontiguousarray(img, dtype=np.float32))
+    return t.movedim(-1, -3).contiguous()
+
+
+def image_from_tensor(t: torch.Tensor) -> np.ndarray:
+    """``(3, H, W)`` float tensor in ``[0, 1]`` -> ``(H, W, 3)`` uint8 RGB array."""
+    if t.ndim != 3 or t.shape[0] != 3:
+        raise ValueError(f"image must be (3, H, W), got shape {tuple(t.shape)}")
+    arr = t.detach().to("cpu", torch.float32).clamp(0, 1).movedim(0, -1).numpy()
+    return (arr * 255.0 + 0.5).astype(np.uint8)
+
+
+def write_image(path: str | Path, img: np.ndarray) -> Path:
+    """Write an ``(H, W, 3)`` RGB image (uint8, or float in ``[0, 1]``) as PNG/JPEG by the suffix of ``path``."""
+    path = Path(path)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"img must be (H, W, 3) RGB, got shape {img.shape}")
+    if img.dtype != np.uint8:
+        img = (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(path.suffix or ".png", np.ascontiguousarray(img[..., ::-1]))
+    if not ok:
+        raise ValueError(f"could not encode image {str(path)!r}")
+    buf.tofile(str(path))
+    return path

@@ -1,0 +1,241 @@
+"""Relative poses on disk: 4x4 text matrices (``T_tgt_src``), TUM trajectory lines and COLMAP models.
+
+All writers take the relative poses of the targets to one source, ``T_tgt_src (N, 4, 4)`` with
+``X_tgt = R X_src + t`` (docs/conventions.md), and put the world frame at the source camera:
+
+- 4x4 text: one block per target, a ``# target: NAME`` comment line then the 4 rows of ``T_tgt_src``.
+- TUM (``timestamp tx ty tz qx qy qz qw``): the camera-to-world pose of every view, ``cam2world = inv(T_tgt_src)``,
+  the source first with the identity; quaternions in TUM's x, y, z, w order. The timestamp is the image name when
+  it is a number (TUM's own ``1305031102.175304.png``), else the view index.
+- COLMAP (through pycolmap): one shared ``PINHOLE`` camera, one image per view with ``cam_from_world = T_tgt_src``
+  (the source's is the identity), trivial rigs and frames as COLMAP 3.12+/pycolmap 4 require, no 3-D points.
+  COLMAP puts pixel centres at half-integers, so ``cx_colmap = cx + 0.5``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "write_poses_txt",
+    "read_poses_txt",
+    "write_tum",
+    "read_tum",
+    "write_colmap_model",
+]
+
+
+def _as_poses(T, name: str = "T_tgt_src") -> np.ndarray:
+    arr = T.detach().cpu().numpy() if hasattr(T, "detach") else np.asarray(T)
+    arr = np.asarray(arr, dtype=np.float64)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        raise ValueError(f"{name} must be (N, 4, 4), got shape {np.shape(T)}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} holds non-finite values")
+    return arr
+
+
+def _names(names: Sequence[str] | None, n: int, what: str) -> list[str]:
+    if names is None:
+        return [f"{what}{i}" for i in range(n)]
+    names = [str(x) for x in names]
+    if len(names) != n:
+        raise ValueError(f"{what}_names has {len(names)} entries for {n} poses")
+    return names
+
+
+def _invert(T: np.ndarray) -> np.ndarray:
+    R, t = T[..., :3, :3], T[..., :3, 3:]
+    out = np.zeros_like(T)
+    out[..., :3, :3] = np.swapaxes(R, -1, -2)
+    out[..., :3, 3:] = -np.swapaxes(R, -1, -2) @ t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def write_poses_txt(path: str | Path, T_tgt_src, target_names: Sequence[str] | None = None,
+                    source_name: str | None = None, unit: str = "unit-length translation") -> Path:
+    """Write ``T_tgt_src`` as 4x4 text blocks, one per target.
+
+    Args:
+        path: output file.
+        T_tgt_src: ``(N, 4, 4)`` poses mapping source-camera points into each target camera.
+        target_names: ``N`` names (image files) written in the ``# target:`` lines.
+        source_name: the source image's name, written in the header.
+        unit: what a translation of 1 means, written in the header.
+    """
+    T = _as_poses(T_tgt_src)
+    names = _names(target_names, T.shape[0], "target")
+    lines = [f"# T_tgt_src: X_tgt = R X_src + t, source: {source_name or 'source'}, translation unit: {unit}"]
+    for name, M in zip(names, T):
+        lines.append(f"# target: {name}")
+        lines.extend(" ".join(f"{v:.9g}" for v in row) for row in M)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def read_poses_txt(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """Read a file written by :func:`write_poses_txt` (or any file of 4x4 matrices, 4 rows each).
+
+    Returns:
+        ``(names, T)``: target names (``target<i>`` where a block has none) and ``(N, 4, 4)`` float64 poses.
+
+    Raises:
+        FileNotFoundError: missing file.
+        ValueError: a row without 4 numbers, a row count not a multiple of 4, or a last row other than 0 0 0 1.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"pose file {str(path)!r} does not exist")
+    names, rows, pending = [], [], None
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line:
+            continue
+        if line.startswith("#"):
+            if line.startswith("# target:"):
+                pending = line.split(":", 1)[1].strip()
+            continue
+        try:
+            row = [float(v) for v in line.replace(",", " ").split()]
+        except ValueError:
+            raise ValueError(f"{str(path)!r} line {lineno}: not numbers: {line!r}") from None
+        if len(row) != 4:
+            raise ValueError(f"{str(path)!r} line {lineno}: {len(row)} numbers, expected 4 per matrix row")
+        if len(rows) % 4 == 0:
+            names.append(pending if pending is not None else f"target{len(names)}")
+            pending = None
+        rows.append(row)
+    if not rows or len(rows) % 4:
+        raise ValueError(f"{str(path)!r}: {len(rows)} matrix rows, expected a positive multiple of 4")
+    T = np.array(rows, dtype=np.float64).reshape(-1, 4, 4)
+    if not np.allclose(T[:, 3], [0.0, 0.0, 0.0, 1.0]):
+        raise ValueError(f"{str(path)!r}: a matrix's last row is not 0 0 0 1")
+    return names, T
+
+
+def _timestamp(name: str, index: int) -> str:
+    stem = Path(name).stem
+    try:
+        float(stem)
+        return stem
+    except ValueError:
+        return str(index)
+
+
+def write_tum(path: str | Path, T_tgt_src, target_names: Sequence[str] | None = None,
+              source_name: str | None = None) -> Path:
+    """Write the views' camera-to-world poses (world = source camera) as TUM lines.
+
+    Args:
+        path: output file.
+        T_tgt_src: ``(N, 4, 4)`` relative poses of the targets.
+        target_names: ``N`` image names (used as timestamps when numeric).
+        source_name: the source image name.
+
+    Returns:
+        ``path``; the file has ``N + 1`` lines after its comment header, the source first.
+    """
+    import pycolmap
+
+    T = _as_poses(T_tgt_src)
+    names = [source_name or "source"] + _names(target_names, T.shape[0], "target")
+    cam2world = np.concatenate([np.eye(4)[None], _invert(T)])
+    lines = ["# timestamp tx ty tz qx qy qz qw  (camera-to-world, world = source camera "
+             f"{names[0]}; views: {' '.join(names)})"]
+    for i, (name, M) in enumerate(zip(names, cam2world)):
+        q = np.asarray(pycolmap.Rotation3d(M[:3, :3]).quat, dtype=np.float64)  # x, y, z, w
+        q = q if q[3] >= 0 else -q
+        lines.append(" ".join([_timestamp(name, i)] + [f"{v:.9g}" for v in (*M[:3, 3], *q)]))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read TUM trajectory lines ``timestamp tx ty tz qx qy qz qw``.
+
+    Returns:
+        ``(timestamps (M,) float64, cam2world (M, 4, 4) float64)``.
+
+    Raises:
+        FileNotFoundError: missing file.
+        ValueError: a line without 8 numbers or a zero quaternion.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"TUM file {str(path)!r} does not exist")
+    stamps, poses = [], []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        try:
+            vals = [float(v) for v in line.split()]
+        except ValueError:
+            raise ValueError(f"{str(path)!r} line {lineno}: not numbers: {line!r}") from None
+        if len(vals) != 8:
+            raise ValueError(f"{str(path)!r} line {lineno}: {len(vals)} values, expected 8 "
+                             "(timestamp tx ty tz qx qy qz qw)")
+        x, y, z, w = vals[4:]
+        n = (x * x + y * y + z * z + w * w) ** 0.5
+        if not n > 0:
+            raise ValueError(f"{str(path)!r} line {lineno}: zero quaternion")
+        x, y, z, w = x / n, y / n, z / n, w / n
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        M = np.eye(4)
+        M[:3, :3] = R
+        M[:3, 3] = vals[1:4]
+        stamps.append(vals[0])
+        poses.append(M)
+    return np.array(stamps, dtype=np.float64), np.array(poses, dtype=np.float64).reshape(-1, 4, 4)
+
+
+def write_colmap_model(folder: str | Path, K, size: tuple[int, int], T_tgt_src,
+                       target_names: Sequence[str] | None = None, source_name: str | None = None,
+                       binary: bool = False) -> Path:
+    """Write the views as a COLMAP sparse model (cameras, images, rigs, frames; no points) through pycolmap.
+
+    Args:
+        folder: output folder (created); ``cameras.txt`` etc. are written into it.
+        K: ``(3, 3)`` intrinsics in this project's convention, in pixels of images of ``size``.
+        size: ``(W, H)`` of the images the model describes.
+        T_tgt_src: ``(N, 4, 4)`` relative poses; the source gets the identity.
+        target_names: ``N`` image names (COLMAP identifies images by name).
+        source_name: the source image's name.
+        binary: write ``.bin`` files instead of ``.txt``.
+
+    Returns:
+        ``folder``; ``pycolmap.Reconstruction(folder)`` reads it back.
+    """
+    import pycolmap
+
+    T = _as_poses(T_tgt_src)
+    names = [source_name or "source"] + _names(target_names, T.shape[0], "target")
+    if len(set(names)) != len(names):
+        raise ValueError(f"COLMAP image names must be unique, got {names}")
+    Kn = K.detach().cpu().numpy() if hasattr(K, "detach") else np.asarray(K, dtype=np.float64)
+    if Kn.shape != (3, 3) or not np.isfinite(Kn).all():
+        raise ValueError(f"K must be a finite (3, 3) matrix, got shape {Kn.shape}")
+    w, h = int(size[0]), int(size[1])
+    rec = pycolmap.Reconstruction()
+    params = [float(Kn[0, 0]), float(Kn[1, 1]), float(Kn[0, 2]) + 0.5, float(Kn[1, 2]) + 0.5]
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=w, height=h, params=params, camera_id=1))
+    poses = np.concatenate([np.eye(4)[None], T])
+    for i, (name, M) in enumerate(zip(names, poses), 1):
+        image = pycolmap.Image(name=name, camera_id=1, image_id=i)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(M[:3, :4]))
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (rec.write_binary if binary else rec.write_text)(str(folder))
+    return folder

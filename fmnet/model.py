@@ -1,0 +1,261 @@
+"""FMD: the flow-motion network and the depth network with multi-view fusion, behind one module.
+
+Example:
+    >>> import torch, fmnet
+    >>> model = fmnet.FMD(fmnet.FMDConfig.small()).eval()
+    >>> K = torch.tensor([[[200., 0., 124.5], [0., 200., 94.5], [0., 0., 1.]]])
+    >>> res = model.predict(torch.rand(1, 3, 190, 250), torch.rand(1, 2, 3, 190, 250), K)
+    >>> res.depth.shape, res.R.shape, res.flows.shape
+    (torch.Size([1, 1, 190, 250]), torch.Size([1, 2, 3, 3]), torch.Size([1, 2, 2, 190, 250]))
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+import fmgeo
+from fmnet.blocks import resize_to, upsample_flow
+from fmnet.checkpoint import load_into, read_checkpoint, save_checkpoint
+from fmnet.config import FMDConfig
+from fmnet.depth import DepthNet
+from fmnet.flow_motion import FlowMotionNet
+from fmnet.padding import InputPadder
+
+__all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES"]
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "fmd_default.pt"
+STAGES = ("all", "flow", "depth")
+_SCALE_EPS = 1e-6
+_MULTIPLE = 32
+
+
+@dataclass
+class FMDResult:
+    """Output of :meth:`FMD.predict` at the input resolution.
+
+    Attributes:
+        depth: ``(B, 1, H, W)`` z-depth of the source, in units of the first valid target's translation norm
+            (metric when that pose is known and metric; otherwise in units of the unit-length translation).
+        R: ``(B, N, 3, 3)`` rotations of ``T_tgt_src`` (known ones where given).
+        t: ``(B, N, 3)`` translations (unit length where predicted, as given where known).
+        flows: ``(B, N, 2, H, W)`` source -> target flow in pixels of the input.
+        T_tgt_src: ``(B, N, 4, 4)`` the same poses as matrices.
+    """
+
+    depth: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    flows: torch.Tensor
+    T_tgt_src: torch.Tensor
+
+
+def _check_bool(x: object, name: str, B: int, N: int) -> torch.Tensor:
+    if not isinstance(x, torch.Tensor) or x.dtype != torch.bool or tuple(x.shape) != (B, N):
+        got = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
+        raise ValueError(f"{name} must be a (B, N) = ({B}, {N}) bool tensor, got {got}")
+    return x
+
+
+def _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, multiple: int | None):
+    """Validates the public inputs; returns ``(pose_known, view_mask)`` filled in."""
+    if not isinstance(source, torch.Tensor) or source.dim() != 4 or source.shape[1] != 3:
+        got = tuple(source.shape) if isinstance(source, torch.Tensor) else type(source).__name__
+        raise ValueError(f"source must be a (B, 3, H, W) RGB tensor, got {got}")
+    if not isinstance(targets, torch.Tensor) or targets.dim() != 5 or targets.shape[2] != 3:
+        got = tuple(targets.shape) if isinstance(targets, torch.Tensor) else type(targets).__name__
+        raise ValueError(f"targets must be a (B, N, 3, H, W) stack of RGB images, got {got}")
+    B, N = targets.shape[:2]
+    if N == 0:
+        raise ValueError("targets must hold at least one target image (N = 0)")
+    if targets.shape[0] != source.shape[0]:
+        raise ValueError(f"batch mismatch: source has B = {source.shape[0]}, targets B = {targets.shape[0]}")
+    if targets.shape[-2:] != source.shape[-2:]:
+        raise ValueError(f"image sizes differ: source is {tuple(source.shape[-2:])} (H, W), targets are "
+                         f"{tuple(targets.shape[-2:])}")
+    if not source.is_floating_point() or not targets.is_floating_point():
+        raise ValueError(f"source and targets must be float images in [0, 1], got {source.dtype}, {targets.dtype}")
+    H, W = source.shape[-2:]
+    if multiple is not None and (H % multiple or W % multiple):
+        raise ValueError(f"source/targets size {H}x{W} (HxW) must be a multiple of {multiple} in forward(); "
+                         "use predict() for any size")
+    if not bool(torch.isfinite(source).all()):
+        raise ValueError("source contains non-finite values")
+    if not bool(torch.isfinite(targets).all()):
+        raise ValueError("targets contain non-finite values")
+    if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
+        got = tuple(K.shape) if isinstance(K, torch.Tensor) else type(K).__name__
+        raise ValueError(f"K must be a (B, 3, 3) = ({B}, 3, 3) intrinsics tensor, got {got}")
+    fmgeo.check_intrinsics(K, "K")
+    if T_tgt_src is not None:
+        if not isinstance(T_tgt_src, torch.Tensor) or tuple(T_tgt_src.shape) != (B, N, 4, 4):
+            got = tuple(T_tgt_src.shape) if isinstance(T_tgt_src, torch.Tensor) else type(T_tgt_src).__name__
+            raise ValueError(f"T_tgt_src must be (B, N, 4, 4) = ({B}, {N}, 4, 4), got {got}")
+        if pose_known is None:
+            pose_known = torch.ones(B, N, dtype=torch.bool, device=targets.device)
+        _check_bool(pose_known, "pose_known", B, N)
+        if not bool(torch.isfinite(T_tgt_src[pose_known]).all()):
+            raise ValueError("T_tgt_src contains non-finite values where pose_known is True")
+    elif pose_known is not None:
+        _check_bool(pose_known, "pose_known", B, N)
+        if bool(pose_known.any()):
+            raise ValueError("pose_known marks known poses but T_tgt_src is None")
+        pose_known = None
+    if view_mask is not None:
+        _check_bool(view_mask, "view_mask", B, N)
+        if not bool(view_mask.any(dim=1).all()):
+            bad = (~view_mask.any(dim=1)).nonzero().flatten().tolist()
+            raise ValueError(f"view_mask has no valid target for batch elements {bad}")
+    return pose_known, view_mask
+
+
+class FMD(nn.Module):
+    """Flow-motion network + depth network with multi-view fusion.
+
+    Args:
+        config: :class:`~fmnet.config.FMDConfig` (None = the paper's).
+
+    Attributes:
+        flow_motion: the :class:`~fmnet.flow_motion.FlowMotionNet`.
+        depth_net: the :class:`~fmnet.depth.DepthNet`.
+    """
+
+    def __init__(self, config: FMDConfig | None = None) -> None:
+        super().__init__()
+        if config is not None and not isinstance(config, FMDConfig):
+            raise ValueError(f"config must be an FMDConfig or None, got {type(config).__name__}")
+        self.config = config or FMDConfig()
+        self.flow_motion = FlowMotionNet(self.config)
+        self.depth_net = DepthNet(self.config, self.flow_motion.feature_channels)
+
+    def forward(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
+                view_mask: torch.Tensor | None = None, stage: str = "all") -> dict:
+        """Training forward pass.
+
+        Args:
+            source: ``(B, 3, H, W)`` in [0, 1], ``H, W`` multiples of 32.
+            targets: ``(B, N, 3, H, W)``, ``N >= 1``.
+            K: ``(B, 3, 3)`` intrinsics in pixels of ``(H, W)``.
+            T_tgt_src: ``(B, N, 4, 4)`` known poses (optional).
+            pose_known: ``(B, N)`` bool: which entries of ``T_tgt_src`` replace the network's pose (default all,
+                when ``T_tgt_src`` is given).
+            view_mask: ``(B, N)`` bool: which targets exist (fusion averages over these only; default all).
+            stage: ``"all"``; ``"flow"`` (flow-motion only, no depth keys); ``"depth"`` (the flow-motion network
+                runs without gradient, for training the depth network with it frozen).
+
+        Returns:
+            dict with ``flows`` (5 tensors, level 5 -> 1, ``(B, N, 2, H / 2**l, W / 2**l)`` in that level's
+            pixels), ``rotations`` / ``translations`` (``(B, N, 3)`` per pose level, coarse to fine: levels 3, 2,
+            1, or only level 1 when ``config.joint`` is False; the network's own outputs), ``R (B, N, 3, 3)`` and
+            ``t (B, N, 3)`` (final, known poses substituted) and, unless ``stage == "flow"``, ``log_depths``
+            (levels 3, 2, 1, ``(B, 1, H / 2**l, W / 2**l)``) and ``depth (B, 1, H, W)``, both in units of the
+            norm of the first valid target's translation (``depth = exp`` of the upsampled level-1 log-depth).
+        """
+        if stage not in STAGES:
+            raise ValueError(f"stage must be one of {STAGES}, got {stage!r}")
+        pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, _MULTIPLE)
+        return self._forward(source, targets, K, T_tgt_src, pose_known, view_mask, stage)
+
+    def _forward(self, source, targets, K, T_tgt_src, pose_known, view_mask, stage):
+        dtype = next(self.parameters()).dtype
+        source, targets, K = source.to(dtype), targets.to(dtype), K.to(dtype)
+        R_known = t_known = None
+        if T_tgt_src is not None:
+            R_known, t_known = T_tgt_src[..., :3, :3].to(dtype), T_tgt_src[..., :3, 3].to(dtype)
+            R_known = torch.where(pose_known[..., None, None], R_known, torch.eye(3, dtype=dtype,
+                                                                                 device=R_known.device))
+            t_known = torch.where(pose_known[..., None], t_known, torch.zeros_like(t_known))
+        frozen = stage == "depth"
+        with torch.no_grad() if frozen else contextlib.nullcontext():
+            out = self.flow_motion(source, targets, K, R_known, t_known, pose_known)
+        features = out.pop("features")
+        if stage == "flow":
+            return out
+        B, N = targets.shape[:2]
+        t = out["t"]
+        first = (view_mask.int().argmax(dim=1) if view_mask is not None
+                 else torch.zeros(B, dtype=torch.long, device=t.device))
+        scale = t.detach()[torch.arange(B, device=t.device), first].norm(dim=-1).clamp(min=_SCALE_EPS)  # (B,)
+        t_n = t / scale[:, None, None]
+        log_depths = self.depth_net(source, out["flows"][-1].flatten(0, 1), features, K, out["R"], t_n,
+                                    view_mask)
+        log_scale = scale.log()[:, None, None, None]
+        out["depth"] = torch.exp(resize_to(log_depths[-1], source.shape[-2:])) * scale[:, None, None, None]
+        out["log_depths"] = [ld + log_scale for ld in log_depths]
+        return out
+
+    @torch.no_grad()
+    def predict(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
+                view_mask: torch.Tensor | None = None) -> FMDResult:
+        """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
+
+        Args:
+            source: ``(B, 3, H, W)`` in [0, 1].
+            targets: ``(B, N, 3, H, W)``.
+            K: ``(B, 3, 3)`` intrinsics in pixels of ``(H, W)`` (unchanged by the right/bottom padding).
+            T_tgt_src: ``(B, N, 4, 4)`` known poses (optional, see :meth:`forward`).
+            pose_known: ``(B, N)`` bool (default: all given poses are known).
+            view_mask: ``(B, N)`` bool (default: all targets valid).
+
+        Returns:
+            :class:`FMDResult` at the input resolution.
+        """
+        pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
+        H, W = source.shape[-2:]
+        padder = InputPadder(H, W, _MULTIPLE)
+        was_training = self.training
+        self.eval()
+        try:
+            out = self._forward(padder.pad(source), padder.pad(targets), K, T_tgt_src, pose_known, view_mask,
+                                "all")
+        finally:
+            self.train(was_training)
+        B, N = targets.shape[:2]
+        flow = upsample_flow(out["flows"][-1].flatten(0, 1)).reshape(B, N, 2, *padder.padded_size)
+        R, t = out["R"], out["t"]
+        T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
+        return FMDResult(depth=padder.unpad(out["depth"]), R=R, t=t, flows=padder.unpad(flow), T_tgt_src=T)
+
+    def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:
+        """Write a checkpoint (see :func:`fmnet.checkpoint.save_checkpoint`)."""
+        return save_checkpoint(self, path, extra=extra, half=half)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> FMD:
+        """Build the model of a checkpoint's config and load its weights (strict)."""
+        ckpt = read_checkpoint(path, map_location=map_location)
+        try:
+            config = FMDConfig.from_dict(ckpt["config"])
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: invalid config in checkpoint: {exc}") from exc
+        model = cls(config)
+        load_into(model, ckpt)
+        return model.to(map_location)
+
+    def num_parameters(self) -> int:
+        """Number of trainable parameters."""
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+
+def load(path: str | os.PathLike | None = None, device: str | torch.device = "cpu") -> FMD:
+    """Load an FMD checkpoint in eval mode; ``None`` = the shipped weights ``fmnet/weights/fmd_default.pt``.
+
+    Raises:
+        FileNotFoundError: the file is missing (the message names the path and how to make the shipped weights).
+    """
+    p = Path(path) if path is not None else DEFAULT_WEIGHTS
+    if not p.is_file():
+        if path is None:
+            raise FileNotFoundError(
+                f"shipped weights not found at {p}: train them with `fmd train` (see docs/training.md), which "
+                "writes fmnet/weights/fmd_default.pt, or pass the path of a checkpoint")
+        raise FileNotFoundError(f"checkpoint not found: {p}")
+    return FMD.load(p, map_location=device).eval()
+

@@ -1,0 +1,377 @@
+"""The training loop: stages in order, checkpoints, resume, validation, logs and DDP.
+
+Run folder layout (``OUT``)::
+
+    OUT/config.toml-like  resolved.json   the resolved config (also inside every checkpoint)
+    OUT/checkpoints/last.pt               training checkpoint (model, optimiser, scheduler, RNG, data position)
+    OUT/checkpoints/best.pt               FMD.save file of the best validation of the current/last stage
+    OUT/train.csv, OUT/val.csv            training curve and validation rows
+    OUT/tb/                               TensorBoard scalars
+    OUT/images/step_XXXXXXX.png           source | flow | depth | error panels
+
+A run is resumable at any checkpoint: the next batches, augmentation and known-pose draws depend only on the
+step and the data position (see ``fmnet.train.data``), which the checkpoint stores with all RNG states.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torch.utils.data import Subset
+from tqdm import tqdm
+
+from fmnet.checkpoint import load_into, read_checkpoint, unwrap_model
+from fmnet.config import FMDConfig
+from fmnet.model import FMD
+from fmnet.train.checkpoint import (CHECKPOINT_VERSION, atomic_torch_save, capture_rng_state, latest_checkpoint,
+                                    load_checkpoint, restore_rng_state, strip_module_prefix)
+from fmnet.train.config import ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict
+from fmnet.train.data import StreamSampler, build_dataset, make_loader, prepare_batch, step_generator
+from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
+from fmnet.train.logger import TrainLogger
+from fmnet.train.objective import stage_loss, step_metrics
+from fmnet.train.schedule import scheduler_from_stage
+from fmnet.train.visualize import training_panel, write_png
+
+__all__ = ["TrainResult", "model_from_config", "check_data", "train"]
+
+log = logging.getLogger(__name__)
+
+_MAX_BAD_STEPS = 20
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns.
+
+    Attributes:
+        model: the trained (bare, unwrapped) model.
+        step: global steps done.
+        last_val: the last validation row (metric -> value), empty if none ran.
+        best: ``{"stage", "metric", "value", "step"}`` of the best checkpoint of the last stage, or empty.
+        out_dir: the run folder.
+        exported: path of the exported weights, if any.
+    """
+
+    model: nn.Module
+    step: int
+    last_val: dict[str, Any] = field(default_factory=dict)
+    best: dict[str, Any] = field(default_factory=dict)
+    out_dir: Path = Path(".")
+    exported: Path | None = None
+
+
+def model_from_config(cfg: TrainConfig) -> FMD:
+    """The FMD of ``cfg.model`` (preset, ablation switches), initialised from ``cfg.model.init`` if set."""
+    base = FMDConfig.small() if cfg.model.preset == "small" else FMDConfig.paper()
+    model = FMD(base.replace(joint=cfg.model.joint, tri=cfg.model.tri))
+    if cfg.model.init:
+        path = Path(cfg.model.init)
+        if not path.is_file():
+            raise FileNotFoundError(f"model.init: checkpoint not found: {path}")
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        if isinstance(ckpt, dict) and ckpt.get("kind") == "fmd-train":
+            model.load_state_dict(ckpt["model"], strict=True)
+        else:
+            load_into(model, read_checkpoint(path))
+    return model
+
+
+def _default_metric(stage: StageConfig) -> str:
+    return stage.val_metric or ("epe" if stage.name == "flow" else "l1_rel")
+
+
+def check_data(cfg: TrainConfig, world: int = 1) -> tuple[dict[int, Any], dict[int, Any]]:
+    """Builds every dataset the run needs and checks sizes, before any training step.
+
+    Returns:
+        ``(train_sets, val_sets)`` keyed by number of views.
+
+    Raises:
+        FileNotFoundError: a data path does not exist.
+        ConfigError: a batch (times the number of processes) is larger than the data, or ``val.samples`` is
+            larger than the validation data.
+    """
+    size = cfg.size
+    train_sets: dict[int, Any] = {}
+    val_sets: dict[int, Any] = {}
+    for i, stage in enumerate(cfg.stages):
+        v = stage.max_views
+        if v not in train_sets:
+            train_sets[v] = build_dataset(cfg.data.format, cfg.data.path, v, size, cfg.data.options, "data")
+        need = cfg.stage_batch_size(stage) * world
+        if len(train_sets[v]) < need:
+            raise ConfigError(f"stages.{i} ({stage.name}): batch size {cfg.stage_batch_size(stage)}"
+                              f"{f' x {world} processes' if world > 1 else ''} is larger than the data "
+                              f"({len(train_sets[v])} samples with {v} views)")
+        if cfg.val.samples > 0 and v not in val_sets:
+            ds = build_dataset(cfg.val.format, cfg.val.path, v, size, cfg.val.options, "val")
+            if len(ds) < cfg.val.samples:
+                raise ConfigError(f"val.samples={cfg.val.samples} is larger than the validation data "
+                                  f"({len(ds)} samples with {v} views)")
+            val_sets[v] = Subset(ds, range(cfg.val.samples))
+    return train_sets, val_sets
+
+
+def _set_stage_trainable(model: FMD, stage: str) -> list[nn.Parameter]:
+    train_flow = stage in ("flow", "joint")
+    train_depth = stage in ("depth", "fusion", "joint")
+    for p in model.flow_motion.parameters():
+        p.requires_grad_(train_flow)
+    for p in model.depth_net.parameters():
+        p.requires_grad_(train_depth)
+    model.train()
+    if not train_flow:
+        model.flow_motion.eval()
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def _forward_stage(stage: str) -> str:
+    return {"flow": "flow", "depth": "depth", "fusion": "depth", "joint": "all"}[stage]
+
+
+def _autocast(cfg: TrainConfig, device: torch.device) -> contextlib.AbstractContextManager:
+    if device.type != "cuda" or cfg.optim.amp == "none":
+        return contextlib.nullcontext()
+    dtype = torch.bfloat16 if cfg.optim.amp == "bf16" else torch.float16
+    return torch.autocast(device_type="cuda", dtype=dtype)
+
+
+def _validate(model: FMD, val_set: Any, device: torch.device) -> dict[str, Any]:
+    from fmnet.evaluate import FMDMethod, evaluate
+
+    res = evaluate({"fmd": FMDMethod(model, device=device)}, val_set, progress=False)
+    (entry,) = res["fmd"].values()
+    row: dict[str, Any] = {"samples": entry["samples"], "failures": entry["failures"]}
+    for k in ("rot_deg", "trans_deg"):
+        row[k] = entry[k]["median"]
+    for k in ("epe", "l1_inv", "sc_inv", "l1_rel"):
+        row[k] = entry[k]["mean"]
+    return row
+
+
+def _resolved_json(cfg: TrainConfig) -> str:
+    return json.dumps(config_to_dict(cfg), indent=2, sort_keys=True)
+
+
+def _panel(out: dict[str, Any], prep: dict[str, Any]) -> Any:
+    flow = out["flows"][-1][0, 0].detach().float()
+    H, W = prep["source"].shape[-2:]
+    flow = torch.nn.functional.interpolate(flow[None], size=(H, W), mode="bilinear", align_corners=False)[0]
+    flow = flow * torch.tensor([W / out["flows"][-1].shape[-1], H / out["flows"][-1].shape[-2]],
+                               device=flow.device).view(2, 1, 1)
+    depth = out["depth"][0, 0] if "depth" in out else None
+    gt = prep["depth"][0, 0] if bool(prep["has_depth"][0]) else None
+    fgt = prep["flow"][0, 0] if bool(prep["has_flow"][0]) else None
+    return training_panel(prep["source"][0], flow, depth, gt, fgt)
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, device: str | torch.device | None = None,
+          quiet: bool = False, command: str = "") -> TrainResult:
+    """Runs (or resumes) the stages of ``cfg``; the process group comes from the torchrun environment, if any.
+
+    Args:
+        cfg: the validated config.
+        out_dir: run folder (created).
+        resume: continue from ``OUT/checkpoints/last.pt`` (a fresh start if there is none).
+        device: ``cpu`` / ``cuda`` / ``cuda:K`` / None (CUDA if available).
+        quiet: no progress bar.
+        command: the command line, stored in checkpoints and the export record.
+
+    Returns:
+        :class:`TrainResult`.
+
+    Raises:
+        ConfigError / FileNotFoundError: bad config or data (before any step).
+        RuntimeError: ``OUT`` already holds a run and ``resume`` is False, or the loss stayed non-finite.
+    """
+    info = init_distributed(device)
+    try:
+        return _train(cfg, Path(out_dir), resume, info, quiet, command)
+    finally:
+        cleanup_distributed()
+
+
+def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: bool, command: str) -> TrainResult:
+    dev = info.device
+    ckpt_path = out / "checkpoints" / "last.pt"
+    existing = latest_checkpoint(out)
+    if existing is not None and not resume:
+        raise RuntimeError(f"{out} already holds a training run ({existing}); pass --resume to continue it or "
+                           "choose another --out")
+    train_sets, val_sets = check_data(cfg, info.world)
+
+    torch.manual_seed(cfg.seed)
+    model = model_from_config(cfg).to(dev)
+    state: dict[str, Any] = {"step": 0, "stage_index": 0, "stage_step": 0, "position": 0, "best": {},
+                             "last_val": {}}
+    ckpt = None
+    if resume and existing is not None:
+        ckpt = load_checkpoint(existing, map_location="cpu")
+        saved = config_from_dict(ckpt["config"])
+        if saved.model != cfg.model:
+            raise ConfigError(f"--resume: the run in {out} was trained with model {saved.model}, the config asks "
+                              f"for {cfg.model}")
+        model.load_state_dict(ckpt["model"], strict=True)
+        for k in state:
+            state[k] = ckpt[k]
+        restore_rng_state(ckpt["rng"])
+        log.info("resuming %s at step %d (stage %d, data position %d)", out, state["step"], state["stage_index"],
+                 state["position"])
+
+    logger = TrainLogger(out, tensorboard=cfg.log.tensorboard, enabled=info.is_main)
+    if info.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "resolved.json").write_text(_resolved_json(cfg))
+        if ckpt is not None:
+            logger.truncate_after(state["step"])
+    total = cfg.total_steps
+    bar = tqdm(total=total, initial=state["step"], desc="train", disable=quiet or not info.is_main,
+               dynamic_ncols=True)
+    scaler = torch.amp.GradScaler("cuda", enabled=dev.type == "cuda" and cfg.optim.amp == "fp16")
+    bare: FMD = model
+
+    def save_last(opt: torch.optim.Optimizer, sched: Any, done: bool = False) -> None:
+        if not info.is_main:
+            return
+        atomic_torch_save({
+            "kind": "fmd-train", "version": CHECKPOINT_VERSION,
+            "model": strip_module_prefix({k: v.detach().cpu() for k, v in bare.state_dict().items()}),
+            "model_config": bare.config.to_dict(),
+            "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "scaler": scaler.state_dict(),
+            "rng": capture_rng_state(), "config": config_to_dict(cfg), "command": command, "done": done,
+            **{k: state[k] for k in ("step", "stage_index", "stage_step", "position", "best", "last_val")},
+        }, ckpt_path)
+
+    def validate_and_keep_best(stage_i: int, stage: StageConfig) -> None:
+        v = stage.max_views
+        if v not in val_sets:
+            return
+        if info.is_main:
+            row = _validate(bare, val_sets[v], dev)
+            row.update(step=state["step"], stage=stage.name)
+            logger.log_val(row)
+            logger.flush()
+            state["last_val"] = {k: row[k] for k in row}
+            metric = _default_metric(stage)
+            value = row.get(metric)
+            best = state["best"]
+            if value is not None and math.isfinite(value) and (best.get("stage_index") != stage_i or
+                                                               value < best["value"]):
+                state["best"] = {"stage_index": stage_i, "stage": stage.name, "metric": metric, "value": value,
+                                 "step": state["step"]}
+                bare.save(out / "checkpoints" / "best.pt",
+                          extra={"step": state["step"], "stage": stage.name, "metric": metric, "value": value,
+                                 "val": {k: x for k, x in row.items() if x is not None}, "command": command})
+            log.info("step %d val: %s", state["step"], ", ".join(f"{k}={x:.4g}" for k, x in row.items()
+                                                                 if isinstance(x, float)))
+        if info.distributed:
+            torch.distributed.barrier()
+
+    bad_steps = 0
+    for stage_i in range(state["stage_index"], len(cfg.stages)):
+        stage = cfg.stages[stage_i]
+        if stage_i != state["stage_index"]:
+            state.update(stage_index=stage_i, stage_step=0)
+        if state["stage_step"] >= stage.steps:
+            continue
+        params = _set_stage_trainable(bare, stage.name)
+        opt = torch.optim.Adam(params, lr=cfg.stage_lr(stage), betas=tuple(cfg.optim.betas),
+                               weight_decay=cfg.optim.weight_decay)
+        sched = scheduler_from_stage(opt, stage)
+        if ckpt is not None and ckpt["stage_index"] == stage_i and ckpt["stage_step"] > 0:
+            opt.load_state_dict(ckpt["optimizer"])
+            sched.load_state_dict(ckpt["scheduler"])
+            scaler.load_state_dict(ckpt["scaler"])
+        ckpt = None
+        net: nn.Module = bare
+        if info.distributed:
+            net = nn.parallel.DistributedDataParallel(bare, device_ids=[dev.index] if dev.type == "cuda" else None,
+                                                      find_unused_parameters=True)
+        batch_size = cfg.stage_batch_size(stage)
+        dataset = train_sets[stage.max_views]
+        sampler = StreamSampler(len(dataset), seed=cfg.seed, start=state["position"], rank=info.rank,
+                                world=info.world)
+        loader = iter(make_loader(dataset, batch_size, sampler, cfg.data.num_workers,
+                                  seed=cfg.seed * 1_000_003 + state["position"]))
+        log.info("stage %d/%d '%s': %d steps, lr %.3g, batch %d, %d-%d views", stage_i + 1, len(cfg.stages),
+                 stage.name, stage.steps, cfg.stage_lr(stage), batch_size, stage.min_views, stage.max_views)
+        fwd_stage = _forward_stage(stage.name)
+        window: dict[str, list[float]] = {}
+        t_window = time.perf_counter()
+        while state["stage_step"] < stage.steps:
+            batch = next(loader)
+            g = step_generator(cfg.seed, state["step"], info.rank)
+            prep = prepare_batch(batch, stage, cfg.optim, cfg.augment, g, device=dev)
+            opt.zero_grad(set_to_none=True)
+            with _autocast(cfg, dev):
+                output = net(prep["source"], prep["targets"], prep["K"], T_tgt_src=prep["T_in"],
+                             pose_known=prep["pose_known"], view_mask=prep["view_mask"], stage=fwd_stage)
+            output = {k: (v.float() if isinstance(v, torch.Tensor) else
+                          [x.float() for x in v] if isinstance(v, list) else v) for k, v in output.items()}
+            loss, terms = stage_loss(output, prep, stage.name, cfg.optim)
+            finite = torch.isfinite(loss.detach())
+            if info.distributed:
+                finite_t = finite.float().to(dev)
+                torch.distributed.all_reduce(finite_t, op=torch.distributed.ReduceOp.MIN)
+                finite = finite_t > 0
+            if bool(finite):
+                scaler.scale(loss).backward()
+                if cfg.optim.grad_clip > 0:
+                    scaler.unscale_(opt)
+                    torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
+                scaler.step(opt)
+                scaler.update()
+                bad_steps = 0
+            else:
+                bad_steps += 1
+                log.warning("step %d: non-finite loss, step skipped (%s)", state["step"], terms)
+                if bad_steps >= _MAX_BAD_STEPS:
+                    raise RuntimeError(f"the loss was non-finite for {bad_steps} steps in a row at step "
+                                       f"{state['step']}; lower the learning rate (stages.{stage_i}.lr)")
+            sched.step()
+            state["step"] += 1
+            state["stage_step"] += 1
+            state["position"] += batch_size * info.world
+            bar.update(1)
+            if bool(finite):
+                for k, v in {"loss": float(loss.detach()), **terms, **step_metrics(output, prep)}.items():
+                    window.setdefault(k, []).append(v)
+            step = state["step"]
+            if info.is_main and (step % cfg.log.every == 0 or state["stage_step"] == stage.steps):
+                now = time.perf_counter()
+                n_steps = max(len(window.get("loss", [])), 1)
+                row = {k: sum(v) / len(v) for k, v in window.items() if v}
+                row.update(step=step, stage=stage.name, lr=opt.param_groups[0]["lr"],
+                           seconds_per_step=(now - t_window) / n_steps)
+                logger.log_train(row)
+                bar.set_postfix(stage=stage.name, loss=f"{row.get('loss', float('nan')):.3f}")
+                window, t_window = {}, now
+            if info.is_main and cfg.log.image_every and step % cfg.log.image_every == 0:
+                write_png(out / "images" / f"step_{step:07d}.png", _panel(output, prep))
+            stage_end = state["stage_step"] == stage.steps
+            if (cfg.val.every and step % cfg.val.every == 0) or stage_end:
+                validate_and_keep_best(stage_i, stage)
+                _set_stage_trainable(bare, stage.name)
+            if (cfg.log.checkpoint_every and step % cfg.log.checkpoint_every == 0) or stage_end:
+                save_last(opt, sched, done=stage_end and stage_i == len(cfg.stages) - 1)
+                logger.flush()
+        del loader
+    bar.close()
+    logger.close()
+    result = TrainResult(model=bare, step=state["step"], last_val=state["last_val"], best=state["best"],
+                         out_dir=out)
+    if cfg.export_to and info.is_main:
+        from fmnet.train.export import export_run
+
+        result.exported = export_run(out, cfg.export_to, command="(automatic: export_to of the training config)")
+    return result
