@@ -7,7 +7,7 @@ Conventions (see docs/conventions.md): pixel centres at integer coordinates, ``T
 
 from ._checks import check_intrinsics
 from .camera import normalize_pixels, pixel_grid, project_points, scale_intrinsics, unproject_depth
-from .cost_volume import cost_volume_from_grid, epipolar_cost_volume, window_cost_volume, window_grid
+from .cost_volume import cost_volume_from_grid, default_chunk, epipolar_cost_volume, window_cost_volume, window_grid
 from .epipolar import epipolar_directions, epipolar_grid, regularize_flow
 from .fundamental import epipolar_lines, fundamental_from_pose
 from .losses import (berhu, depth_gradient_loss, flow_loss, motion_loss, resample_depth, resample_flow,
@@ -47,6 +47,7 @@ __all__ = [
     "window_cost_volume",
     "window_grid",
     "cost_volume_from_grid",
+    "default_chunk",
     # triangulation
     "triangulation_layer",
     "triangulate_depth",

@@ -5,8 +5,8 @@ bilinear sampling (``grid_sample``, ``align_corners=True``, zeros outside the im
 
 No ``(B, C, D, H, W)`` tensor is materialised, neither in the forward pass nor for autograd: the samples are
 computed in chunks of ``chunk`` grid positions and recomputed in the backward pass, so the peak memory is
-``O(B D H W + B C chunk H W)``. Gradients flow to ``f_src``, ``f_tgt`` and the sampling positions (hence to the
-flow and, through ``F``, to the pose).
+``O(B D H W + B C chunk H W)``, i.e. ``O(B D H W + B C H W)`` with the default chunk. Gradients flow to
+``f_src``, ``f_tgt`` and the sampling positions (hence to the flow and, through ``F``, to the pose).
 """
 
 from __future__ import annotations
@@ -20,31 +20,47 @@ from ._checks import check_batch, check_positive_int, check_tensor
 from .camera import normalize_pixels, pixel_grid
 from .epipolar import epipolar_grid
 
-__all__ = ["epipolar_cost_volume", "window_cost_volume", "cost_volume_from_grid", "window_grid"]
-
-DEFAULT_CHUNK = 9
+__all__ = ["epipolar_cost_volume", "window_cost_volume", "cost_volume_from_grid", "window_grid", "default_chunk"]
 
 
-def _sample_cost(f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """Costs for a chunk: grid ``(B, k, H, W, 2)`` pixels -> ``(B, k, H, W)``."""
+
+def default_chunk(D: int, C: int) -> int:
+    """Grid positions sampled at once by default: ``max(1, D // C)``.
+
+    A chunk then holds ``chunk * C <= max(C, D)`` values per pixel, so the peak memory stays
+    ``O(B D H W + B C H W)`` with a small constant; on CPU small chunks are also the fastest (cache-friendly).
+    """
+    return max(1, D // max(C, 1))
+
+
+def _normalized_chunk(grid: torch.Tensor, Ht: int, Wt: int) -> torch.Tensor:
+    """Pixel grid chunk ``(B, k, H, W, 2)`` -> ``grid_sample`` grid ``(B, k H, W, 2)`` (align_corners=True)."""
     B, k, H, W, _ = grid.shape
-    Ht, Wt = f_tgt.shape[-2:]
-    g = normalize_pixels(grid, Ht, Wt).reshape(B, k * H, W, 2)
-    sampled = nnf.grid_sample(f_tgt, g, mode="bilinear", padding_mode="zeros", align_corners=True)
-    sampled = sampled.view(B, f_tgt.shape[1], k, H, W)
-    return (sampled * f_src.unsqueeze(2)).mean(1)
+    return normalize_pixels(grid, Ht, Wt).reshape(B, k * H, W, 2)
+
+
+def _sample(f_tgt: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    return nnf.grid_sample(f_tgt, g, mode="bilinear", padding_mode="zeros", align_corners=True)
 
 
 class _CostVolume(torch.autograd.Function):
-    """Chunked correlation with recomputation in backward (first-order gradients)."""
+    """Chunked correlation; backward recomputes each chunk's samples (first-order gradients).
+
+    Forward keeps only the inputs and the ``(B, D, H, W)`` output; backward re-samples one chunk at a time and
+    applies the bilinear sampler's backward (``aten::grid_sampler_2d_backward``) for ``f_tgt`` and the grid.
+    """
 
     @staticmethod
     def forward(ctx: Any, f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.Tensor,  # type: ignore[override]
                 chunk: int) -> torch.Tensor:
         B, D, H, W, _ = grid.shape
+        C, Ht, Wt = f_tgt.shape[1:]
         out = f_src.new_empty(B, D, H, W)
         for s in range(0, D, chunk):
-            out[:, s:s + chunk] = _sample_cost(f_src, f_tgt, grid[:, s:s + chunk])
+            gc = grid[:, s:s + chunk]
+            k = gc.shape[1]
+            sampled = _sample(f_tgt, _normalized_chunk(gc, Ht, Wt)).view(B, C, k, H, W)
+            out[:, s:s + k] = (sampled * f_src.unsqueeze(2)).sum(1) / C
         ctx.save_for_backward(f_src, f_tgt, grid)
         ctx.chunk = chunk
         return out
@@ -54,25 +70,31 @@ class _CostVolume(torch.autograd.Function):
     def backward(ctx: Any, grad: torch.Tensor) -> Tuple[Optional[torch.Tensor], ...]:  # type: ignore[override]
         f_src, f_tgt, grid = ctx.saved_tensors
         need_s, need_t, need_g = ctx.needs_input_grad[:3]
+        B, D, H, W, _ = grid.shape
+        C, Ht, Wt = f_tgt.shape[1:]
+        grad = grad.contiguous()
         g_src = torch.zeros_like(f_src) if need_s else None
         g_tgt = torch.zeros_like(f_tgt) if need_t else None
-        g_grid = torch.zeros_like(grid) if need_g else None
-        D = grid.shape[1]
-        fs = f_src.detach().requires_grad_(need_s)
-        ft = f_tgt.detach().requires_grad_(need_t)
+        g_grid = torch.empty_like(grid) if need_g else None
+        # d(normalised)/d(pixel) of normalize_pixels, for the grid gradient.
+        dn = torch.tensor([2.0 / (Wt - 1) if Wt > 1 else 0.0, 2.0 / (Ht - 1) if Ht > 1 else 0.0],
+                          dtype=grid.dtype, device=grid.device)
         for s in range(0, D, ctx.chunk):
-            with torch.enable_grad():
-                gc = grid[:, s:s + ctx.chunk].detach().requires_grad_(need_g)
-                c = _sample_cost(fs, ft, gc)
-                inputs = [x for x, n in ((fs, need_s), (ft, need_t), (gc, need_g)) if n]
-                grads = torch.autograd.grad(c, inputs, grad[:, s:s + ctx.chunk])
-            it = iter(grads)
+            gc = grid[:, s:s + ctx.chunk]
+            k = gc.shape[1]
+            g = _normalized_chunk(gc, Ht, Wt)
+            gk = grad[:, s:s + k].unsqueeze(1) / C  # (B, 1, k, H, W)
             if need_s:
-                g_src += next(it)
-            if need_t:
-                g_tgt += next(it)
-            if need_g:
-                g_grid[:, s:s + ctx.chunk] = next(it)
+                sampled = _sample(f_tgt, g).view(B, C, k, H, W)
+                g_src += (sampled * gk).sum(2)
+                del sampled
+            if need_t or need_g:
+                g_out = (f_src.unsqueeze(2) * gk).reshape(B, C, k * H, W)
+                gi, gg = torch.ops.aten.grid_sampler_2d_backward(g_out, f_tgt, g, 0, 0, True, [need_t, need_g])
+                if need_t:
+                    g_tgt += gi
+                if need_g:
+                    g_grid[:, s:s + k] = gg.view(B, k, H, W, 2) * dn
         return g_src, g_tgt, g_grid, None
 
 
@@ -89,14 +111,15 @@ def _check_features(f_src: torch.Tensor, f_tgt: torch.Tensor) -> Tuple[int, int,
 
 
 def cost_volume_from_grid(f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.Tensor,
-                          chunk: int = DEFAULT_CHUNK) -> torch.Tensor:
+                          chunk: Optional[int] = None) -> torch.Tensor:
     """Correlation of source features with target features sampled at arbitrary target positions.
 
     Args:
         f_src: ``(B, C, H, W)`` source features.
         f_tgt: ``(B, C, Ht, Wt)`` target features.
         grid: ``(B, D, H, W, 2)`` target pixel positions ``(u, v)`` (pixel centres at integers) per source pixel.
-        chunk: grid positions sampled at once (memory ``O(B C chunk H W)``; speed only, same result).
+        chunk: grid positions sampled at once (memory ``O(B C chunk H W)``; same result); None picks
+            :func:`default_chunk`.
 
     Returns:
         ``(B, D, H, W)`` costs ``f_src(x)^T f_tgt(p) / C``; positions outside the target read zeros.
@@ -105,12 +128,14 @@ def cost_volume_from_grid(f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.
     sg = check_tensor(grid, "grid", ("B", "D", "H", "W", 2))
     if (sg["B"], sg["H"], sg["W"]) != (B, H, W):
         raise ValueError(f"grid must have shape (B, D, H, W, 2) = ({B}, D, {H}, {W}, 2), got {tuple(grid.shape)}")
+    if chunk is None:
+        chunk = default_chunk(sg["D"], C)
     check_positive_int(chunk, "chunk", allow_zero=False)
     return _CostVolume.apply(f_src, f_tgt, grid.to(f_src.dtype), chunk)
 
 
 def epipolar_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.Tensor, F: torch.Tensor,
-                         h_max: int, v_max: int, chunk: int = DEFAULT_CHUNK) -> torch.Tensor:
+                         h_max: int, v_max: int, chunk: Optional[int] = None) -> torch.Tensor:
     """Cost volume on the epipolar-aligned grid around the regularised flow (the paper's).
 
     Args:
@@ -120,7 +145,7 @@ def epipolar_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.T
         F: ``(B, 3, 3)`` fundamental matrices for this level's pixels (a batch of 1 broadcasts).
         h_max: half range along the epipolar line.
         v_max: half range across it.
-        chunk: grid positions sampled at once (speed/memory trade-off only).
+        chunk: grid positions sampled at once (speed/memory trade-off only; None = :func:`default_chunk`).
 
     Returns:
         ``(B, (2 h_max + 1)(2 v_max + 1), H, W)``, sample order as :func:`fmgeo.epipolar_grid` (h-major).
@@ -155,7 +180,7 @@ def window_grid(flow: torch.Tensor, radius: int) -> torch.Tensor:
 
 
 def window_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.Tensor, radius: int,
-                       chunk: int = DEFAULT_CHUNK) -> torch.Tensor:
+                       chunk: Optional[int] = None) -> torch.Tensor:
     """PWC-Net's square-window cost volume around ``x + w`` (the ablation; levels without a pose).
 
     Args:
@@ -163,7 +188,7 @@ def window_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.Ten
         f_tgt: ``(B, C, H, W)`` target features.
         flow: ``(B, 2, H, W)`` (upsampled) flow in this level's pixels (zeros for the coarsest level).
         radius: half window size ``r``.
-        chunk: grid positions sampled at once.
+        chunk: grid positions sampled at once (None = :func:`default_chunk`).
 
     Returns:
         ``(B, (2r+1)^2, H, W)``, order ``k = (dy + r)(2r + 1) + (dx + r)``.

@@ -130,7 +130,9 @@ def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
     for k in sorted(set(a) | set(b)):
         name = f"{prefix}{k}"
         if k not in a or k not in b:
-            out.append(f"{name}: {'missing' if k not in a else a[k]!r} != {'missing' if k not in b else b[k]!r}")
+            left = "<missing>" if k not in a else repr(a[k])
+            right = "<missing>" if k not in b else repr(b[k])
+            out.append(f"{name}: {left} != {right}")
         elif isinstance(a[k], dict) and isinstance(b[k], dict):
             out += config_differences(a[k], b[k], prefix=f"{name}.")
         elif a[k] != b[k]:

@@ -151,14 +151,14 @@ class FlowMotionNet(nn.Module):
             K_l = fmgeo.scale_intrinsics(K_m, 2.0 ** -level, 2.0 ** -level)
             if level in self.epipolar_levels:
                 assert pose is not None
-                with record_function("fmd.cost_volume.epipolar"):
+                with record_function(f"fmd.cost_volume.epipolar.l{level}"):
                     F_l = fmgeo.fundamental_from_pose(K_l, K_l, pose[0], pose[1])
                     flow_init = fmgeo.regularize_flow(flow_init, F_l)
                     i = 5 - level
                     cost = fmgeo.epipolar_cost_volume(fs, ft, flow_init, F_l, self.config.flow.h_max[i],
                                                       self.config.flow.v_max[i])
             else:
-                with record_function("fmd.cost_volume.window"):
+                with record_function(f"fmd.cost_volume.window.l{level}"):
                     cost = fmgeo.window_cost_volume(fs, ft, flow_init, self.config.flow.window_radius)
             with record_function("fmd.estimator"):
                 flow, feats, upfeat = self.estimators[str(level)](cost, fs, flow_init, upfeat)

@@ -3,7 +3,7 @@
 Unknowns: the rotation (axis-angle update on the left, 3 dof), the unit translation (2 dof on the sphere) and one
 point per match in inverse-depth form ``X = (a, b, 1) / rho`` in the source frame (3 dof). The camera block is
 solved by the Schur complement of the block-diagonal point block, so a step costs O(N). Jacobians come from
-``torch.func.jvp`` (8 forward-mode passes over all points at once). A Huber loss limits the pull of residual outliers.
+closed-form derivatives of the pinhole projection. A Huber loss limits the pull of residual outliers.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import torch
 from fmgeo import axis_angle_to_matrix
-from torch.func import jvp
 
 from baselines.classic.triangulation import normalized_from_pixels, triangulate_matches
 
@@ -76,18 +75,44 @@ def _tangent_basis(t: torch.Tensor) -> torch.Tensor:
     return torch.stack([b1, b2], dim=1)
 
 
-def _residuals(cam: torch.Tensor, pts: torch.Tensor, R0: torch.Tensor, t0: torch.Tensor, B: torch.Tensor,
-               K: torch.Tensor, obs_src: torch.Tensor, obs_tgt: torch.Tensor) -> torch.Tensor:
-    """``(N, 4)`` residuals (source u, v, target u, v) for a camera update ``cam`` (5,) at the linearisation point."""
-    R = (torch.eye(3, dtype=cam.dtype) + _skew(cam[:3])) @ R0  # first order: exact Jacobian at cam = 0
-    t = t0 + B @ cam[3:]
-    ray = torch.cat([pts[:, :2], torch.ones_like(pts[:, :1])], dim=1)
+def _residuals_and_jacobians(pts: torch.Tensor, R: torch.Tensor, t: torch.Tensor, B: torch.Tensor, K: torch.Tensor,
+                             obs_src: torch.Tensor, obs_tgt: torch.Tensor, jacobians: bool = True):
+    """Residuals ``(N, 4)`` (source u, v, target u, v) and their analytic Jacobians.
+
+    The camera update is ``R <- exp([dw]_x) R``, ``t <- normalise(t + B dtau)``; at the linearisation point
+    ``dh/ddw = -[R x]_x`` and ``dh/ddtau = rho B`` for ``h = R x + rho t``, ``x = (a, b, 1)``.
+
+    Returns:
+        ``(r (N, 4), Jc (N, 4, 5) or None, Jp (N, 4, 3) or None)``.
+    """
+    n = pts.shape[0]
     fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    ray = torch.cat([pts[:, :2], torch.ones_like(pts[:, :1])], dim=1)
     r_src = torch.stack([fx * pts[:, 0] + s * pts[:, 1] + cx, fy * pts[:, 1] + cy], dim=1) - obs_src
-    h = ray @ R.T + pts[:, 2:3] * t
+    Rx = ray @ R.T
+    h = Rx + pts[:, 2:3] * t
     z = h[:, 2].clamp(min=1e-9)
-    r_tgt = torch.stack([fx * h[:, 0] / z + s * h[:, 1] / z + cx, fy * h[:, 1] / z + cy], dim=1) - obs_tgt
-    return torch.cat([r_src, r_tgt], dim=1)
+    r_tgt = torch.stack([(fx * h[:, 0] + s * h[:, 1]) / z + cx, fy * h[:, 1] / z + cy], dim=1) - obs_tgt
+    r = torch.cat([r_src, r_tgt], dim=1)
+    if not jacobians:
+        return r, None, None
+    zero = torch.zeros_like(z)
+    dpi = torch.stack([
+        torch.stack([fx / z, s / z, -(fx * h[:, 0] + s * h[:, 1]) / z**2], dim=1),
+        torch.stack([zero, fy / z, -fy * h[:, 1] / z**2], dim=1),
+    ], dim=1)  # (N, 2, 3)
+    dh_dw = -_skew(Rx)  # (N, 3, 3)
+    dh_dtau = pts[:, 2, None, None] * B[None]  # (N, 3, 2)
+    dh_dp = torch.stack([R[:, 0].expand(n, 3), R[:, 1].expand(n, 3), t.expand(n, 3)], dim=2)  # (N, 3, 3)
+    Jc = torch.zeros(n, 4, 5, dtype=pts.dtype)
+    Jc[:, 2:, :3] = dpi @ dh_dw
+    Jc[:, 2:, 3:] = dpi @ dh_dtau
+    Jp = torch.zeros(n, 4, 3, dtype=pts.dtype)
+    Jp[:, 0, 0] = fx
+    Jp[:, 0, 1] = s
+    Jp[:, 1, 1] = fy
+    Jp[:, 2:] = dpi @ dh_dp
+    return r, Jc, Jp
 
 
 def _robust_cost_and_weights(r: torch.Tensor, delta: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -129,25 +154,15 @@ def refine_two_view(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts
     ab = torch.where(good[:, None], X[:, :2] / torch.where(good, z, torch.ones_like(z))[:, None], ray_obs)
     rho = torch.where(good, 1.0 / torch.where(good, z, torch.ones_like(z)), torch.full_like(z, 1e-6))
     pts = torch.cat([ab, rho[:, None]], dim=1)
-    n = pts.shape[0]
-    zero_cam = torch.zeros(5, dtype=dt)
-
-    def res(cam, p, R0, t0, B):
-        return _residuals(cam, p, R0, t0, B, K, obs_src, obs_tgt)
-
     B = _tangent_basis(t)
-    r = res(zero_cam, pts, R, t, B)
+    r, _, _ = _residuals_and_jacobians(pts, R, t, B, K, obs_src, obs_tgt, jacobians=False)
     error_before = _mean_error(r)
     cost, w = _robust_cost_and_weights(r, config.huber)
     lam = config.initial_damping
     it = 0
     for it in range(1, config.iterations + 1):
         B = _tangent_basis(t)
-        f = lambda cam, p: res(cam, p, R, t, B)  # noqa: E731
-        Jc = torch.stack([jvp(f, (zero_cam, pts), (torch.eye(5, dtype=dt)[k], torch.zeros_like(pts)))[1]
-                          for k in range(5)], dim=2)  # (N, 4, 5)
-        Jp = torch.stack([jvp(f, (zero_cam, pts), (zero_cam, torch.eye(3, dtype=dt)[k].expand(n, 3)))[1]
-                          for k in range(3)], dim=2)  # (N, 4, 3)
+        r, Jc, Jp = _residuals_and_jacobians(pts, R, t, B, K, obs_src, obs_tgt)
         wJc = Jc * w[:, :, None]
         wJp = Jp * w[:, :, None]
         U = torch.einsum("nrc,nrd->cd", wJc, Jc)
@@ -174,7 +189,7 @@ def refine_two_view(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts
             t_new = t_new / t_new.norm()
             pts_new = pts + dp
             pts_new[:, 2] = pts_new[:, 2].clamp(min=1e-9)
-            r_new = res(zero_cam, pts_new, R_new, t_new, _tangent_basis(t_new))
+            r_new, _, _ = _residuals_and_jacobians(pts_new, R_new, t_new, B, K, obs_src, obs_tgt, jacobians=False)
             cost_new, w_new = _robust_cost_and_weights(r_new, config.huber)
             if torch.isfinite(cost_new) and cost_new < cost:
                 rel = float((cost - cost_new) / cost.clamp(min=1e-30))

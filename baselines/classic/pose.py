@@ -13,7 +13,8 @@ from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, refine_t
 from baselines.classic.errors import ClassicFailure
 from baselines.classic.essential import essential_from_fundamental_k, pose_from_essential
 from baselines.classic.features import SiftConfig, SiftFeatures, match_descriptors, sift_features
-from baselines.classic.ransac import RansacConfig, fundamental_ransac
+from baselines.classic.eight_point import sampson_error_sq
+from baselines.classic.ransac import RansacConfig, fundamental_from_motion, fundamental_ransac
 
 logger = logging.getLogger(__name__)
 
@@ -27,6 +28,8 @@ class PoseConfig:
         ransac: fundamental-matrix RANSAC options.
         bundle_adjustment: two-view refinement options.
         refine: run the two-view bundle adjustment (otherwise the RANSAC pose is returned).
+        reselect_rounds: after bundle adjustment, re-select the inliers among all matches with the refined motion
+            (Sampson distance below the RANSAC threshold) and adjust again, this many times.
         min_matches: fail with fewer putative matches than this.
         min_inliers: fail with fewer RANSAC inliers than this.
         min_front_ratio: fail when fewer than this fraction of inliers triangulate in front of both cameras.
@@ -36,6 +39,7 @@ class PoseConfig:
     ransac: RansacConfig = field(default_factory=RansacConfig)
     bundle_adjustment: BundleAdjustmentConfig = field(default_factory=BundleAdjustmentConfig)
     refine: bool = True
+    reselect_rounds: int = 2
     min_matches: int = 30
     min_inliers: int = 20
     min_front_ratio: float = 0.6
@@ -97,7 +101,7 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         raise ClassicFailure(f"too few matches: {len(idx)} < {max(8, config.min_matches)}", "matches", info)
     p_src = torch.from_numpy(f_src.keypoints[idx[:, 0]])
     p_tgt = torch.from_numpy(f_tgt.keypoints[idx[:, 1]])
-    rs = fundamental_ransac(p_src, p_tgt, config.ransac)
+    rs = fundamental_ransac(p_src, p_tgt, config.ransac, K=Kd)
     inl = rs.inliers
     info.update(num_inliers=int(inl.sum()), ransac_iterations=rs.iterations)
     if info["num_inliers"] < max(8, config.min_inliers):
@@ -111,12 +115,24 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         raise ClassicFailure(f"no motion puts enough inliers in front of both cameras: {n_front} of {len(s_in)}",
                              "cheirality", info)
     if config.refine:
-        ba = refine_two_view(R, t, s_in, t_in, Kd, config.bundle_adjustment)
-        if not (torch.isfinite(ba.R).all() and torch.isfinite(ba.t).all()):
-            raise ClassicFailure("bundle adjustment diverged", "refinement", info)
-        R, t = ba.R, ba.t
+        thr_sq = float(config.ransac.threshold) ** 2
+        error_before = None
+        for round_ in range(config.reselect_rounds + 1):
+            ba = refine_two_view(R, t, s_in, t_in, Kd, config.bundle_adjustment)
+            if not (torch.isfinite(ba.R).all() and torch.isfinite(ba.t).all()):
+                raise ClassicFailure("bundle adjustment diverged", "refinement", info)
+            error_before = ba.error_before if error_before is None else error_before
+            R, t = ba.R, ba.t
+            if round_ == config.reselect_rounds:
+                break
+            new_inl = sampson_error_sq(p_src, p_tgt, fundamental_from_motion(R, t, Kd)[None])[0] < thr_sq
+            if bool((new_inl == inl).all()) or int(new_inl.sum()) < max(8, config.min_inliers):
+                break
+            inl = new_inl
+            s_in, t_in = p_src[inl], p_tgt[inl]
+        info["num_inliers"] = int(inl.sum())
         depth = torch.where(ba.inv_depth > 1e-6, 1.0 / ba.inv_depth, torch.zeros_like(ba.inv_depth))
-        info.update(reproj_error_before=ba.error_before, reproj_error_after=ba.error_after,
+        info.update(reproj_error_before=error_before, reproj_error_after=ba.error_after,
                     ba_iterations=ba.iterations)
     else:
         from baselines.classic.triangulation import triangulate_matches
@@ -134,8 +150,9 @@ def estimate_pose(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torc
     """Relative pose of two calibrated views by the classic pipeline.
 
     SIFT keypoints (OpenCV) matched with the ratio test and a mutual check; the normalised 8-point algorithm inside
-    LO-RANSAC (kornia, vectorised hypotheses, Sampson error); ``E = K^T F K``; the decomposition with the most
-    points in front of both cameras; then two-view bundle adjustment of the inliers' reprojection error.
+    LO-RANSAC (kornia, vectorised hypotheses, Sampson error; the local optimisation continues in the calibrated
+    model); ``E = K^T F K``; the decomposition with the most points in front of both cameras; then two-view bundle
+    adjustment of the inliers' reprojection error, with the inliers re-selected by the refined motion.
 
     Args:
         img_src: source image, ``(H, W, 3)`` uint8 array or ``(3, H, W)`` float tensor in [0, 1].

@@ -82,19 +82,63 @@ def _local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, F: torch.T
     return best_F, best_score
 
 
-def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor,
-                       config: RansacConfig | None = None) -> RansacResult:
+def fundamental_from_motion(R: torch.Tensor, t: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """``F = K^-T [t]_x R K^-1`` of a calibrated motion ``T_tgt_src`` (shared ``K``)."""
+    Kinv = torch.linalg.inv(K)
+    tx = torch.zeros(3, 3, dtype=R.dtype)
+    tx[0, 1], tx[0, 2], tx[1, 2] = -t[2], t[1], -t[0]
+    tx = tx - tx.T
+    return Kinv.T @ tx @ R @ Kinv
+
+
+def calibrated_local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, F: torch.Tensor, K: torch.Tensor,
+                                  thr_sq: float, rounds: int = 3, ba_iterations: int = 10
+                                  ) -> tuple[torch.Tensor, float]:
+    """Make F calibrated and refine it: E = K^T F K, cheirality, two-view BA on the inliers, re-select inliers.
+
+    Returns:
+        ``(F (3, 3), MSAC score)`` of the best calibrated model found (or the input when nothing improves).
+    """
+    from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, refine_two_view
+    from baselines.classic.essential import essential_from_fundamental_k, pose_from_essential
+
+    best_F = F
+    best_score = float(_msac_score(sampson_error_sq(pts_src, pts_tgt, F[None]), thr_sq))
+    cur = F
+    for _ in range(rounds):
+        inl = sampson_error_sq(pts_src, pts_tgt, cur[None])[0] < thr_sq
+        if int(inl.sum()) < 8:
+            break
+        R, t, _ = pose_from_essential(essential_from_fundamental_k(cur, K), K, pts_src[inl], pts_tgt[inl])
+        ba = refine_two_view(R, t, pts_src[inl], pts_tgt[inl], K, BundleAdjustmentConfig(iterations=ba_iterations))
+        cand = fundamental_from_motion(ba.R, ba.t, K)
+        if not torch.isfinite(cand).all():
+            break
+        score = float(_msac_score(sampson_error_sq(pts_src, pts_tgt, cand[None]), thr_sq))
+        if score < best_score - 1e-12:
+            best_F, best_score, cur = cand, score, cand
+        else:
+            break
+    return best_F, best_score
+
+
+def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor, config: RansacConfig | None = None,
+                       K: torch.Tensor | None = None) -> RansacResult:
     """Robustly estimate the fundamental matrix of two views from putative matches.
 
     Minimal samples of 8 correspondences are drawn in batches and solved together by the normalised 8-point
     algorithm; each hypothesis is scored by MSAC on the Sampson distance of all matches; every improvement of
     the best hypothesis is locally optimised by reweighted 8-point refits on its inliers (LO-RANSAC). The number of
-    hypotheses adapts to the inlier ratio of the best model.
+    hypotheses adapts to the inlier ratio of the best model. With the intrinsics ``K`` known, the local optimisation
+    continues in the calibrated model (:func:`calibrated_local_optimisation`: ``E = K^T F K``, cheirality, two-view
+    bundle adjustment, re-selected inliers), so the winner and its inliers obey the 5-dof essential constraint
+    rather than only the 7-dof fundamental one.
 
     Args:
         pts_src: ``(N, 2)`` source pixels, ``N >= 8``.
         pts_tgt: ``(N, 2)`` target pixels.
         config: RANSAC options.
+        K: optional ``(3, 3)`` intrinsics shared by both views (calibrated local optimisation).
 
     Returns:
         The best fundamental matrix, its inlier mask, the iterations used and the score.
@@ -111,6 +155,7 @@ def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor,
         raise ValueError(f"pts_src: need at least 8 correspondences, got {n}")
     pts_src = pts_src.to(torch.float64)
     pts_tgt = pts_tgt.to(torch.float64)
+    K = None if K is None else K.to(torch.float64)
     thr_sq = float(config.threshold) ** 2
     gen = torch.Generator().manual_seed(int(config.seed))
     best_F = torch.eye(3, dtype=torch.float64)
@@ -130,7 +175,10 @@ def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor,
         k = int(scores.argmin())
         if float(scores[k]) < best_score:
             F_lo, s_lo = _local_optimisation(pts_src, pts_tgt, F[k], thr_sq, config.lo_iterations)
-            best_F, best_score = F_lo, min(s_lo, float(scores[k]))
+            if K is not None:
+                F_lo, s_lo = calibrated_local_optimisation(pts_src, pts_tgt, F_lo, K, thr_sq)
+            if s_lo < best_score:
+                best_F, best_score = F_lo, s_lo
             n_in = int((sampson_error_sq(pts_src, pts_tgt, best_F[None])[0] < thr_sq).sum())
             w8 = (n_in / n) ** 8
             if w8 >= 1.0:

@@ -13,6 +13,7 @@ squares, so that all poses written share the depth's scale.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 from collections import OrderedDict
@@ -24,8 +25,8 @@ import torch
 from fmnet.io import (IMAGE_EXTENSIONS, default_size, intrinsics_from_colmap, list_images, parse_size, read_image,
                       read_intrinsics, resize_image, tensor_from_image, write_prediction)
 
-__all__ = ["add_parser", "run", "make_jobs", "translation_scales", "resolve_device", "network_size_for",
-           "load_model"]
+__all__ = ["add_parser", "run", "make_jobs", "predict_views", "translation_scales", "resolve_device",
+           "network_size_for", "load_model"]
 
 log = logging.getLogger("fmd.infer")
 
@@ -52,11 +53,13 @@ colmap/, points.ply, summary.png, plus source.png / target_*.png / intrinsics.tx
 """
 
 DEFAULT_PIXELS = 320 * 256
+DESCRIPTION = ("Estimate depth, optical flow and relative poses for your own images with the FMD network: one "
+               "source image, one or more target images of the same static scene, and the camera intrinsics.")
 
 
 def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argparse.ArgumentParser:
     """Register ``fmd infer`` on an argparse subparsers object and set ``func``."""
-    p = subparsers.add_parser(name, help=help, description=__doc__.split("\n\n")[0],
+    p = subparsers.add_parser(name, help=help, description=DESCRIPTION,
                               epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("images", nargs="+", metavar="IMAGE",
                    help="SOURCE TARGET [TARGET ...], or one folder of images, or (with --sequence) frames")
@@ -66,7 +69,8 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
                           "matrix, or a COLMAP cameras.txt/.bin")
     cam.add_argument("--colmap", metavar="DIR", help="COLMAP model folder; the camera of the source image is used")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (one sub-folder per source)")
-    p.add_argument("--weights", metavar="PATH", help="checkpoint (default: the shipped fmnet/weights/fmd_default.pt)")
+    p.add_argument("--weights", metavar="PATH", help="an FMD.save file, a training checkpoint or a run folder "
+                   "(default: the shipped fmnet/weights/fmd_default.pt)")
     p.add_argument("--size", metavar="WxH", type=parse_size,
                    help="network input size (default: about the training resolution, multiples of 32, same aspect)")
     p.add_argument("--device", default=None, metavar="cpu|cuda", help="default: cuda when available, else cpu")
@@ -228,30 +232,67 @@ def _size_from(value) -> tuple[int, int] | None:
     return None
 
 
-def network_size_for(weights: str | Path | None) -> tuple[int, int] | None:
-    """The ``(W, H)`` a checkpoint was trained at, when its ``extra`` records it (``size``/``train_size``/
-    ``image_size``, at the top level or in ``extra['data']`` / ``extra['train']``), else ``None``."""
-    import fmnet
-
-    path = Path(weights) if weights is not None else fmnet.DEFAULT_WEIGHTS
-    if not path.is_file():
+def _size_in(d) -> tuple[int, int] | None:
+    """``size``/``train_size``/``image_size`` of a dict, or of its ``data`` / ``train`` / ``config`` sub-dicts."""
+    if not isinstance(d, dict):
         return None
-    extra = fmnet.read_checkpoint(path).get("extra") or {}
-    scopes = [extra] + [extra[k] for k in ("data", "train", "config") if isinstance(extra.get(k), dict)]
-    for scope in scopes:
-        for key in ("size", "train_size", "image_size"):
-            size = _size_from(scope.get(key))
-            if size is not None:
-                return size
+    for key in ("size", "train_size", "image_size"):
+        size = _size_from(d.get(key))
+        if size is not None:
+            return size
+    for key in ("data", "train", "config"):
+        size = _size_in(d.get(key)) if isinstance(d.get(key), dict) else None
+        if size is not None:
+            return size
     return None
 
 
-def load_model(weights: str | Path | None, device: torch.device):
-    """``fmnet.load`` with the training size it records: ``(model, (W, H) or None)``."""
+def _weights_file(weights: str | Path | None) -> Path:
     import fmnet
 
-    model = fmnet.load(weights, device=device)
-    return model, network_size_for(weights)
+    path = Path(weights) if weights is not None else fmnet.DEFAULT_WEIGHTS
+    if path.is_dir():  # a training run folder, as `fmd eval --weights` takes
+        best = path / "checkpoints" / "best.pt"
+        path = best if best.is_file() else path / "checkpoints" / "last.pt"
+    return path
+
+
+def network_size_for(weights: str | Path | None) -> tuple[int, int] | None:
+    """The ``(W, H)`` a checkpoint was trained at, or ``None`` when nothing records it.
+
+    Looked up in the ``.json`` record that ``fmd train --export`` writes beside the weights
+    (``config.data.size``), in the checkpoint's ``extra`` (``size``, ``train_size`` or ``image_size``) and, for a
+    training checkpoint or run folder, in its training config.
+    """
+    path = _weights_file(weights)
+    record = path.with_suffix(".json")
+    if record.is_file():
+        try:
+            size = _size_in(json.loads(record.read_text()).get("config"))
+        except (ValueError, AttributeError):
+            size = None
+        if size is not None:
+            return size
+    if not path.is_file():
+        return None
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # not a checkpoint: the model loader reports it properly
+        return None
+    if not isinstance(ckpt, dict):
+        return None
+    return _size_in(ckpt.get("extra")) or _size_in(ckpt.get("config") if ckpt.get("kind") == "fmd-train" else None)
+
+
+def load_model(weights: str | Path | None, device: torch.device):
+    """An FMD in eval mode and its training size: ``(model, (W, H) or None)``.
+
+    ``weights`` is an ``FMD.save`` file, a training checkpoint, a ``fmd train`` run folder, or ``None`` for the
+    shipped weights (``fmnet.load()``); a missing file raises FileNotFoundError naming it.
+    """
+    from fmnet.train.export import load_any_model
+
+    return load_any_model(weights, device=device), network_size_for(weights)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -318,6 +359,37 @@ def translation_scales(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tensor
 
 # ----------------------------------------------------------------------------------------------------------------
 
+def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                  baseline: float | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Run ``model.predict`` on one source and put all its outputs on one scale.
+
+    The first target's translation has length 1 (``baseline`` with ``baseline`` given) and the depth is in the
+    same unit; the other targets' translations are scaled by :func:`translation_scales`.
+
+    Args:
+        model: an :class:`fmnet.FMD`.
+        source: ``(3, H, W)`` in ``[0, 1]``; ``targets``: ``(N, 3, H, W)``; ``K``: ``(3, 3)`` of these pixels.
+        baseline: length of the first target's translation (metres), or ``None``.
+
+    Returns:
+        ``(depth (1, H, W) float32, flows (N, 2, H, W) float32, T_tgt_src (N, 4, 4) float64)`` on the CPU.
+    """
+    device = next(model.parameters()).device
+    res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device))
+    depth, flows = res.depth[0].float().cpu(), res.flows[0].float().cpu()
+    R, t = res.R[0].double().cpu(), res.t[0].double().cpu()
+    t = t / t[0].norm().clamp_min(1e-12)  # depth is in units of the first target's translation
+    if t.shape[0] > 1:  # the first target fixes the scale; the others are fitted to the depth
+        scales = torch.cat([torch.ones(1, dtype=torch.float64),
+                            translation_scales(depth, flows[1:], K, R[1:], t[1:])])
+        t = t * scales[:, None]
+    if baseline is not None:
+        depth, t = depth * float(baseline), t * float(baseline)
+    T = torch.eye(4, dtype=torch.float64).repeat(t.shape[0], 1, 1)
+    T[:, :3, :3], T[:, :3, 3] = R, t
+    return depth, flows, T
+
+
 def _folder_names(jobs: list[tuple[Path, list[Path]]]) -> list[str]:
     names, seen = [], {}
     for src, _ in jobs:
@@ -341,9 +413,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         intrinsics_from_colmap(args.colmap, image_name=jobs[0][0].name)
     device = resolve_device(args.device)
-    model, train_size = load_model(args.weights, device)
+    train_size = network_size_for(args.weights)
     pixels = train_size[0] * train_size[1] if train_size else DEFAULT_PIXELS
     frames = _Frames(args.size, pixels, capacity=2 * args.neighbours + 4)
+    for path in [jobs[0][0], *jobs[0][1]]:  # unreadable or mismatched images fail before the model loads
+        frames.get(path)
+    from fmnet.train.export import load_any_model
+
+    model = load_any_model(args.weights, device=device)
     out_root = Path(args.out)
     unit = "metre" if args.baseline is not None else "unit-length translation"
     depth_unit = "metres" if args.baseline is not None else "units of the first target's translation"
@@ -353,21 +430,10 @@ def run(args: argparse.Namespace) -> int:
         src_img = frames.get(src)
         tgt_imgs = [frames.get(p) for p in tgts]
         K = _camera(args, src, frames.first[1], frames.net_size)
-        source_t = tensor_from_image(src_img)[None].to(device)
-        targets_t = tensor_from_image(np.stack(tgt_imgs))[None].to(device)
-        res = model.predict(source_t, targets_t, K[None].float().to(device))
-        depth, flows = res.depth[0].cpu(), res.flows[0].cpu()
-        R, t = res.R[0].cpu().double(), res.t[0].cpu().double()
-        t = t / t[0].norm().clamp_min(1e-12)  # depth is in units of the first target's translation
-        if len(tgts) > 1:  # the first target fixes the scale; the others are fitted to the depth
-            scales = torch.cat([torch.ones(1, dtype=torch.float64),
-                                translation_scales(depth, flows[1:], K, R[1:], t[1:])])
-            t = t * scales[:, None]
-        if args.baseline is not None:
-            depth, t = depth * args.baseline, t * args.baseline
-        T = torch.eye(4, dtype=torch.float64).repeat(len(tgts), 1, 1)
-        T[:, :3, :3], T[:, :3, 3] = R, t
-        write_prediction(out_root / folder, source_t[0].cpu(), K, depth, flows, T, targets=targets_t[0].cpu(),
+        source_t, targets_t = tensor_from_image(src_img), tensor_from_image(np.stack(tgt_imgs))
+        depth, flows, T = predict_views(model, source_t, targets_t, K, baseline=args.baseline)
+        R = T[:, :3, :3]
+        write_prediction(out_root / folder, source_t, K, depth, flows, T, targets=targets_t,
                          source_name=src.name, target_names=[p.name for p in tgts], unit=unit)
         d = depth[depth > 0]
         angles = rotation_error_deg(R, torch.eye(3, dtype=R.dtype).expand_as(R))

@@ -114,8 +114,8 @@ class SceneGenerator:
             return pose, focus, d, K_low
         return None
 
-    def _target(self, rng: np.random.Generator, scene: Scene, source: np.ndarray, focus: np.ndarray,
-                d_low: torch.Tensor, K_low: torch.Tensor):
+    def _target(self, rng: np.random.Generator, scene: Scene, K: np.ndarray, source: np.ndarray,
+                focus: np.ndarray, d_low: torch.Tensor, K_low: torch.Tensor):
         cfg = self.config
         motion = cfg.motions[int(rng.integers(len(cfg.motions)))]
         dist = float(np.linalg.norm(focus - source[:3, 3]))
@@ -127,10 +127,12 @@ class SceneGenerator:
         for _ in range(cfg.max_retries):
             pose = target_pose(rng, source, focus, motion, b * scale, orbit * scale, roll * scale, jitter * scale)
             scale *= 0.7
-            if bool(points_inside(scene, torch.tensor(pose[None, :3, 3], dtype=torch.float32), 0.25)[0]):
+            if pose[2, 3] < 0.25 or bool(points_inside(scene, torch.tensor(pose[None, :3, 3],
+                                                                          dtype=torch.float32), 0.25)[0]):
                 continue
-            T = fmgeo.relative_pose(torch.tensor(source)[None], torch.tensor(pose)[None])
-            _, valid = flow_from_depth(d_low[None, None].double(), K_low[None], T)
+            T = fmgeo.relative_pose(torch.tensor(source)[None], torch.tensor(pose)[None]).float()
+            d_tgt, _ = self._lowres(scene, K, pose[None])
+            _, valid = flow_from_depth(d_low[None, None], K_low[None].float(), T, d_tgt, rel_tol=0.05)
             overlap = float(valid.sum()) / max(float((d_low > 0).sum()), 1.0)
             if overlap >= cfg.min_overlap:
                 return pose, motion
@@ -162,7 +164,7 @@ class SceneGenerator:
             source, focus, d_low, K_low = src
             poses, motions = [source], []
             for _ in range(cfg.num_views - 1):
-                tgt = self._target(rng, scene, source, focus, d_low, K_low)
+                tgt = self._target(rng, scene, K, source, focus, d_low, K_low)
                 if tgt is None:
                     break
                 poses.append(tgt[0])

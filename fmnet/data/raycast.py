@@ -26,7 +26,9 @@ __all__ = ["ShadowMap", "shadow_map_from_scene", "ray_directions", "render_views
 
 _EPS = 1e-4
 _OTHERS = torch.tensor([[1, 2], [0, 2], [0, 1]])
+_UPV = torch.tensor([0.0, 0.0, 1.0])
 _BIG = 1e30
+_GROUND_FAR = 400.0  # the ground plane ends at this ray parameter (sky beyond)
 
 
 def ray_directions(K: torch.Tensor, cam2world: torch.Tensor, height: int, width: int) -> torch.Tensor:
@@ -50,17 +52,14 @@ def _box_t(o: torch.Tensor, d: torch.Tensor, center: torch.Tensor, rot: torch.Te
            inside: bool) -> torch.Tensor:
     """Ray parameter of the first hit of one box (``_BIG`` where missed). o, d broadcast to (..., 3)."""
     ol = (o - center) @ rot
-    dl = d @ rot
-    dl = torch.where(dl.abs() < 1e-12, torch.full_like(dl, 1e-12), dl)
-    inv = 1.0 / dl
+    inv = (d @ rot).reciprocal_()  # +-inf for axis-parallel rays: the slab test still works
     t1 = (-half - ol) * inv
     t2 = (half - ol) * inv
-    tnear = torch.minimum(t1, t2).amax(-1)
     tfar = torch.maximum(t1, t2).amin(-1)
     if inside:
-        return torch.where(tfar > _EPS, tfar, torch.full_like(tfar, _BIG))
-    hit = (tnear <= tfar) & (tnear > _EPS)
-    return torch.where(hit, tnear, torch.full_like(tnear, _BIG))
+        return tfar.masked_fill_(~(tfar > _EPS), _BIG)
+    tnear = torch.minimum(t1, t2).amax(-1)
+    return tnear.masked_fill_(~((tnear <= tfar) & (tnear > _EPS)), _BIG)
 
 
 def _sphere_t(o: torch.Tensor, d: torch.Tensor, center: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
@@ -108,6 +107,12 @@ def _zbuffer(scene: Scene, o: torch.Tensor, dirs: torch.Tensor, rects, casters_o
     tbuf = torch.full(shape, _BIG, dtype=dirs.dtype)
     ibuf = torch.full(shape, -1, dtype=torch.long)
     mb = scene.num_boxes
+    if scene.ground and not casters_only:
+        oz = o[..., 2]
+        dz = dirs[..., 2]
+        t = -oz / dz
+        tbuf = torch.where((dz < 0) & (oz > 0) & (t > _EPS) & (t < _GROUND_FAR), t, tbuf)
+        ibuf.masked_fill_(tbuf < _BIG, mb + scene.num_spheres)
     for k, rect in enumerate(rects):
         if rect is None:
             continue
@@ -189,58 +194,63 @@ def shadow_map_from_scene(scene: Scene, size: int) -> ShadowMap:
     return ShadowMap(depth=t, origin=origin, axes=axes, texel=texel)
 
 
-def _shade(scene: Scene, bank: TextureBank, origin: torch.Tensor, dirs: torch.Tensor, t: torch.Tensor,
-           ids: torch.Tensor, focal: float, smap: Optional[ShadowMap]) -> torch.Tensor:
+def _shade(scene: Scene, bank: TextureBank, origin: torch.Tensor, dirs: torch.Tensor, inv_norm: torch.Tensor,
+           t: torch.Tensor, ids: torch.Tensor, focal: float, smap: Optional[ShadowMap]) -> torch.Tensor:
     """RGB (H, W, 3) of one frame from its z-buffer (computed for every pixel, sky blended in at the end)."""
     h, w = t.shape
-    d = dirs.reshape(-1, 3)
-    tt = t.reshape(-1)
-    kk = ids.reshape(-1)
+    n = h * w
+    d = dirs.reshape(n, 3)
+    kk = ids.reshape(n)
     sky = kk < 0
-    tt = torch.where(sky, torch.ones_like(tt), tt)
-    dnorm = d.norm(dim=-1, keepdim=True)
-    x = origin + tt[:, None] * d
+    tt = t.reshape(n).masked_fill(sky, 1.0)
+    x = torch.addcmul(origin, tt[:, None], d)
     mb, ms = scene.num_boxes, scene.num_spheres
-    k = kk.clamp(0, mb - 1)
-    rot = scene.box_rot[k]
-    half = scene.box_half[k]
-    p = torch.bmm((x - scene.box_center[k]).unsqueeze(1), rot).squeeze(1)
-    axis = (p.abs() / half).argmax(-1, keepdim=True)
-    side = (p.gather(1, axis) > 0).long()
-    sign = side.to(x.dtype) * 2 - 1
-    normal = rot.gather(2, axis[:, None, :].expand(-1, 3, 1)).squeeze(2) * sign
-    others = _OTHERS[axis.squeeze(1)]
+    # boxes (computed for all pixels, replaced below where another primitive was hit)
+    bp = scene.box_table.index_select(0, kk.clamp(0, mb - 1))
+    rot = bp[:, :9].view(n, 3, 3)
+    half = bp[:, 12:15]
+    p = torch.bmm((x - bp[:, 9:12]).unsqueeze(1), rot).squeeze(1)
+    axis = (p.abs() / half).argmax(-1)
+    side = p.gather(1, axis[:, None]).squeeze(1) > 0
+    onehot = torch.nn.functional.one_hot(axis, 3).to(x.dtype) * (side.to(x.dtype) * 2 - 1)[:, None]
+    normal = torch.bmm(rot, onehot.unsqueeze(2)).squeeze(2)
+    others = _OTHERS.index_select(0, axis)
     local = p.gather(1, others) + half.gather(1, others)
-    face = k * 6 + axis.squeeze(1) * 2 + side.squeeze(1)
+    face = kk.clamp(0, mb - 1) * 6 + axis * 2 + side.long()
     if ms:
-        isbox = (kk < mb)
+        isph = (kk >= mb) & (kk < mb + ms)
         ks = (kk - mb).clamp(0, ms - 1)
-        r = scene.sph_radius[ks]
-        n = (x - scene.sph_center[ks]) / r[:, None]
-        n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        phi = torch.atan2(n[:, 1], n[:, 0]) + math.pi
-        theta = torch.acos(n[:, 2].clamp(-1, 1))
-        normal = torch.where(isbox[:, None], normal, n)
-        local = torch.where(isbox[:, None], local, torch.stack([phi * r, theta * r], -1))
-        face = torch.where(isbox, face, 6 * mb + ks)
+        c = scene.sph_center.index_select(0, ks)
+        r = scene.sph_radius.index_select(0, ks)
+        nrm = (x - c) / r[:, None]
+        phi = torch.atan2(nrm[:, 1], nrm[:, 0]) + math.pi
+        theta = torch.acos(nrm[:, 2].clamp(-1, 1))
+        normal = torch.where(isph[:, None], nrm, normal)
+        local = torch.where(isph[:, None], torch.stack([phi * r, theta * r], -1), local)
+        face = torch.where(isph, 6 * mb + ks, face)
+    if scene.ground:
+        isg = kk == mb + ms
+        normal = torch.where(isg[:, None], _UPV, normal)
+        local = torch.where(isg[:, None], x[:, :2], local)
+        face = face.masked_fill(isg, 6 * mb + ms)
     # face the camera
-    facing = (normal * d).sum(-1, keepdim=True)
-    normal = torch.where(facing > 0, -normal, normal)
-    cos_view = (facing.abs() / dnorm).squeeze(1).clamp_min(1.0 / 16)
-    aff = scene.face_affine[face]
-    uv = torch.baddbmm(aff[:, :, 2:], aff[:, :, :2], local.unsqueeze(2)).squeeze(2)
-    footprint = tt / focal / cos_view.sqrt()
-    lod = torch.log2((footprint * scene.face_density[face]).clamp_min(1e-6))
-    albedo = bank.sample(scene.face_tex[face], uv, lod) * scene.face_tint[face]
+    facing = (normal * d).sum(-1)
+    normal = torch.where((facing > 0)[:, None], -normal, normal)
+    cos_view = (facing.abs() * inv_norm).clamp_min(1.0 / 16)
+    ft = scene.face_table.index_select(0, face)
+    u = ft[:, 0] * local[:, 0] + ft[:, 1] * local[:, 1] + ft[:, 2]
+    v = ft[:, 3] * local[:, 0] + ft[:, 4] * local[:, 1] + ft[:, 5]
+    lod = torch.log2((tt * ft[:, 6] / (focal * cos_view.sqrt())).clamp_min(1e-6))
+    albedo = bank.sample(scene.face_tex.index_select(0, face), torch.stack([u, v], -1), lod) * ft[:, 7:10]
     wv = scene.waves
-    mod = 1.0 + torch.sin(torch.addmm(wv[:, 3], x, wv[:, :3].t())) @ wv[:, 4]
+    mod = torch.sin(x @ wv[:, :3].t() + wv[:, 3]) @ wv[:, 4] + 1.0
     diffuse = (normal @ scene.sun_dir).clamp_min(0)
     if smap is not None:
         diffuse = diffuse * smap.visibility(x + (normal + 1.5 * scene.sun_dir) * smap.texel)
-    light = scene.ambient + diffuse[:, None] * scene.sun_color
-    rgb = albedo * (mod[:, None] * light)
+    light = torch.addcmul(scene.ambient, diffuse[:, None], scene.sun_color) * mod[:, None]
+    rgb = albedo * light
     if sky.any():
-        el = (d[:, 2:3] / dnorm).clamp(0, 1).sqrt()
+        el = (d[:, 2] * inv_norm).clamp(0, 1).sqrt()[:, None]
         rgb = torch.where(sky[:, None], scene.sky_horizon + (scene.sky_zenith - scene.sky_horizon) * el, rgb)
     return rgb.clamp_(0, 1).view(h, w, 3)
 
@@ -269,6 +279,7 @@ def render_views(scene: Scene, bank: Optional[TextureBank], K: torch.Tensor, cam
     corners = _box_corners(scene)
     full = torch.cat([scene.box_inside, torch.zeros(scene.num_spheres, dtype=torch.bool)])
     focal = float(math.sqrt(K[0, 0] * K[1, 1]))
+    inv_norm = dirs[0].norm(dim=-1).reciprocal().reshape(-1)  # |R d| = |d|: the same for every view
     depths, images = [], []
     for i in range(cam2world.shape[0]):
         r, o = cam2world[i, :3, :3], cam2world[i, :3, 3]
@@ -279,6 +290,6 @@ def render_views(scene: Scene, bank: Optional[TextureBank], K: torch.Tensor, cam
         t, ids = _zbuffer(scene, o, dirs[i], rects)
         depths.append(torch.where(ids >= 0, t, torch.zeros_like(t)))
         if not depth_only:
-            images.append(_shade(scene, bank, o, dirs[i], t, ids, focal, shadow_map).permute(2, 0, 1))
+            images.append(_shade(scene, bank, o, dirs[i], inv_norm, t, ids, focal, shadow_map).permute(2, 0, 1))
     depth = torch.stack(depths)[:, None]
     return (torch.stack(images) if images else None), depth

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 import torch
@@ -21,7 +21,8 @@ __all__ = ["Scene", "sample_scene", "rotation_z", "points_inside"]
 
 @dataclass(frozen=True)
 class Scene:
-    """A static scene (all float32 tensors; Mb boxes, Ms spheres, F = 6 Mb + Ms textured faces).
+    """A static scene (all float32 tensors; Mb boxes, Ms spheres, an optional ground plane z = 0, and
+    F = 6 Mb + Ms (+ 1) textured faces).
 
     Attributes:
         kind: ``room``, ``street`` or ``field``.
@@ -31,10 +32,13 @@ class Scene:
         box_inside: (Mb,) bool, the box is seen from inside (a room shell).
         box_caster: (Mb,) bool, the box casts shadows.
         sph_center: (Ms, 3); sph_radius: (Ms,); sph_caster: (Ms,) bool.
+        ground: the scene has the ground plane z = 0 (primitive id ``Mb + Ms``, face ``6 Mb + Ms``).
+        box_table: (Mb, 15) packed box rotation (9, row-major), centre (3), half extents (3).
         face_tex: (F,) long texture tile per face (box b face 2a+s is ``6b + 2a + s``; sphere s is ``6Mb + s``).
         face_affine: (F, 2, 3) map from face coordinates in metres ``[p, q, 1]`` to texture coordinates.
         face_density: (F,) texels per metre (selects the mip level).
         face_tint: (F, 3) colour multiplier.
+        face_table: (F, 10) packed affine (6), density (1), tint (3).
         waves: (Kw, 5) world-space colour modulation: wave vector (3), phase, amplitude.
         sun_dir: (3,) unit vector towards the sun; sun_color: (3,); ambient: (3,).
         sky_horizon, sky_zenith: (3,) sky colours (rays that hit nothing).
@@ -53,10 +57,13 @@ class Scene:
     sph_center: torch.Tensor
     sph_radius: torch.Tensor
     sph_caster: torch.Tensor
+    ground: bool
+    box_table: torch.Tensor
     face_tex: torch.Tensor
     face_affine: torch.Tensor
     face_density: torch.Tensor
     face_tint: torch.Tensor
+    face_table: torch.Tensor
     waves: torch.Tensor
     sun_dir: torch.Tensor
     sun_color: torch.Tensor
@@ -114,6 +121,8 @@ def points_inside(scene: Scene, points: torch.Tensor, margin: float) -> torch.Te
     inside_shrunk = (a <= scene.box_half[None] - margin).all(-1)
     solid = ~scene.box_inside[None]
     bad = (inside_grown & solid).any(-1) | (~inside_shrunk & ~solid).any(-1)
+    if scene.ground:
+        bad = bad | (p[:, 2] <= margin)
     if scene.num_spheres:
         d = (p[:, None, :] - scene.sph_center[None]).norm(dim=-1)
         bad = bad | (d <= scene.sph_radius[None] + margin).any(-1)
@@ -133,6 +142,7 @@ class _Builder:
         self.box_faces: List[Tuple[int, np.ndarray, float, np.ndarray]] = []
         self.sph_faces: List[Tuple[int, np.ndarray, float, np.ndarray]] = []
         self.interest: List[np.ndarray] = []
+        self.ground_face: Optional[Tuple[int, np.ndarray, float, np.ndarray]] = None
 
     def _tint(self) -> np.ndarray:
         return self.rng.uniform(0.7, 1.15, 3) * self.rng.uniform(0.8, 1.1)
@@ -184,7 +194,7 @@ class _Builder:
         sc = torch.tensor(np.array([s[0] for s in self.spheres]), dtype=f32).reshape(-1, 3)
         sr = torch.tensor([s[1] for s in self.spheres], dtype=f32)
         scast = torch.tensor([s[2] for s in self.spheres], dtype=torch.bool)
-        faces = self.box_faces + self.sph_faces
+        faces = self.box_faces + self.sph_faces + ([self.ground_face] if self.ground_face else [])
         # lighting: time of day
         elev = math.radians(rng.uniform(*cfg.sun_elevation_deg))
         azim = rng.uniform(0, 2 * math.pi)
@@ -202,13 +212,16 @@ class _Builder:
         waves = np.concatenate([dirs * (2 * math.pi / lengths)[:, None], rng.uniform(0, 2 * math.pi, (kw, 1)),
                                 np.full((kw, 1), cfg.modulation / kw)], 1)
         interest = np.array(self.interest) if self.interest else np.zeros((1, 3))
+        face_tex = torch.tensor([f[0] for f in faces], dtype=torch.long)
+        face_affine = torch.tensor(np.array([f[1] for f in faces]), dtype=f32).reshape(-1, 2, 3)
+        face_density = torch.tensor([f[2] for f in faces], dtype=f32)
+        face_tint = torch.tensor(np.array([f[3] for f in faces]), dtype=f32).reshape(-1, 3)
         return Scene(
             kind=kind, box_center=bc, box_rot=br, box_half=bh, box_inside=bi, box_caster=bcast,
-            sph_center=sc, sph_radius=sr, sph_caster=scast,
-            face_tex=torch.tensor([f[0] for f in faces], dtype=torch.long),
-            face_affine=torch.tensor(np.array([f[1] for f in faces]), dtype=f32).reshape(-1, 2, 3),
-            face_density=torch.tensor([f[2] for f in faces], dtype=f32),
-            face_tint=torch.tensor(np.array([f[3] for f in faces]), dtype=f32).reshape(-1, 3),
+            sph_center=sc, sph_radius=sr, sph_caster=scast, ground=self.ground_face is not None,
+            box_table=torch.cat([br.reshape(-1, 9), bc, bh], 1).contiguous(),
+            face_tex=face_tex, face_affine=face_affine, face_density=face_density, face_tint=face_tint,
+            face_table=torch.cat([face_affine.reshape(-1, 6), face_density[:, None], face_tint], 1).contiguous(),
             waves=torch.tensor(waves, dtype=f32),
             sun_dir=torch.tensor(sun_dir, dtype=f32), sun_color=torch.tensor(sun_color, dtype=f32),
             ambient=torch.tensor(ambient, dtype=f32),
@@ -247,7 +260,7 @@ def _room(b: _Builder) -> Scene:
 
 
 def _ground(b: _Builder) -> None:
-    b.box([0, 0, -0.5], [150, 150, 0.5], caster=False, interest=False)
+    b.ground_face = b._face(int(b.rng.integers(b.num_textures)), 6.0)
 
 
 def _street(b: _Builder) -> Scene:

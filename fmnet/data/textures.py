@@ -153,16 +153,15 @@ class TextureBank:
         atlas: (1, 3, HA, WA) float32 atlas holding every tile at every mip level.
         size: tile side at level 0 in texels.
         levels: number of mip levels (level l has side ``size / 2**l``).
-        cols: tiles per atlas row.
-        level_y: (levels,) float64 row offset of each level's block in the atlas.
+        table: (count * levels, 4) per tile and level: normalised grid offset (x, y) and scale (x, y), so that
+            texture coordinate f in [0, 1)^2 maps to the grid position ``offset + f * scale``.
         count: number of tiles.
     """
 
     atlas: torch.Tensor
     size: int
     levels: int
-    cols: int
-    level_y: torch.Tensor
+    table: torch.Tensor
     count: int
 
     def sample(self, tex: torch.Tensor, uv: torch.Tensor, lod: torch.Tensor) -> torch.Tensor:
@@ -181,26 +180,16 @@ class TextureBank:
             return uv.new_zeros(0, 3)
         lod = lod.clamp(0, self.levels - 1 - 1e-4)
         l0 = lod.floor()
-        frac = (lod - l0).unsqueeze(-1)
-        l0 = l0.long()
-        frac_uv = uv - uv.floor()
-        row = torch.div(tex, self.cols, rounding_mode="floor")
-        col = tex - row * self.cols
-        coords = []
-        for lev in (l0, l0 + 1):
-            side = (self.size // (2 ** lev)).to(uv.dtype)
-            cell = side + 2 * _PAD
-            x = col.to(uv.dtype) * cell + _PAD + frac_uv[:, 0] * side - 0.5
-            y = self.level_y.to(uv.dtype)[lev] + row.to(uv.dtype) * cell + _PAD + frac_uv[:, 1] * side - 0.5
-            coords.append(torch.stack([x, y], -1))
-        xy = torch.cat(coords, 0)
-        ha, wa = self.atlas.shape[-2:]
-        grid = torch.empty_like(xy)
-        grid[:, 0] = (xy[:, 0] + 0.5) * (2.0 / wa) - 1.0
-        grid[:, 1] = (xy[:, 1] + 0.5) * (2.0 / ha) - 1.0
-        rgb = F.grid_sample(self.atlas, grid.view(1, 1, -1, 2).to(self.atlas.dtype), mode="bilinear",
-                            padding_mode="border", align_corners=False)[0, :, 0].t()
-        return rgb[:p] * (1 - frac) + rgb[p:] * frac
+        frac = (lod - l0).unsqueeze(0)
+        base = tex * self.levels + l0.long()
+        f = uv - uv.floor()
+        t0 = self.table.index_select(0, base)
+        t1 = self.table.index_select(0, base + 1)
+        grid = torch.cat([torch.addcmul(t0[:, :2], f, t0[:, 2:]), torch.addcmul(t1[:, :2], f, t1[:, 2:])], 0)
+        rgb = F.grid_sample(self.atlas, grid.view(1, 1, -1, 2), mode="bilinear", padding_mode="border",
+                            align_corners=False)[0, :, 0]
+        a, b = rgb[:, :p], rgb[:, p:]
+        return torch.addcmul(a, b - a, frac).t()
 
 
 def _build_atlas(tiles: List[np.ndarray], levels: int) -> TextureBank:
@@ -222,8 +211,18 @@ def _build_atlas(tiles: List[np.ndarray], levels: int) -> TextureBank:
             y0 = int(level_y[lev]) + r * cell
             x0 = c * cell
             atlas[y0:y0 + cell, x0:x0 + cell] = np.pad(img, ((_PAD, _PAD), (_PAD, _PAD), (0, 0)), mode="wrap")
+    ha, wa = atlas.shape[:2]
+    table = np.zeros((n * levels, 4), np.float64)
+    for i in range(n):
+        r, c = divmod(i, cols)
+        for lev in range(levels):
+            side = size // 2 ** lev
+            cell = side + 2 * _PAD
+            # pixel x = c*cell + PAD + f*side - 0.5 ; grid = (x + 0.5) * 2 / WA - 1 (align_corners=False)
+            table[i * levels + lev] = [(c * cell + _PAD) * 2 / wa - 1, (level_y[lev] + r * cell + _PAD) * 2 / ha - 1,
+                                       side * 2 / wa, side * 2 / ha]
     t = torch.from_numpy(atlas).permute(2, 0, 1).unsqueeze(0).contiguous()
-    return TextureBank(atlas=t, size=size, levels=levels, cols=cols, level_y=torch.from_numpy(level_y), count=n)
+    return TextureBank(atlas=t, size=size, levels=levels, table=torch.from_numpy(table).float(), count=n)
 
 
 @functools.lru_cache(maxsize=4)

@@ -26,7 +26,6 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import Subset
 from tqdm import tqdm
 
 from fmnet.checkpoint import load_into, read_checkpoint, unwrap_model
@@ -86,6 +85,21 @@ def model_from_config(cfg: TrainConfig) -> FMD:
     return model
 
 
+class _CachedSubset:
+    """The first ``n`` samples of a dataset, loaded on first use and kept in memory (validation)."""
+
+    def __init__(self, dataset: Any, n: int) -> None:
+        self.dataset, self.n, self._items = dataset, n, None
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> Any:
+        if self._items is None:
+            self._items = [self.dataset[j] for j in range(self.n)]
+        return self._items[i]
+
+
 def _default_metric(stage: StageConfig) -> str:
     return stage.val_metric or ("epe" if stage.name == "flow" else "l1_rel")
 
@@ -118,7 +132,7 @@ def check_data(cfg: TrainConfig, world: int = 1) -> tuple[dict[int, Any], dict[i
             if len(ds) < cfg.val.samples:
                 raise ConfigError(f"val.samples={cfg.val.samples} is larger than the validation data "
                                   f"({len(ds)} samples with {v} views)")
-            val_sets[v] = Subset(ds, range(cfg.val.samples))
+            val_sets[v] = _CachedSubset(ds, cfg.val.samples)
     return train_sets, val_sets
 
 

@@ -97,9 +97,9 @@ def render(T_cam2world: np.ndarray, K: np.ndarray, width: int, height: int, quad
         tex = _texture(q.texture)
         th, tw = tex.shape[:2]
         # texture coordinates: repeat the photo so texels stay near one pixel
-        scale = max(np.linalg.norm(e1), np.linalg.norm(e2)) / 3.0
+        scale = 1.0
         tx = np.mod(a * (tw - 1) * scale, tw - 1)
-        ty = np.mod(b * (th - 1) * scale * np.linalg.norm(e2) / np.linalg.norm(e1) * tw / th, th - 1)
+        ty = np.mod(b * (th - 1) * scale, th - 1)
         x0 = np.clip(np.floor(tx).astype(int), 0, tw - 2)
         y0 = np.clip(np.floor(ty).astype(int), 0, th - 2)
         fx_, fy_ = (tx - x0)[..., None], (ty - y0)[..., None]

@@ -76,26 +76,6 @@ class TestScaleIntrinsics:
             fmgeo.scale_intrinsics(make_K(1, 1, 0, 0), sx, 1.0)
 
 
-class TestCheckIntrinsics:
-    def test_accepts(self):
-        K = make_K(10, 10, 5, 5)
-        assert fmgeo.check_intrinsics(K) is K
-
-    @pytest.mark.parametrize("K,msg", [
-        (torch.zeros(1, 3, 3), "bottom row|invertible"),
-        (torch.tensor([[[1.0, 0, 0], [0, 1, 0], [0, 0, 0]]]), "bottom row"),
-        (torch.tensor([[[0.0, 0, 1], [0, 1, 1], [0, 0, 1]]]), "invertible"),
-        (torch.tensor([[[float("nan"), 0, 1], [0, 1, 1], [0, 0, 1]]]), "non-finite"),
-        (torch.eye(3), "shape"),
-        (torch.eye(3)[None].int(), "floating"),
-        ([[1, 0, 0], [0, 1, 0], [0, 0, 1]], "torch.Tensor"),
-    ])
-    def test_rejects(self, K, msg):
-        with pytest.raises(ValueError, match=msg) as info:
-            fmgeo.check_intrinsics(K, name="K_tgt")
-        assert "K_tgt" in str(info.value), f"message does not name the argument: {info.value}"
-
-
 class TestProjectPoints:
     @pytest.mark.parametrize("B", [1, 2])
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

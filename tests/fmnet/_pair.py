@@ -103,3 +103,21 @@ def render_pair(H: int = 64, W: int = 64, num_targets: int = 1, seed: int = 0,
     return Pair(source=src_img[None].to(dtype), targets=torch.stack(targets)[None].to(dtype), K=K[None].to(dtype),
                 T_tgt_src=torch.stack(poses)[None].to(dtype), depth=src_depth[None].to(dtype),
                 flow=torch.stack(flows)[None].to(dtype), flow_valid=torch.stack(valids)[None])
+
+
+def tiny_config(**overrides) -> "fmnet.FMDConfig":
+    """A very narrow FMD config (same structure as the paper's) for fast unit tests."""
+    import fmnet
+
+    flow = fmnet.FlowMotionConfig(pyramid_channels=(4, 4, 8, 8, 8), estimator_channels=((8, 8, 8, 4, 4),) * 5,
+                                  pose_feature_channels=4, pose_conv_channels=(8, 8, 8), pose_fc_channels=(16,))
+    depth = fmnet.DepthConfig(encoder_channels=(8, 8, 8, 8, 8), decoder_channels=(8, 8, 8, 8), feature_channels=4,
+                              image_channels=(4, 4, 4, 4))
+    return fmnet.FMDConfig(flow=flow, depth=depth, preset="custom", **overrides)
+
+
+def make_K(B: int, H: int, W: int, f: float | None = None, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """``(B, 3, 3)`` pinhole intrinsics with the principal point at the image centre."""
+    f = f if f is not None else 0.9 * W
+    K = torch.tensor([[f, 0.0, (W - 1) / 2], [0.0, f, (H - 1) / 2], [0.0, 0.0, 1.0]], dtype=dtype)
+    return K.expand(B, 3, 3).clone()

@@ -51,3 +51,59 @@ def make_standin(format: str, path, num_views: int = 2, size=(64, 64), **kw) -> 
     """Drop-in for ``fmnet.data.make_dataset`` (format and path ignored; ``length``/``seed`` options)."""
     return PlaneDataset(num_views=num_views, size=tuple(size), length=int(kw.get("length", 16)),
                         seed=int(kw.get("seed", 0)))
+
+
+def patch_build_dataset(monkeypatch=None) -> None:
+    """Makes ``fmnet.train.loop`` build :class:`PlaneDataset` instead of ``fmnet.data`` datasets."""
+    import fmnet.train.loop as loop
+
+    def build(format, path, num_views, size, options, what="data"):
+        return make_standin(format, path, num_views, size, **options)
+
+    if monkeypatch is not None:
+        monkeypatch.setattr(loop, "build_dataset", build)
+    else:
+        loop.build_dataset = build
+
+
+TINY = {
+    "data": {"size": "64x64", "num_workers": 0, "options": {"length": 8}},
+    "val": {"samples": 2, "every": 0, "options": {"seed": 5, "length": 2}},
+    "optim": {"batch_size": 2},
+    "log": {"every": 1, "image_every": 0, "checkpoint_every": 2, "tensorboard": False},
+    "stages": [{"name": "flow", "steps": 2}, {"name": "depth", "steps": 2}],
+}
+
+
+def to_toml(d: dict) -> str:
+    """A config dict (sections, ``options`` sub-tables, a ``stages`` list) as TOML text."""
+    import json
+
+    def value(v):
+        return "true" if v is True else "false" if v is False else json.dumps(v)
+
+    lines = [f"{k} = {value(v)}" for k, v in d.items() if not isinstance(v, (dict, list))]
+    for name, sec in d.items():
+        if isinstance(sec, dict):
+            lines.append(f"[{name}]")
+            lines += [f"{k} = {value(v)}" for k, v in sec.items() if not isinstance(v, dict)]
+            for k, v in sec.items():
+                if isinstance(v, dict):
+                    lines.append(f"[{name}.{k}]")
+                    lines += [f"{kk} = {value(vv)}" for kk, vv in v.items()]
+    for stage in d.get("stages", []):
+        lines.append("[[stages]]")
+        lines += [f"{k} = {value(v)}" for k, v in stage.items()]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # ``python -m tests.fmnet.train.standin train ...`` = ``fmd train`` on stand-in data
+    import sys
+
+    import torch
+
+    torch.set_num_threads(1)
+    patch_build_dataset()
+    from fmnet.cli import main
+
+    sys.exit(main(sys.argv[1:]))

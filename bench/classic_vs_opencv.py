@@ -1,0 +1,172 @@
+"""Classic pose (ours) vs OpenCV's SIFT + findEssentialMat(USAC_MAGSAC) + recoverPose on real indoor pairs.
+
+Both solvers get the same images and the same SIFT matches (ratio test + mutual check, RootSIFT); only the
+geometry differs: ours = normalised 8-point LO-RANSAC + E = K^T F K + cheirality + two-view bundle adjustment.
+Pairs: 7-Scenes redkitchen frames 10-40 apart whose ground-truth baseline is 0.1-0.4 m, the two TUM fr1 pairs and
+the ScanNet demo frames (reported per dataset). Prints a markdown table of rotation / translation-direction errors.
+
+    .venv/bin/python bench/classic_vs_opencv.py [--data ../shared/data/real] [--max-pairs 40] [--quiet]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import fmgeo
+from baselines.classic import ClassicFailure, PoseConfig, estimate_two_view, fundamental_ransac
+from baselines.classic.features import match_descriptors, sift_features
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _rgb(path: Path) -> np.ndarray:
+    im = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if im is None:
+        raise FileNotFoundError(f"cannot read image {path}")
+    return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
+
+
+def _quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def seven_scenes_pairs(root: Path, gaps=(10, 20, 30, 40), b_min=0.1, b_max=0.4):
+    """Yield (name, img_src, img_tgt, K, T_tgt_src) for 7-Scenes pairs with a 0.1-0.4 m baseline."""
+    K = np.loadtxt(root / "camera-intrinsics.txt")
+    frames = sorted(int(p.name[6:12]) for p in root.glob("frame-*.pose.txt"))
+    poses = {i: np.loadtxt(root / f"frame-{i:06d}.pose.txt") for i in frames}
+    for i in frames:
+        for g in gaps:
+            j = i + g
+            if j not in poses:
+                continue
+            T = np.linalg.inv(poses[j]) @ poses[i]
+            if b_min <= np.linalg.norm(T[:3, 3]) <= b_max:
+                yield f"7scenes {i}->{j}", root / f"frame-{i:06d}.color.jpg", root / f"frame-{j:06d}.color.jpg", K, T
+
+
+def tum_pairs(root: Path):
+    """Yield the TUM fr1 pairs (prev -> curr), K = ROS default 525 (images not undistorted)."""
+    K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+    for case in sorted(root.glob("case_*")):
+        def c2w(name):
+            v = np.loadtxt(case / name).reshape(-1)
+            T = np.eye(4)
+            T[:3, :3] = _quat_xyzw_to_matrix(v[3:7])
+            T[:3, 3] = v[:3]
+            return T
+        T = np.linalg.inv(c2w("pose_curr.txt")) @ c2w("pose_prev.txt")
+        yield f"tum {case.name}", case / "img_prev.png", case / "img_curr.png", K, T
+
+
+def scannet_pairs(root: Path):
+    """Yield all ordered-by-id pairs of the ScanNet demo frames."""
+    K = np.loadtxt(root / "intrinsic" / "intrinsic_depth.txt")[:3, :3]
+    ids = sorted(p.stem for p in (root / "color").glob("*.png"))
+    for a in range(len(ids)):
+        for b in range(a + 1, len(ids)):
+            Ta = np.loadtxt(root / "pose" / f"{ids[a]}.txt")
+            Tb = np.loadtxt(root / "pose" / f"{ids[b]}.txt")
+            yield (f"scannet {ids[a]}->{ids[b]}", root / "color" / f"{ids[a]}.png", root / "color" / f"{ids[b]}.png",
+                   K, np.linalg.inv(Tb) @ Ta)
+
+
+def opencv_pose(p_src: np.ndarray, p_tgt: np.ndarray, K: np.ndarray, threshold: float):
+    """OpenCV's essential matrix with USAC_MAGSAC and recoverPose: (R, t) of T_tgt_src or None."""
+    E, mask = cv2.findEssentialMat(p_src, p_tgt, K, method=cv2.USAC_MAGSAC, prob=0.9999, threshold=threshold)
+    if E is None or E.shape[0] < 3 or E.shape[0] % 3 or E.shape[1] != 3:
+        return None
+    best = None
+    for k in range(E.shape[0] // 3):  # several stacked solutions: keep the one recoverPose likes best
+        n_good, R, t, _ = cv2.recoverPose(E[3 * k:3 * k + 3], p_src, p_tgt, K, mask=mask.copy())
+        if best is None or n_good > best[0]:
+            best = (n_good, R, t.reshape(3))
+    return best[1], best[2]
+
+
+def _err(R, t, T):
+    Rg = torch.as_tensor(T[:3, :3])
+    tg = torch.as_tensor(T[:3, 3])
+    return (float(fmgeo.rotation_error_deg(torch.as_tensor(R, dtype=torch.float64), Rg)),
+            float(fmgeo.translation_error_deg(torch.as_tensor(t, dtype=torch.float64), tg)))
+
+
+def run(data: Path, max_pairs: int, quiet: bool) -> list[dict]:
+    config = PoseConfig()
+    pairs = []
+    s7 = list(seven_scenes_pairs(data / "7scenes_redkitchen"))
+    if len(s7) > max_pairs:  # spread evenly over the sequence
+        s7 = [s7[k] for k in np.linspace(0, len(s7) - 1, max_pairs).round().astype(int)]
+    pairs += s7 + list(tum_pairs(data / "tum_fr1_xyz_pairs")) + list(scannet_pairs(data / "scannet_demo"))
+    rows = []
+    for name, ps, pt, K, T in tqdm(pairs, disable=quiet, desc="pairs"):
+        a, b = _rgb(ps), _rgb(pt)
+        fa, fb = sift_features(a, config.sift), sift_features(b, config.sift)
+        idx = match_descriptors(fa.descriptors, fb.descriptors, config.sift.ratio, config.sift.mutual)
+        p_src, p_tgt = fa.keypoints[idx[:, 0]], fb.keypoints[idx[:, 1]]
+        row = {"dataset": name.split()[0], "pair": name, "baseline_m": float(np.linalg.norm(T[:3, 3])),
+               "matches": len(idx)}
+        t0 = time.perf_counter()
+        try:
+            geo = estimate_two_view(a, b, K, config, features_src=fa)
+            row["ours"] = _err(geo.R, geo.t, T)
+        except ClassicFailure as e:
+            logging.getLogger(__name__).info("%s: classic failed: %s", name, e)
+            row["ours"] = None
+        row["ours_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cv = opencv_pose(p_src, p_tgt, K, config.ransac.threshold) if len(idx) >= 8 else None
+        row["opencv"] = _err(*cv, T) if cv is not None else None
+        row["opencv_s"] = time.perf_counter() - t0
+        rows.append(row)
+        logging.getLogger(__name__).info("%s: %s", name, row)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    out = ["| data | pairs | baseline (m) | method | rot. median | rot. mean | transl. median | transl. mean | failed |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for ds in sorted({r["dataset"] for r in rows}):
+        sub = [r for r in rows if r["dataset"] == ds]
+        base = np.array([r["baseline_m"] for r in sub])
+        for m, label in (("ours", "classic (ours)"), ("opencv", "OpenCV MAGSAC")):
+            ok = [r[m] for r in sub if r[m] is not None]
+            e = np.array(ok) if ok else np.full((1, 2), np.nan)
+            out.append(f"| {ds} | {len(sub)} | {base.min():.2f}-{base.max():.2f} | {label} | {np.median(e[:, 0]):.2f} | "
+                       f"{e[:, 0].mean():.2f} | {np.median(e[:, 1]):.2f} | {e[:, 1].mean():.2f} | "
+                       f"{len(sub) - len(ok)} |")
+    return "\n".join(out)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "real")
+    ap.add_argument("--max-pairs", type=int, default=40, help="7-Scenes pairs at most (spread over the sequence)")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
+    if not args.data.is_dir():
+        raise FileNotFoundError(f"--data: {args.data} is not a directory")
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    rows = run(args.data, args.max_pairs, args.quiet)
+    print(table(rows))
+    ours_t = np.mean([r["ours_s"] for r in rows])
+    cv_t = np.mean([r["opencv_s"] for r in rows])
+    print(f"\nmean time per pair (1 thread): ours {ours_t:.3f} s (incl. target SIFT), OpenCV geometry {cv_t:.3f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
