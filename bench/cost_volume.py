@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as nnf
@@ -113,10 +113,10 @@ def measure(kind: str, samples: int, B: int, C: int, H: int, W: int, device: tor
     fwd = min(a for a, _ in times)
     bwd = min(b for _, b in times)
 
-    saved: List[int] = []
+    saved: Dict[Tuple[int, Tuple[int, ...]], int] = {}
 
-    def pack(x):
-        saved.append(x.numel() * x.element_size())
+    def pack(x):  # the same tensor can be packed more than once: count each storage view once
+        saved[(x.data_ptr(), tuple(x.shape))] = x.numel() * x.element_size()
         return x
 
     args = leaves()
@@ -138,7 +138,7 @@ def measure(kind: str, samples: int, B: int, C: int, H: int, W: int, device: tor
         peak = torch.cuda.max_memory_allocated(device) - base
     else:
         peak = _cpu_peak_bytes(run)
-    return {"fwd_ms": fwd, "bwd_ms": bwd, "peak_mib": peak / 2**20, "saved_mib": sum(saved) / 2**20}
+    return {"fwd_ms": fwd, "bwd_ms": bwd, "peak_mib": peak / 2**20, "saved_mib": sum(saved.values()) / 2**20}
 
 
 def main() -> None:
@@ -150,7 +150,8 @@ def main() -> None:
                         help="grid positions sampled at once (default: fmgeo.default_chunk(D, C))")
     parser.add_argument("--quick", action="store_true", help="level 2 only, one repeat")
     parser.add_argument("--no-dense", action="store_true", help="skip the naive dense reference rows")
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (default 1: stable timings on a shared machine; 0 = torch default)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -50,30 +50,6 @@ def _inputs(B: int, N: int, H: int, W: int, device: torch.device, seed: int = 0)
     return src.to(device), tgt.to(device), K.to(device)
 
 
-def _cpu_peak_bytes(run: Callable[[], None]) -> int:
-    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU], profile_memory=True) as prof:
-        run()
-    records = [e for e in prof.profiler.kineto_results.events()
-               if e.name() == "[memory]" and str(e.device_type()).endswith("CPU")]
-    records.sort(key=lambda e: e.start_ns())
-    cur = peak = 0
-    for e in records:
-        cur += e.nbytes()
-        peak = max(peak, cur)
-    return peak
-
-
-def _peak_mib(run: Callable[[], None], device: torch.device) -> float:
-    if device.type == "cuda":
-        _sync(device)
-        base = torch.cuda.memory_allocated(device)
-        torch.cuda.reset_peak_memory_stats(device)
-        run()
-        _sync(device)
-        return (torch.cuda.max_memory_allocated(device) - base) / 2**20
-    return _cpu_peak_bytes(run) / 2**20
-
-
 def _timed(run: Callable[[], None], device: torch.device, reps: int) -> float:
     run()
     _sync(device)
@@ -86,11 +62,15 @@ def _timed(run: Callable[[], None], device: torch.device, reps: int) -> float:
     return 1000 * statistics.median(times)
 
 
-def _cost_volume_times(run: Callable[[], None], device: torch.device) -> Dict[str, float]:
+def _profiled(run: Callable[[], None], device: torch.device) -> Dict[str, float]:
+    """One profiled run: cost-volume times (``fmd.cost_volume.*`` labels) and peak memory in MiB."""
     acts = [torch.profiler.ProfilerActivity.CPU]
     if device.type == "cuda":
         acts.append(torch.profiler.ProfilerActivity.CUDA)
-    with torch.profiler.profile(activities=acts) as prof:
+        _sync(device)
+        base = torch.cuda.memory_allocated(device)
+        torch.cuda.reset_peak_memory_stats(device)
+    with torch.profiler.profile(activities=acts, profile_memory=device.type == "cpu") as prof:
         with torch.profiler.record_function("fmd.forward"):
             run()
         _sync(device)
@@ -103,6 +83,17 @@ def _cost_volume_times(run: Callable[[], None], device: torch.device) -> Dict[st
             out["cv"] += ms
             if e.key.endswith((".l1", ".l2")):
                 out["cv12"] += ms
+    if device.type == "cuda":
+        out["mib"] = (torch.cuda.max_memory_allocated(device) - base) / 2**20
+    else:
+        records = [e for e in prof.profiler.kineto_results.events()
+                   if e.name() == "[memory]" and str(e.device_type()).endswith("CPU")]
+        records.sort(key=lambda e: e.start_ns())
+        cur = peak = 0
+        for e in records:
+            cur += e.nbytes()
+            peak = max(peak, cur)
+        out["mib"] = peak / 2**20
     return out
 
 
@@ -124,9 +115,9 @@ def bench_inference(preset: str, views: List[int], size, device: torch.device, r
             ms = _timed(run, device, reps)
             if N == 1:
                 single = ms
-            cv = _cost_volume_times(run, device)
+            cv = _profiled(run, device)
             rows.append({"preset": preset, "joint": joint, "N": N, "params": n_params, "ms": ms,
-                         "mib": _peak_mib(run, device), "cv_share": 100 * cv["cv"] / max(cv["total"], 1e-9),
+                         "mib": cv["mib"], "cv_share": 100 * cv["cv"] / max(cv["total"], 1e-9),
                          "cv12": cv["cv12"], "separate": None if single is None else N * single})
     return rows
 
@@ -169,9 +160,12 @@ def main(argv=None) -> int:
     ap.add_argument("--train-size", type=_size, default=(256, 192), help="WxH of the training row (256x192)")
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     ap.add_argument("--no-train", action="store_true", help="skip the forward+backward row")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     views = sorted(set(args.views) | {1})
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
     print(f"# FMD network benchmark: {args.size[0]}x{args.size[1]}, batch 1, eval/no-grad, {name}, "

@@ -89,6 +89,18 @@ def check_batch(names: Dict[str, int], *, allow_one: bool = True) -> int:
     return max(names.values()) if names else 1
 
 
+def check_same_dtype(tensors: Dict[str, torch.Tensor]) -> None:
+    """Check that all tensors share one floating dtype (mixing would fail deep inside torch).
+
+    Raises:
+        ValueError: naming the arguments and their dtypes.
+    """
+    dtypes = {k: v.dtype for k, v in tensors.items()}
+    if len(set(dtypes.values())) > 1:
+        desc = ", ".join(f"{k}: {d}" for k, d in dtypes.items())
+        raise ValueError(f"arguments must have the same dtype ({desc})")
+
+
 def check_same_size(a: torch.Tensor, a_name: str, b: torch.Tensor, b_name: str) -> None:
     """Check that two ``(..., H, W)`` tensors have the same spatial size."""
     if a.shape[-2:] != b.shape[-2:]:

@@ -10,7 +10,7 @@ from typing import Optional, Union
 
 import torch
 
-from ._checks import check_batch, check_intrinsics, check_tensor
+from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 
 __all__ = [
     "pixel_grid",
@@ -113,6 +113,7 @@ def project_points(X: torch.Tensor, K: torch.Tensor, eps: float = 1e-8) -> torch
     sx = check_tensor(X, "X", ("B", "N", 3))
     check_intrinsics(K, "K")
     check_batch({"X": sx["B"], "K": K.shape[0]})
+    check_same_dtype({"X": X, "K": K})
     x = X @ K.transpose(-2, -1)
     z = x[..., 2:]
     z = torch.where(z.abs() < eps, torch.where(z < 0, -eps, eps) * torch.ones_like(z), z)
@@ -132,6 +133,7 @@ def unproject_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     sd = check_tensor(depth, "depth", ("B", 1, "H", "W"))
     check_intrinsics(K, "K")
     check_batch({"depth": sd["B"], "K": K.shape[0]})
+    check_same_dtype({"depth": depth, "K": K})
     return depth * _rays(K, sd["H"], sd["W"])
 
 

@@ -11,14 +11,14 @@ computed in chunks of ``chunk`` grid positions and recomputed in the backward pa
 
 from __future__ import annotations
 
-from typing import Any, Optional, Tuple
+from typing import Any, Callable, Optional, Tuple
 
 import torch
 import torch.nn.functional as nnf
 
-from ._checks import check_batch, check_positive_int, check_tensor
+from ._checks import check_positive_int, check_tensor
 from .camera import normalize_pixels, pixel_grid
-from .epipolar import epipolar_grid
+from .epipolar import epipolar_directions, regularize_flow
 
 __all__ = ["epipolar_cost_volume", "window_cost_volume", "cost_volume_from_grid", "window_grid", "default_chunk"]
 
@@ -43,59 +43,133 @@ def _sample(f_tgt: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
     return nnf.grid_sample(f_tgt, g, mode="bilinear", padding_mode="zeros", align_corners=True)
 
 
-class _CostVolume(torch.autograd.Function):
-    """Chunked correlation; backward recomputes each chunk's samples (first-order gradients).
+def _forward_chunks(f_src: torch.Tensor, f_tgt: torch.Tensor, D: int, chunk: int,
+                    grid_of: Callable[[int, int], torch.Tensor]) -> torch.Tensor:
+    """Costs ``(B, D, H, W)``; ``grid_of(s, k)`` gives the pixel positions ``(B, k, H, W, 2)`` of samples s..s+k."""
+    B, C, H, W = f_src.shape
+    Ht, Wt = f_tgt.shape[-2:]
+    out = f_src.new_empty(B, D, H, W)
+    for s in range(0, D, chunk):
+        k = min(chunk, D - s)
+        sampled = _sample(f_tgt, _normalized_chunk(grid_of(s, k), Ht, Wt)).view(B, C, k, H, W)
+        out[:, s:s + k] = (sampled * f_src.unsqueeze(2)).sum(1) / C
+    return out
 
-    Forward keeps only the inputs and the ``(B, D, H, W)`` output; backward re-samples one chunk at a time and
-    applies the bilinear sampler's backward (``aten::grid_sampler_2d_backward``) for ``f_tgt`` and the grid.
-    """
+
+def _backward_chunks(grad: torch.Tensor, f_src: torch.Tensor, f_tgt: torch.Tensor, chunk: int,
+                     grid_of: Callable[[int, int], torch.Tensor], need_s: bool, need_t: bool,
+                     grid_grad: Optional[Callable[[int, int, torch.Tensor], None]]
+                     ) -> Tuple[Optional[torch.Tensor], Optional[torch.Tensor]]:
+    """Re-sample chunk by chunk; returns the feature gradients and hands each chunk's pixel-grid gradient
+    ``(B, k, H, W, 2)`` to ``grid_grad(s, k, g)``."""
+    B, D, H, W = grad.shape
+    C, Ht, Wt = f_tgt.shape[1:]
+    grad = grad.contiguous()
+    g_src = torch.zeros_like(f_src) if need_s else None
+    g_tgt = torch.zeros_like(f_tgt) if need_t else None
+    need_g = grid_grad is not None
+    # d(normalised)/d(pixel) of normalize_pixels, for the grid gradient.
+    dn = torch.tensor([2.0 / (Wt - 1) if Wt > 1 else 0.0, 2.0 / (Ht - 1) if Ht > 1 else 0.0],
+                      dtype=f_src.dtype, device=f_src.device)
+    for s in range(0, D, chunk):
+        k = min(chunk, D - s)
+        g = _normalized_chunk(grid_of(s, k), Ht, Wt)
+        gk = grad[:, s:s + k].unsqueeze(1) / C  # (B, 1, k, H, W)
+        if need_s:
+            g_src += (_sample(f_tgt, g).view(B, C, k, H, W) * gk).sum(2)
+        if need_t or need_g:
+            g_out = (f_src.unsqueeze(2) * gk).reshape(B, C, k * H, W)
+            gi, gg = torch.ops.aten.grid_sampler_2d_backward(g_out, f_tgt, g, 0, 0, True, [need_t, need_g])
+            if need_t:
+                g_tgt += gi
+            if need_g:
+                grid_grad(s, k, gg.view(B, k, H, W, 2) * dn)
+    return g_src, g_tgt
+
+
+class _GridCostVolume(torch.autograd.Function):
+    """Cost volume at explicit positions ``grid (B, D, H, W, 2)``; backward re-samples chunk by chunk."""
 
     @staticmethod
     def forward(ctx: Any, f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.Tensor,  # type: ignore[override]
                 chunk: int) -> torch.Tensor:
-        B, D, H, W, _ = grid.shape
-        C, Ht, Wt = f_tgt.shape[1:]
-        out = f_src.new_empty(B, D, H, W)
-        for s in range(0, D, chunk):
-            gc = grid[:, s:s + chunk]
-            k = gc.shape[1]
-            sampled = _sample(f_tgt, _normalized_chunk(gc, Ht, Wt)).view(B, C, k, H, W)
-            out[:, s:s + k] = (sampled * f_src.unsqueeze(2)).sum(1) / C
         ctx.save_for_backward(f_src, f_tgt, grid)
         ctx.chunk = chunk
-        return out
+        return _forward_chunks(f_src, f_tgt, grid.shape[1], chunk, lambda s, k: grid[:, s:s + k])
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx: Any, grad: torch.Tensor) -> Tuple[Optional[torch.Tensor], ...]:  # type: ignore[override]
         f_src, f_tgt, grid = ctx.saved_tensors
         need_s, need_t, need_g = ctx.needs_input_grad[:3]
-        B, D, H, W, _ = grid.shape
-        C, Ht, Wt = f_tgt.shape[1:]
-        grad = grad.contiguous()
-        g_src = torch.zeros_like(f_src) if need_s else None
-        g_tgt = torch.zeros_like(f_tgt) if need_t else None
         g_grid = torch.empty_like(grid) if need_g else None
-        # d(normalised)/d(pixel) of normalize_pixels, for the grid gradient.
-        dn = torch.tensor([2.0 / (Wt - 1) if Wt > 1 else 0.0, 2.0 / (Ht - 1) if Ht > 1 else 0.0],
-                          dtype=grid.dtype, device=grid.device)
-        for s in range(0, D, ctx.chunk):
-            gc = grid[:, s:s + ctx.chunk]
-            k = gc.shape[1]
-            g = _normalized_chunk(gc, Ht, Wt)
-            gk = grad[:, s:s + k].unsqueeze(1) / C  # (B, 1, k, H, W)
-            if need_s:
-                sampled = _sample(f_tgt, g).view(B, C, k, H, W)
-                g_src += (sampled * gk).sum(2)
-                del sampled
-            if need_t or need_g:
-                g_out = (f_src.unsqueeze(2) * gk).reshape(B, C, k * H, W)
-                gi, gg = torch.ops.aten.grid_sampler_2d_backward(g_out, f_tgt, g, 0, 0, True, [need_t, need_g])
-                if need_t:
-                    g_tgt += gi
-                if need_g:
-                    g_grid[:, s:s + k] = gg.view(B, k, H, W, 2) * dn
+
+        def store(s: int, k: int, gg: torch.Tensor) -> None:
+            g_grid[:, s:s + k] = gg
+
+        g_src, g_tgt = _backward_chunks(grad, f_src, f_tgt, ctx.chunk, lambda s, k: grid[:, s:s + k],
+                                        need_s, need_t, store if need_g else None)
         return g_src, g_tgt, g_grid, None
+
+
+class _LatticeCostVolume(torch.autograd.Function):
+    """Cost volume on a per-pixel lattice ``p_k = center + a_k d_a + b_k d_b``.
+
+    Only ``center``, ``d_a``, ``d_b`` ``(B, 2, H, W)`` and the ``(D, 2)`` offsets ``(a_k, b_k)`` are kept; each
+    chunk's positions are rebuilt on the fly, so no ``(B, D, H, W, 2)`` grid is stored either. Gradients reach the
+    features and ``center``, ``d_a``, ``d_b`` (hence the flow and the pose).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, f_src: torch.Tensor, f_tgt: torch.Tensor, center: torch.Tensor,  # type: ignore[override]
+                d_a: torch.Tensor, d_b: torch.Tensor, offsets: torch.Tensor, chunk: int) -> torch.Tensor:
+        ctx.save_for_backward(f_src, f_tgt, center, d_a, d_b, offsets)
+        ctx.chunk = chunk
+        grid_of = _lattice(center, d_a, d_b, offsets)
+        return _forward_chunks(f_src, f_tgt, offsets.shape[0], chunk, grid_of)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad: torch.Tensor) -> Tuple[Optional[torch.Tensor], ...]:  # type: ignore[override]
+        f_src, f_tgt, center, d_a, d_b, offsets = ctx.saved_tensors
+        need_s, need_t, need_c, need_a, need_b = ctx.needs_input_grad[:5]
+        g_c = torch.zeros_like(center) if need_c else None
+        g_a = torch.zeros_like(d_a) if need_a else None
+        g_b = torch.zeros_like(d_b) if need_b else None
+
+        def accumulate(s: int, k: int, gg: torch.Tensor) -> None:
+            gg = gg.permute(0, 1, 4, 2, 3)  # (B, k, 2, H, W)
+            off = offsets[s:s + k]
+            if need_c:
+                g_c.add_(gg.sum(1))
+            if need_a:
+                g_a.add_((gg * off[:, 0].view(1, k, 1, 1, 1)).sum(1))
+            if need_b:
+                g_b.add_((gg * off[:, 1].view(1, k, 1, 1, 1)).sum(1))
+
+        any_g = need_c or need_a or need_b
+        g_src, g_tgt = _backward_chunks(grad, f_src, f_tgt, ctx.chunk, _lattice(center, d_a, d_b, offsets),
+                                        need_s, need_t, accumulate if any_g else None)
+        return g_src, g_tgt, g_c, g_a, g_b, None, None
+
+
+def _lattice(center: torch.Tensor, d_a: torch.Tensor, d_b: torch.Tensor,
+             offsets: torch.Tensor) -> Callable[[int, int], torch.Tensor]:
+    """``grid_of(s, k)`` for the lattice: positions ``(B, k, H, W, 2)`` of samples s..s+k."""
+    def grid_of(s: int, k: int) -> torch.Tensor:
+        off = offsets[s:s + k]
+        pts = (center.unsqueeze(1) + off[:, 0].view(1, k, 1, 1, 1) * d_a.unsqueeze(1)
+               + off[:, 1].view(1, k, 1, 1, 1) * d_b.unsqueeze(1))
+        return pts.permute(0, 1, 3, 4, 2)
+    return grid_of
+
+
+def _offsets(n_a: int, n_b: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``(D, 2)`` integer offsets ``(a, b)`` for ``a in [-n_a, n_a]`` (major) and ``b in [-n_b, n_b]``."""
+    a = torch.arange(-n_a, n_a + 1, dtype=dtype, device=device)
+    b = torch.arange(-n_b, n_b + 1, dtype=dtype, device=device)
+    aa, bb = torch.meshgrid(a, b, indexing="ij")
+    return torch.stack([aa.reshape(-1), bb.reshape(-1)], -1)
 
 
 def _check_features(f_src: torch.Tensor, f_tgt: torch.Tensor) -> Tuple[int, int, int, int]:
@@ -131,7 +205,7 @@ def cost_volume_from_grid(f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.
     if chunk is None:
         chunk = default_chunk(sg["D"], C)
     check_positive_int(chunk, "chunk", allow_zero=False)
-    return _CostVolume.apply(f_src, f_tgt, grid.to(f_src.dtype), chunk)
+    return _GridCostVolume.apply(f_src, f_tgt, grid.to(f_src.dtype), chunk)
 
 
 def epipolar_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.Tensor, F: torch.Tensor,
@@ -161,8 +235,26 @@ def epipolar_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.T
     sf = check_tensor(flow, "flow", ("B", 2, "H", "W"))
     if (sf["B"], sf["H"], sf["W"]) != (B, H, W):
         raise ValueError(f"flow must have shape ({B}, 2, {H}, {W}) like f_src, got {tuple(flow.shape)}")
-    grid = epipolar_grid(flow, F, h_max, v_max)
-    return cost_volume_from_grid(f_src, f_tgt, grid.expand(B, -1, -1, -1, -1), chunk)
+    check_tensor(F, "F", ("B", 3, 3))
+    check_positive_int(h_max, "h_max")
+    check_positive_int(v_max, "v_max")
+    w_r = regularize_flow(flow, F)
+    d_par, d_perp = epipolar_directions(F, H, W)
+    center = pixel_grid(H, W, device=flow.device, dtype=flow.dtype) + w_r
+    offsets = _offsets(h_max, v_max, f_src.dtype, f_src.device)  # (h, v), h-major as epipolar_grid
+    return _lattice_volume(f_src, f_tgt, center, d_par, d_perp, offsets, chunk)
+
+
+def _lattice_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, center: torch.Tensor, d_a: torch.Tensor,
+                    d_b: torch.Tensor, offsets: torch.Tensor, chunk: Optional[int]) -> torch.Tensor:
+    B, C = f_src.shape[:2]
+    if chunk is None:
+        chunk = default_chunk(offsets.shape[0], C)
+    check_positive_int(chunk, "chunk", allow_zero=False)
+    shape = (B,) + tuple(center.shape[1:])
+    dt = f_src.dtype
+    return _LatticeCostVolume.apply(f_src, f_tgt, center.to(dt).expand(shape), d_a.to(dt).expand(shape),
+                                    d_b.to(dt).expand(shape), offsets, chunk)
 
 
 def window_grid(flow: torch.Tensor, radius: int) -> torch.Tensor:
@@ -197,4 +289,10 @@ def window_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.Ten
     sf = check_tensor(flow, "flow", ("B", 2, "H", "W"))
     if (sf["B"], sf["H"], sf["W"]) != (B, H, W):
         raise ValueError(f"flow must have shape ({B}, 2, {H}, {W}) like f_src, got {tuple(flow.shape)}")
-    return cost_volume_from_grid(f_src, f_tgt, window_grid(flow, radius), chunk)
+    check_positive_int(radius, "radius")
+    center = pixel_grid(H, W, device=flow.device, dtype=flow.dtype) + flow
+    ex = torch.zeros(1, 2, 1, 1, dtype=f_src.dtype, device=f_src.device)
+    ey = ex.clone()
+    ex[:, 0], ey[:, 1] = 1.0, 1.0
+    offsets = _offsets(radius, radius, f_src.dtype, f_src.device)  # (dy, dx), dy-major as window_grid
+    return _lattice_volume(f_src, f_tgt, center, ey.expand(1, 2, H, W), ex.expand(1, 2, H, W), offsets, chunk)

@@ -11,7 +11,7 @@ from typing import Tuple
 
 import torch
 
-from ._checks import check_batch, check_positive_int, check_tensor
+from ._checks import check_batch, check_positive_int, check_same_dtype, check_tensor
 from .camera import pixel_grid
 from .fundamental import _lines
 
@@ -31,6 +31,7 @@ def _check_flow_F(flow: torch.Tensor, F: torch.Tensor) -> Tuple[int, int, int]:
     sf = check_tensor(flow, "flow", ("B", 2, "H", "W"))
     sF = check_tensor(F, "F", ("B", 3, 3))
     B = check_batch({"flow": sf["B"], "F": sF["B"]})
+    check_same_dtype({"flow": flow, "F": F})
     return B, sf["H"], sf["W"]
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry.epipolar import cross_product_matrix, fundamental_from_essential
 
-from ._checks import check_batch, check_intrinsics, check_tensor
+from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 from .camera import _homogeneous_grid
 
 __all__ = ["fundamental_from_pose", "epipolar_lines"]
@@ -42,6 +42,7 @@ def fundamental_from_pose(K_src: torch.Tensor, K_tgt: torch.Tensor, R: torch.Ten
     sR = check_tensor(R, "R", ("B", 3, 3))
     st = check_tensor(t, "t", ("B", 3))
     B = check_batch({"K_src": K_src.shape[0], "K_tgt": K_tgt.shape[0], "R": sR["B"], "t": st["B"]})
+    check_same_dtype({"K_src": K_src, "K_tgt": K_tgt, "R": R, "t": t})
     E = cross_product_matrix(t) @ R
     E = E.expand(B, 3, 3)
     return fundamental_from_essential(E, K_src.expand(B, 3, 3), K_tgt.expand(B, 3, 3))

@@ -131,7 +131,6 @@ def flow_loss(pred_flows: Tensors, gt_flow: Tensors, valid: Optional[torch.Tenso
         if g.shape[:-3] != p.shape[:-3]:
             raise ValueError(f"gt_flow {tuple(g.shape)} and pred_flows[{i}] {tuple(p.shape)} have different "
                              "leading dims")
-        lead = p.shape[:-3]
         p2 = p.reshape((-1,) + p.shape[-3:])
         g2 = g.reshape((-1,) + g.shape[-3:]).to(p.dtype)
         v2 = None
@@ -142,7 +141,6 @@ def flow_loss(pred_flows: Tensors, gt_flow: Tensors, valid: Optional[torch.Tenso
         err = (p2 - g_l).norm(dim=1, keepdim=True)
         n = v_l.sum()
         total = total + wgt * (err * v_l).sum() / n.clamp_min(1)
-        del lead
     return total
 
 

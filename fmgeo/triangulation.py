@@ -10,7 +10,7 @@ from typing import Tuple, Union
 
 import torch
 
-from ._checks import check_batch, check_intrinsics, check_tensor
+from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 from .camera import _homogeneous_grid, pixel_grid
 
 __all__ = ["triangulation_layer", "triangulate_depth", "rigid_flow"]
@@ -23,6 +23,7 @@ def _check_motion(flow_or_depth: torch.Tensor, name: str, channels: int, K: torc
     sR = check_tensor(R, "R", ("B", 3, 3))
     st = check_tensor(t, "t", ("B", 3))
     B = check_batch({name: s["B"], "K": K.shape[0], "R": sR["B"], "t": st["B"]})
+    check_same_dtype({name: flow_or_depth, "K": K, "R": R, "t": t})
     return B, s["H"], s["W"]
 
 

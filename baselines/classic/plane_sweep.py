@@ -73,7 +73,10 @@ def default_depth_range(K: torch.Tensor, ts: torch.Tensor, height: int, width: i
 
 
 def _box(x: torch.Tensor, window: int) -> torch.Tensor:
-    return F.avg_pool2d(x, window, stride=1, padding=window // 2, count_include_pad=False)
+    """Mean over a ``window x window`` box (valid pixels only at the border), as two separable 1D means."""
+    r = window // 2
+    x = F.avg_pool2d(x, (1, window), stride=1, padding=(0, r), count_include_pad=False)
+    return F.avg_pool2d(x, (window, 1), stride=1, padding=(r, 0), count_include_pad=False)
 
 
 def plane_sweep_cost(gray_src: torch.Tensor, grays_tgt: torch.Tensor, K: torch.Tensor, Rs: torch.Tensor,

@@ -24,10 +24,10 @@ class RansacConfig:
         seed: seed of the sampler, so results are reproducible.
     """
 
-    threshold: float = 1.0
+    threshold: float = 3.0
     confidence: float = 0.9999
     max_iterations: int = 5000
-    min_iterations: int = 256
+    min_iterations: int = 2000
     batch_size: int = 256
     lo_iterations: int = 8
     seed: int = 0

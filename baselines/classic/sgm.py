@@ -1,7 +1,8 @@
 """Semi-global matching: cost aggregation along 8 scanline directions (Hirschmueller 2008), vectorised in torch.
 
 Each path is a loop over one image axis; every step updates all pixels of the other axis and all labels at once.
-Diagonal paths reuse the column loop with the previous column shifted by one row.
+Diagonal paths reuse the column loop with the previous column shifted by one row. The volume is laid out with the
+loop axis first so every step reads and writes contiguous memory.
 """
 
 from __future__ import annotations
@@ -10,27 +11,32 @@ import torch
 import torch.nn.functional as F
 
 
-def _path_along_columns(cost: torch.Tensor, p1: float, p2: float, row_shift: int) -> torch.Tensor:
-    """Aggregate ``cost (D, H, W)`` left to right; the predecessor of (y, x) is (y - row_shift, x - 1)."""
-    D, H, W = cost.shape
-    out = torch.empty_like(cost)
-    prev = cost[:, :, 0]
-    out[:, :, 0] = prev
-    inf = torch.full((1, H), float("inf"), dtype=cost.dtype)
-    for x in range(1, W):
-        if row_shift == 1:
-            p = F.pad(prev[:, :-1], (1, 0))  # rows without a predecessor restart from zero
-        elif row_shift == -1:
-            p = F.pad(prev[:, 1:], (0, 1))
+def _accumulate_paths(cost: torch.Tensor, total: torch.Tensor, p1: float, p2: float, reverse: bool,
+                      shift: int) -> None:
+    """Add one path's aggregated cost to ``total``; both ``(L, D, M)`` with the loop axis ``L`` first.
+
+    The predecessor of (l, m) is (l - 1, m - shift) (``l + 1`` when ``reverse``); rows without one restart.
+    """
+    L, D, M = cost.shape
+    order = range(L - 1, -1, -1) if reverse else range(L)
+    inf = torch.full((1, M), float("inf"), dtype=cost.dtype)
+    prev = None
+    for l in order:
+        if prev is None:
+            cur = cost[l].clone()
         else:
-            p = prev
-        m = p.min(dim=0, keepdim=True).values
-        up = torch.cat([p[1:], inf], dim=0) + p1
-        down = torch.cat([inf, p[:-1]], dim=0) + p1
-        best = torch.minimum(torch.minimum(p, m + p2), torch.minimum(up, down))
-        prev = cost[:, :, x] + best - m
-        out[:, :, x] = prev
-    return out
+            if shift == 1:
+                p = F.pad(prev[:, :-1], (1, 0))
+            elif shift == -1:
+                p = F.pad(prev[:, 1:], (0, 1))
+            else:
+                p = prev
+            m = p.min(dim=0, keepdim=True).values
+            best = torch.minimum(torch.minimum(p, m + p2),
+                                 torch.minimum(torch.cat([p[1:], inf], dim=0), torch.cat([inf, p[:-1]], dim=0)) + p1)
+            cur = cost[l] + best - m
+        total[l] += cur
+        prev = cur
 
 
 def sgm_aggregate(cost: torch.Tensor, p1: float, p2: float) -> torch.Tensor:
@@ -56,15 +62,13 @@ def sgm_aggregate(cost: torch.Tensor, p1: float, p2: float) -> torch.Tensor:
         raise ValueError("cost: contains non-finite values")
     if not (0 <= p1 <= p2):
         raise ValueError(f"p1/p2: need 0 <= p1 <= p2, got p1={p1}, p2={p2}")
-    total = torch.zeros_like(cost)
-    for flip in (False, True):
-        c = cost.flip(2) if flip else cost
+    by_col = cost.permute(2, 0, 1).contiguous()  # (W, D, H): loop over columns
+    total_col = torch.zeros_like(by_col)
+    for reverse in (False, True):
         for shift in (0, 1, -1):
-            a = _path_along_columns(c, p1, p2, shift)
-            total += a.flip(2) if flip else a
-        ct = cost.transpose(1, 2)
-        ct = ct.flip(2) if flip else ct
-        a = _path_along_columns(ct.contiguous(), p1, p2, 0)
-        a = a.flip(2) if flip else a
-        total += a.transpose(1, 2)
-    return total
+            _accumulate_paths(by_col, total_col, p1, p2, reverse, shift)
+    by_row = cost.permute(1, 0, 2).contiguous()  # (H, D, W): loop over rows
+    total_row = torch.zeros_like(by_row)
+    for reverse in (False, True):
+        _accumulate_paths(by_row, total_row, p1, p2, reverse, 0)
+    return total_col.permute(1, 2, 0) + total_row.permute(1, 0, 2)

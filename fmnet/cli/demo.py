@@ -60,20 +60,24 @@ def add_parser(subparsers, name: str = "demo", help: str | None = None) -> argpa
 
 
 def errors_against_truth(R: torch.Tensor, t: torch.Tensor, depth: torch.Tensor, R_gt: torch.Tensor,
-                         t_gt: torch.Tensor, depth_gt: torch.Tensor, valid: torch.Tensor | None = None
-                         ) -> dict[str, float]:
-    """Mean rotation / translation-direction errors over targets and DeMoN depth metrics of one sample.
+                         t_gt: torch.Tensor, depth_gt: torch.Tensor, valid: torch.Tensor | None = None,
+                         flows: torch.Tensor | None = None, flows_gt: torch.Tensor | None = None,
+                         flows_valid: torch.Tensor | None = None) -> dict[str, float]:
+    """Mean rotation / translation-direction errors and flow EPE over targets, DeMoN depth metrics, of one sample.
+
+    The same metrics as ``fmd eval`` (``fmnet.evaluate.sample_metrics``), averaged over the targets.
 
     Args:
         R: ``(N, 3, 3)``, ``t``: ``(N, 3)`` predicted ``T_tgt_src``; ``depth``: ``(H, W)`` or ``(1, H, W)``.
         R_gt, t_gt, depth_gt: the ground truth, same shapes.
         valid: optional ``(N,)`` bool, the targets whose pose exists (a method's failed targets are left out).
+        flows, flows_gt: optional ``(N, 2, H, W)`` predicted and true flow; ``flows_valid``: ``(N, 1, H, W)``.
 
     Returns:
-        ``rot_deg``, ``trans_deg``, ``l1_inv``, ``sc_inv``, ``l1_rel``; NaN where nothing is valid (no pose, or
-        no pixel with depth > 0).
+        ``rot_deg``, ``trans_deg``, ``l1_inv``, ``sc_inv``, ``l1_rel``, ``epe``; NaN where nothing is valid (no
+        pose, no pixel with depth > 0, no flow).
     """
-    from fmgeo import depth_metrics, rotation_error_deg, translation_error_deg
+    from fmgeo import depth_metrics, flow_epe, rotation_error_deg, translation_error_deg
 
     keep = torch.ones(R.shape[0], dtype=torch.bool) if valid is None else valid.bool()
     nan = float("nan")
@@ -83,7 +87,11 @@ def errors_against_truth(R: torch.Tensor, t: torch.Tensor, depth: torch.Tensor, 
         trans = float(translation_error_deg(t[keep].double(), t_gt[keep].double()).mean())
     H, W = depth_gt.shape[-2:]
     d = depth.double().reshape(1, 1, H, W)
-    out = {"rot_deg": rot, "trans_deg": trans, "l1_inv": nan, "sc_inv": nan, "l1_rel": nan}
+    out = {"rot_deg": rot, "trans_deg": trans, "l1_inv": nan, "sc_inv": nan, "l1_rel": nan, "epe": nan}
+    if flows is not None and flows_gt is not None:
+        epe = flow_epe(flows.double(), flows_gt.double(), flows_valid)
+        epe = epe[torch.isfinite(epe)]
+        out["epe"] = float(epe.mean()) if epe.numel() else nan
     if (d > 0).any():
         m = depth_metrics(d, depth_gt.double().reshape(1, 1, H, W))
         out.update(l1_inv=float(m["l1_inv"][0]), sc_inv=float(m["sc_inv"][0]), l1_rel=float(m["l1_rel"][0]))
@@ -96,16 +104,18 @@ def _fmt(x: float, spec: str) -> str:
 
 def _print_table(rows: list[dict], header_line: str) -> None:
     print(header_line)
-    cols = ("views", "method", "rot err (deg)", "trans err (deg)", "L1-inv", "sc-inv", "L1-rel", "time (s)")
-    specs = (None, None, ".2f", ".2f", ".4f", ".3f", ".3f", ".1f")
-    keys = ("views", "method", "rot_deg", "trans_deg", "l1_inv", "sc_inv", "l1_rel", "time")
+    cols = ("views", "method", "rot err (deg)", "trans err (deg)", "L1-inv", "sc-inv", "L1-rel", "flow EPE (px)",
+            "time (s)")
+    specs = (None, None, ".2f", ".2f", ".4f", ".3f", ".3f", ".2f", ".1f")
+    keys = ("views", "method", "rot_deg", "trans_deg", "l1_inv", "sc_inv", "l1_rel", "epe", "time")
     print("  ".join(c.ljust(len(c)) if i < 2 else c for i, c in enumerate(cols)))
     for r in rows:
         cells = [str(r[k]) if spec is None else _fmt(r.get(k), spec) for k, spec in zip(keys, specs)]
         line = "  ".join(c.ljust(len(h)) if i < 2 else c.rjust(len(h)) for i, (c, h) in enumerate(zip(cells, cols)))
         print(line + (f"  ({r['note']})" if r.get("note") else ""))
-    print("rot / trans err: angle to the ground-truth rotation / translation direction, mean over targets;")
-    print("depth: DeMoN's metrics after least-squares scaling of the prediction; lower is better; - = no estimate.")
+    print("rot / trans err: angle to the ground-truth rotation / translation direction; flow EPE: end-point error;")
+    print("all means over the targets. Depth: DeMoN's metrics after least-squares scaling. Lower is better; "
+          "- = no estimate.")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -153,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         depth, flows, T = predict_views(model, source, targets, K)
         elapsed = time.perf_counter() - t0
-        err = errors_against_truth(T[:, :3, :3], T[:, :3, 3], depth, R_gt, t_gt, depth_gt)
+        err = errors_against_truth(T[:, :3, :3], T[:, :3, 3], depth, R_gt, t_gt, depth_gt, flows=flows,
+                                   flows_gt=sample["flow"][:n], flows_valid=sample["flow_valid"][:n])
         rows.append(dict(views=views, method="fmd", time=elapsed, **err))
         names = [f"target{i + 1}.png" for i in range(n)]
         write_prediction(folder, source, K, depth, flows, T, targets=targets, source_name="source.png",

@@ -32,4 +32,18 @@ def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views
         from fmnet.data.synthetic import SyntheticDataset
 
         return SyntheticDataset(num_views=num_views, size=size, **kw)
-    raise ValueError(f"format {format!r} is not available")
+    if path is None:
+        raise ValueError(f"path is required for format {format!r}")
+    if format == "gta":
+        from fmnet.data.gta import GTASfMDataset as cls
+    elif format == "demon":
+        from fmnet.data.demon import DeMoNDataset as cls
+    elif format == "tum":
+        from fmnet.data.tum import TUMDataset as cls
+    elif format == "7scenes":
+        from fmnet.data.sevenscenes import SevenScenesDataset as cls
+    elif format == "scannet":
+        from fmnet.data.scannet import ScanNetDataset as cls
+    else:
+        from fmnet.data.colmap import ColmapDataset as cls
+    return cls(path, num_views=num_views, size=size, **kw)

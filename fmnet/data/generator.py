@@ -8,6 +8,7 @@ the seed: the same seed gives the same scene, cameras and pixels.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 from dataclasses import dataclass
@@ -26,6 +27,20 @@ from fmnet.data.textures import TextureBank, texture_bank
 from fmnet.data.trajectory import intrinsics_from_fov, look_at, target_pose
 
 __all__ = ["SceneFrames", "SceneGenerator", "scene_seed"]
+
+
+@contextlib.contextmanager
+def _one_thread():
+    """Run torch single-threaded: the renderer's tensors are small, and two threads on a loaded 2-core machine
+    are many times slower than one (spinning intra-op workers); DataLoader workers already use one thread."""
+    n = torch.get_num_threads()
+    if n != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if n != 1:
+            torch.set_num_threads(n)
 
 logger = logging.getLogger(__name__)
 _LOWRES = 8  # downscale of the depth-only renders used to check camera placement
@@ -151,8 +166,12 @@ class SceneGenerator:
         Raises:
             RuntimeError: if no valid cameras were found in ``max_retries`` scenes (practically never).
         """
+        with _one_thread():
+            return self._frames(int(seed))
+
+    def _frames(self, seed: int) -> SceneFrames:
         cfg = self.config
-        rng = np.random.default_rng(int(seed))
+        rng = np.random.default_rng(seed)
         w, h = cfg.size
         for _ in range(cfg.max_retries):
             scene = sample_scene(rng, cfg, self.bank.count)
@@ -191,6 +210,7 @@ class SceneGenerator:
         if self.config.num_views < 2:
             raise ValueError(f"config.num_views must be >= 2 for a sample (source + targets), "
                              f"got {self.config.num_views}")
-        fr = self.frames(seed)
-        return sample_from_views(fr.images, fr.K, fr.cam2world, name or f"synthetic/{fr.kind}/{seed}",
-                                 depths=fr.depths, occlusion_tolerance=self.config.occlusion_tolerance)
+        with _one_thread():
+            fr = self._frames(int(seed))
+            return sample_from_views(fr.images, fr.K, fr.cam2world, name or f"synthetic/{fr.kind}/{seed}",
+                                     depths=fr.depths, occlusion_tolerance=self.config.occlusion_tolerance)

@@ -120,12 +120,12 @@ def sample_from_views(images: torch.Tensor, K: torch.Tensor, cam2world: Optional
     flow = valid = None
     if with_flow and depth is not None and T is not None:
         tgt_known = depths[1:].flatten(1).gt(0).any(1)
-        K32 = K.to(torch.float32)[None].expand(v - 1, 3, 3)
-        T32 = T.to(torch.float32)
-        d_src = depth.to(torch.float32)[None].expand(v - 1, 1, *depth.shape[-2:])
-        flow, valid = flow_from_depth(d_src, K32, T32, depths[1:].to(torch.float32), rel_tol=occlusion_tolerance)
+        # float64: near the epipole float32 flow drifts off the epipolar line by up to ~0.03 px
+        K64 = K.to(torch.float64)[None].expand(v - 1, 3, 3)
+        d_src = depth.to(torch.float64)[None].expand(v - 1, 1, *depth.shape[-2:])
+        flow, valid = flow_from_depth(d_src, K64, T, depths[1:].to(torch.float64), rel_tol=occlusion_tolerance)
         if not bool(tgt_known.all()):
-            f2, v2 = flow_from_depth(d_src, K32, T32, None)
+            f2, v2 = flow_from_depth(d_src, K64, T, None)
             sel = tgt_known[:, None, None, None]
             flow, valid = torch.where(sel, flow, f2), torch.where(sel, valid, v2)
     return make_sample(images[0], images[1:], K, T, name, depth=depth, flow=flow, flow_valid=valid)

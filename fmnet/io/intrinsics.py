@@ -13,6 +13,7 @@ coordinates as in docs/conventions.md):
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import shutil
@@ -28,6 +29,7 @@ log = logging.getLogger(__name__)
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _DISTORTION_FREE = {"SIMPLE_PINHOLE", "PINHOLE"}
+_WARNED: set = set()  # (model path, camera id) whose distortion warning was given
 
 
 def _check_k(K: np.ndarray, where: str) -> np.ndarray:
@@ -85,9 +87,8 @@ def intrinsics_from_text(text: str, where: str = "text") -> np.ndarray:
 
 
 def _load_colmap_cameras(path: Path):
-    """Cameras of a COLMAP model folder or of a lone cameras.txt / cameras.bin, through pycolmap."""
-    import pycolmap
-
+    """Cameras of a COLMAP model folder or of a lone cameras.txt / cameras.bin, through pycolmap (cached while the
+    file is unchanged, so that a sequence of sources reads a large model once)."""
     if path.is_dir():
         for sub in (path, path / "sparse", path / "sparse" / "0", path / "0"):
             for ext in (".bin", ".txt"):
@@ -97,6 +98,14 @@ def _load_colmap_cameras(path: Path):
                                 "(looked in it, sparse/ and sparse/0/)")
     if not path.is_file():
         raise FileNotFoundError(f"COLMAP camera file {str(path)!r} does not exist")
+    return _read_colmap_cameras(str(path.resolve()), path.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=4)
+def _read_colmap_cameras(path_str: str, mtime_ns: int):
+    import pycolmap
+
+    path = Path(path_str)
     binary = path.suffix == ".bin"
     ext = ".bin" if binary else ".txt"
     folder = path.parent
@@ -152,7 +161,8 @@ def intrinsics_from_colmap(path: str | Path, camera_id: int | None = None, image
     if camera_id not in cameras:
         raise ValueError(f"COLMAP model {str(path)!r} has no camera {camera_id} (ids {sorted(cameras.keys())})")
     cam = cameras[camera_id]
-    if cam.model.name not in _DISTORTION_FREE:
+    if cam.model.name not in _DISTORTION_FREE and (str(path), camera_id) not in _WARNED:
+        _WARNED.add((str(path), camera_id))
         log.warning("COLMAP camera %d is a %s model; its distortion parameters are ignored (undistort the images "
                     "first for exact geometry)", camera_id, cam.model.name)
     K = np.array(cam.calibration_matrix(), dtype=np.float64)

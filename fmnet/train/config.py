@@ -1,7 +1,8 @@
 """The training configuration: a typed, validated schema read from TOML, with ``section.key=value`` overrides.
 
 A config file has the sections ``[model]``, ``[data]``, ``[val]``, ``[augment]``, ``[optim]``, ``[log]`` and
-one ``[[stages]]`` table per training stage (run in order), plus top-level ``seed`` and ``export_to``. Every key
+one ``[[stages]]`` table per training stage (run in order), plus top-level ``seed``, ``threads`` and
+``export_to``. Every key
 has a default (see the dataclasses below), so a file only lists what it changes; unknown keys and wrong types
 are errors naming the key. Overrides such as ``optim.lr=1e-4`` or ``stages.0.steps=200`` (index or stage name:
 ``stages.flow.steps=200``) are typed by the schema.
@@ -239,6 +240,8 @@ class TrainConfig:
 
     Attributes:
         seed: seed of the model initialisation, the data order, the augmentation and the known-pose draws.
+        threads: torch intra-op threads of each training process (0 = torch's default). On a shared CPU, 1 is
+            much faster than oversubscribed threads that spin-wait for each other.
         export_to: when set, the final checkpoint (best of the last stage) is exported there at the end
             (fp16 ``FMD.save`` file plus a ``.json`` record and the training-curve CSVs).
         model, data, val, augment, optim, log: the sections above.
@@ -246,6 +249,7 @@ class TrainConfig:
     """
 
     seed: int = 0
+    threads: int = 0
     export_to: str = ""
     model: ModelSection = field(default_factory=ModelSection)
     data: DataSection = field(default_factory=DataSection)
@@ -325,6 +329,7 @@ def _check_values(cfg: TrainConfig) -> None:
         if not cond:
             raise ConfigError(msg)
 
+    need(cfg.threads >= 0, f"threads must be >= 0, got {cfg.threads}")
     need(cfg.model.preset in ("small", "paper"), f"model.preset: expected 'small' or 'paper', got "
                                                  f"{cfg.model.preset!r}")
     w, h = cfg.size
@@ -377,7 +382,7 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """
     if not isinstance(d, dict):
         raise ConfigError(f"config: expected a table, got {type(d).__name__}")
-    top_known = {"seed", "export_to", "stages", *_SECTIONS}
+    top_known = {"seed", "threads", "export_to", "stages", *_SECTIONS}
     unknown = sorted(set(d) - top_known)
     if unknown:
         raise ConfigError(f"unknown top-level key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} "
@@ -385,6 +390,8 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     kw: dict[str, Any] = {}
     if "seed" in d:
         kw["seed"] = _coerce(d["seed"], int, "seed")
+    if "threads" in d:
+        kw["threads"] = _coerce(d["threads"], int, "threads")
     if "export_to" in d:
         kw["export_to"] = _coerce(d["export_to"], str, "export_to")
     for name, klass in _SECTIONS.items():
@@ -480,10 +487,10 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str] | tuple[str, ...]) ->
         key = key.strip()
         parts = key.split(".")
         if len(parts) == 1:
-            if parts[0] not in ("seed", "export_to"):
-                raise ConfigError(f"override {key!r}: unknown key (top-level keys: seed, export_to; else use "
-                                  f"section.key)")
-            d[parts[0]] = _parse_scalar(text, int if parts[0] == "seed" else str, key)
+            if parts[0] not in ("seed", "threads", "export_to"):
+                raise ConfigError(f"override {key!r}: unknown key (top-level keys: seed, threads, export_to; else "
+                                  f"use section.key)")
+            d[parts[0]] = _parse_scalar(text, str if parts[0] == "export_to" else int, key)
             continue
         head = parts[0]
         if head == "stages":

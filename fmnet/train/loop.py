@@ -30,11 +30,13 @@ from tqdm import tqdm
 
 from fmnet.checkpoint import load_into, read_checkpoint, unwrap_model
 from fmnet.config import FMDConfig
+from fmnet.evaluate import FMDMethod, evaluate
 from fmnet.model import FMD
 from fmnet.train.checkpoint import (CHECKPOINT_VERSION, atomic_torch_save, capture_rng_state, latest_checkpoint,
                                     load_checkpoint, restore_rng_state, strip_module_prefix)
 from fmnet.train.config import ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict
 from fmnet.train.data import StreamSampler, build_dataset, make_loader, prepare_batch, step_generator
+from fmnet.train.export import export_run
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from fmnet.train.logger import TrainLogger
 from fmnet.train.objective import stage_loss, step_metrics
@@ -161,8 +163,6 @@ def _autocast(cfg: TrainConfig, device: torch.device) -> contextlib.AbstractCont
 
 
 def _validate(model: FMD, val_set: Any, device: torch.device) -> dict[str, Any]:
-    from fmnet.evaluate import FMDMethod, evaluate
-
     res = evaluate({"fmd": FMDMethod(model, device=device)}, val_set, progress=False)
     (entry,) = res["fmd"].values()
     row: dict[str, Any] = {"samples": entry["samples"], "failures": entry["failures"]}
@@ -208,6 +208,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, device: s
         ConfigError / FileNotFoundError: bad config or data (before any step).
         RuntimeError: ``OUT`` already holds a run and ``resume`` is False, or the loss stayed non-finite.
     """
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     info = init_distributed(device)
     try:
         return _train(cfg, Path(out_dir), resume, info, quiet, command)
@@ -385,7 +387,5 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
     result = TrainResult(model=bare, step=state["step"], last_val=state["last_val"], best=state["best"],
                          out_dir=out)
     if cfg.export_to and info.is_main:
-        from fmnet.train.export import export_run
-
         result.exported = export_run(out, cfg.export_to, command="(automatic: export_to of the training config)")
     return result

@@ -51,13 +51,14 @@ class TestDemo:
         assert rc == 0
         printed = capsys.readouterr().out
         lines = [line.split() for line in printed.splitlines()]
-        rows = {(r[0], r[1]): r for r in lines if len(r) >= 8 and r[0] in ("2", "4")}
+        rows = {(r[0], r[1]): r for r in lines if len(r) >= 9 and r[0] in ("2", "4")}
         assert set(rows) == {("2", "fmd"), ("2", "classic"), ("4", "fmd"), ("4", "classic")}, printed
         for views in ("2", "4"):
             fmd_row = rows[(views, "fmd")]
-            assert all(np.isfinite(float(x)) for x in fmd_row[2:8]), f"non-finite fmd errors: {fmd_row}"
+            assert all(np.isfinite(float(x)) for x in fmd_row[2:9]), f"non-finite fmd errors: {fmd_row}"
             gt_row = [float(x) for x in rows[(views, "classic")][2:7]]
             assert max(gt_row) < 1e-3, f"ground truth scored {gt_row} instead of 0 (error computation wrong)"
+            assert rows[(views, "classic")][7] == "-", "the stand-in has no flow, yet an EPE was printed"
         for views, n in ((2, 1), (4, 3)):
             folder = tmp_path / f"views{views}"
             depth = np.load(folder / "depth.npy")
@@ -90,8 +91,12 @@ class TestErrorsAgainstTruth:
         R = torch.eye(3).repeat(2, 1, 1)
         t = torch.tensor([[1.0, 0, 0], [0, 1.0, 0]])
         d = torch.rand(1, 8, 8) + 1
-        e = errors_against_truth(R, t * 3, d * 2, R, t, d)
+        f = torch.randn(2, 2, 8, 8)
+        e = errors_against_truth(R, t * 3, d * 2, R, t, d, flows=f, flows_gt=f, flows_valid=torch.ones(2, 1, 8, 8))
         assert max(e.values()) < 1e-6, f"scaled ground truth scored {e}"
+        shifted = errors_against_truth(R, t, d, R, t, d, flows=f + torch.tensor([3.0, 4.0])[:, None, None],
+                                       flows_gt=f)
+        assert abs(shifted["epe"] - 5.0) < 1e-5, f"EPE of a (3, 4) px shift is {shifted['epe']}, not 5"
         bad = errors_against_truth(R, torch.tensor([[0.0, 0, 1], [0, 1.0, 0]]), d, R, t, d,
                                    valid=torch.tensor([False, True]))
         assert bad["trans_deg"] < 1e-6, "a failed target was not left out"

@@ -16,7 +16,8 @@ import fmnet
 from fmnet.cli import main
 from fmnet.cli.infer import make_jobs, predict_views, translation_scales
 from fmnet.data import make_dataset
-from fmnet.io import read_depth_png16, read_flo, read_pfm, read_ply, read_poses_txt, read_tum, write_image
+from fmnet.io import (read_depth_png16, read_flo, read_pfm, read_ply, read_poses_txt, read_tum, write_colmap_model,
+                      write_image)
 
 SIZE = (64, 32)  # every model run in this file uses this input shape (one oneDNN warm-up)
 
@@ -105,12 +106,18 @@ class TestInferEndToEnd:
         # no --size: about the checkpoint's recorded 64x48 pixel count, multiples of 32, aspect of the 64x32 images
         assert np.load(tmp_path / "o" / "frame00" / "depth.npy").shape == (32, 64)
 
-    def test_folder_with_named_source(self, scene, checkpoint, tmp_path):
-        rc = main(["infer", str(scene["folder"]), "--source", "frame01.png", "--intrinsics", scene["K_arg"],
-                   "--weights", str(checkpoint), "--out", str(tmp_path), "--size", "64x32", "--quiet"])
+    def test_folder_with_named_source_and_colmap_camera(self, scene, checkpoint, tmp_path):
+        W, H = SIZE
+        write_colmap_model(tmp_path / "sparse" / "0", scene["K"], (W, H), np.eye(4)[None], ["frame01.png"],
+                           "frame00.png", binary=True)
+        rc = main(["infer", str(scene["folder"]), "--source", "frame01.png", "--colmap", str(tmp_path),
+                   "--weights", str(checkpoint), "--out", str(tmp_path / "o"), "--size", "64x32", "--quiet"])
         assert rc == 0
-        names, _ = read_poses_txt(tmp_path / "frame01" / "poses.txt")
+        names, _ = read_poses_txt(tmp_path / "o" / "frame01" / "poses.txt")
         assert names == ["frame00.png", "frame02.png"]
+        K = np.loadtxt(tmp_path / "o" / "frame01" / "intrinsics.txt")
+        err = np.abs(K - scene["K"].numpy()).max()
+        assert err < 1e-5, f"K through a COLMAP model differs by {err} (half-pixel convention?)"
 
     def test_resized_images_get_scaled_k(self, scene, checkpoint, tmp_path):
         """Images of another size with the same aspect are resized with --size, and K follows them."""

@@ -121,23 +121,58 @@ class TestEpipolarCostVolume:
             err = (a - b).abs().max().item()
             assert err < 1e-12, f"gradient w.r.t. {name} differs from the dense reference by {err}"
 
+    @pytest.mark.parametrize("which", ["f_src", "f_tgt", "flow"])
+    def test_gradient_of_one_input(self, which):
+        s, flow, f_src, f_tgt = _setup(16, B=1, C=4, H=5, W=6)
+        inputs = {"f_src": f_src, "f_tgt": f_tgt, "flow": flow}
+        inputs[which].requires_grad_()
+        F = fmgeo.fundamental_from_pose(s.K, s.K, s.R, s.t)
+        (g,) = torch.autograd.grad(fmgeo.epipolar_cost_volume(f_src, f_tgt, flow, F, 2, 1).sum(), inputs[which])
+        (ref,) = torch.autograd.grad(_dense_reference(f_src, f_tgt, fmgeo.epipolar_grid(flow, F, 2, 1)).sum(),
+                                     inputs[which])
+        assert (g - ref).abs().max() < 1e-12, f"gradient w.r.t. {which} alone is off by {(g - ref).abs().max()}"
+
     def test_no_BCDHW_saved_for_backward(self):
         B, C, H, W = 1, 32, 10, 12
         s, flow, f_src, f_tgt = _setup(5, B=B, C=C, H=H, W=W)
         f_src.requires_grad_(), f_tgt.requires_grad_(), flow.requires_grad_()
-        saved = []
+        saved = {}
 
-        def pack(x):
-            saved.append(x.numel())
+        def pack(x):  # count each tensor once (a tensor can be packed more than once)
+            saved[(x.data_ptr(), tuple(x.shape))] = x.numel()
             return x
 
         with torch.autograd.graph.saved_tensors_hooks(pack, lambda x: x):
             F = fmgeo.fundamental_from_pose(s.K, s.K, s.R, s.t)
             fmgeo.epipolar_cost_volume(f_src, f_tgt, flow, F, 4, 2)
         D = 45
-        bound = 2 * B * C * H * W + 12 * B * D * H * W
-        assert max(saved) < B * C * D * H * W, f"a saved tensor has {max(saved)} elements (B*C*D*H*W)"
-        assert sum(saved) <= bound, f"autograd saves {sum(saved)} elements, more than O(BCHW + BDHW) = {bound}"
+        bound = 3 * B * C * H * W + 3 * B * D * H * W
+        total = sum(saved.values())
+        assert max(saved.values()) < B * C * D * H * W, f"a saved tensor has {max(saved.values())} elements"
+        assert total <= bound, f"autograd saves {total} elements, more than 3 (B C H W + B D H W) = {bound}"
+
+    @pytest.mark.slow  # the profiler start-up takes seconds; bench/cost_volume.py measures the same peak
+    def test_peak_memory_bounded(self):
+        # Peak of live torch CPU allocations over forward + backward (profiler allocation records) must stay
+        # far below one (B, C, D, H, W) tensor.
+        B, C, H, W, D = 1, 32, 16, 20, 45
+        s, flow, f_src, f_tgt = _setup(15, B=B, C=C, H=H, W=W, dtype=torch.float32)
+        f_src.requires_grad_(), f_tgt.requires_grad_(), flow.requires_grad_()
+        F = fmgeo.fundamental_from_pose(s.K, s.K, s.R, s.t)
+        with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU], profile_memory=True) as prof:
+            fmgeo.epipolar_cost_volume(f_src, f_tgt, flow, F, 4, 2).sum().backward()
+        results = getattr(prof.profiler, "kineto_results", None)
+        if results is None:
+            pytest.skip("this torch profiler exposes no raw allocation records")
+        recs = sorted((e for e in results.events() if e.name() == "[memory]"), key=lambda e: e.start_ns())
+        cur = peak = 0
+        for e in recs:
+            cur += e.nbytes()
+            peak = max(peak, cur)
+        dense = B * C * D * H * W * 4
+        linear = (B * C * H * W + B * D * H * W) * 4
+        assert peak < dense / 2, f"peak {peak} B is not far below one (B,C,D,H,W) tensor ({dense} B)"
+        assert peak < 12 * linear, f"peak {peak} B exceeds 12 x (BCHW + BDHW) = {12 * linear} B"
 
     def test_out_of_image_reads_zero(self):
         f_src, f_tgt = _features(1, 2, 3, 4, 6)
@@ -219,6 +254,21 @@ class TestWindowCostVolume:
             fmgeo.window_cost_volume(f_src, f_tgt, torch.zeros(1, 2, 4, 4, dtype=DT), 1)
         with pytest.raises(ValueError, match="f_tgt"):
             fmgeo.window_cost_volume(f_src, f_tgt[0], torch.zeros(1, 2, 3, 4, dtype=DT), 1)
+
+
+class TestDefaultChunk:
+    @pytest.mark.parametrize("D,C,expect", [(45, 96, 1), (81, 16, 5), (21, 32, 1), (81, 1, 81)])
+    def test_values(self, D, C, expect):
+        k = fmgeo.default_chunk(D, C)
+        assert k == expect and k * C <= max(C, D), f"default_chunk({D}, {C}) = {k}"
+
+
+class TestWindowGrid:
+    def test_offsets(self):
+        flow = torch.full((1, 2, 2, 3), 0.5, dtype=DT)
+        g = fmgeo.window_grid(flow, 1)
+        assert g.shape == (1, 9, 2, 3, 2)
+        assert g[0, :, 1, 2].tolist() == [[2.5 + dx, 1.5 + dy] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
 
 
 class TestCostVolumeFromGrid:

@@ -114,6 +114,22 @@ class TestRegularizeFlow:
             fmgeo.regularize_flow(torch.zeros(2, 2, 4, 4), F.expand(3, 3, 3))
         with pytest.raises(ValueError, match="flow.*non-finite"):
             fmgeo.regularize_flow(torch.full((1, 2, 4, 4), float("nan")), F)
+        with pytest.raises(ValueError, match="same dtype"):
+            fmgeo.regularize_flow(torch.zeros(1, 2, 4, 4, dtype=torch.float64), F)
+
+
+class TestEpipolarDirections:
+    def test_directions_are_orthonormal_and_signed(self):
+        s = random_scene(5)
+        F = fmgeo.fundamental_from_pose(s.K, s.K, s.R, s.t)
+        d_par, d_perp = fmgeo.epipolar_directions(F, s.H, s.W)
+        lines = fmgeo.epipolar_lines(F, s.H, s.W)
+        assert torch.allclose(d_perp, lines[:, :2]), "d_perp must be (e_x, e_y) / norm"
+        assert torch.allclose(d_par, torch.stack([lines[:, 1], -lines[:, 0]], 1)), "d_par must be (e_y, -e_x)/norm"
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match="F"):
+            fmgeo.epipolar_directions(torch.zeros(1, 3, 4), 2, 2)
 
 
 class TestEpipolarGrid:
@@ -136,14 +152,6 @@ class TestEpipolarGrid:
                 along = (p - center - v * lines[:, :2]).norm(dim=1)
                 err_h = (along - abs(h)).abs().max().item()
                 assert err_h < 1e-9, f"sample (h={h}, v={v}) is {along.max().item()} px along the line, not {h}"
-
-    def test_directions_are_orthonormal_and_signed(self):
-        s = random_scene(5)
-        F = fmgeo.fundamental_from_pose(s.K, s.K, s.R, s.t)
-        d_par, d_perp = fmgeo.epipolar_directions(F, s.H, s.W)
-        lines = fmgeo.epipolar_lines(F, s.H, s.W)
-        assert torch.allclose(d_perp, lines[:, :2]), "d_perp must be (e_x, e_y) / norm"
-        assert torch.allclose(d_par, torch.stack([lines[:, 1], -lines[:, 0]], 1)), "d_par must be (e_y, -e_x)/norm"
 
     @pytest.mark.parametrize("B", [1, 2])
     def test_h_major_order(self, B):

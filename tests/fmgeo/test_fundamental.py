@@ -100,6 +100,8 @@ class TestFundamentalFromPose:
             fmgeo.fundamental_from_pose(s.K, s.K, s.R, s.t[..., None])
         with pytest.raises(ValueError, match="R.*non-finite"):
             fmgeo.fundamental_from_pose(s.K, s.K, s.R * float("inf"), s.t)
+        with pytest.raises(ValueError, match="dtype.*K_src: torch.float32"):
+            fmgeo.fundamental_from_pose(s.K.float(), s.K, s.R, s.t)
 
 
 class TestEpipolarLines:

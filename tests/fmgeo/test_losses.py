@@ -32,6 +32,17 @@ class TestResampleFlow:
         assert v.item() == 1.0
 
 
+class TestResampleDepth:
+    def test_log_area_average_and_mask(self):
+        depth = torch.tensor([[[[1.0, 4.0], [0.0, float("nan")]]]], dtype=DT)
+        logd, valid = fmgeo.resample_depth(depth, None, (1, 1))
+        assert valid.item() == 1.0
+        assert abs(logd.item() - 0.5 * torch.log(torch.tensor(4.0, dtype=DT)).item()) < 1e-12, \
+            f"mean log of the valid pixels (1, 4) should be log 2, got {logd.item()}"
+        logd, valid = fmgeo.resample_depth(torch.zeros(1, 1, 4, 4, dtype=DT), None, (2, 2))
+        assert not valid.any() and torch.equal(logd, torch.zeros_like(logd))
+
+
 class TestFlowLoss:
     @pytest.mark.parametrize("lead", [(2,), (2, 3)])
     def test_zero_for_consistent_pyramid(self, lead):

@@ -232,3 +232,5 @@ class TestTriangulateDepth:
             fmgeo.triangulate_depth(flow * math.inf, s.K, s.R, s.t)
         with pytest.raises(ValueError, match="t"):
             fmgeo.triangulate_depth(flow, s.K, s.R, s.t[0])
+        with pytest.raises(ValueError, match="same dtype"):
+            fmgeo.triangulate_depth(flow.float(), s.K, s.R, s.t)
