@@ -15,7 +15,7 @@ rows are a naive reference that samples all D positions at once (materialising `
 make the memory difference visible.
 
 Usage:
-    python bench/cost_volume.py                 # full table (CPU, a few minutes on 2 cores)
+    python bench/cost_volume.py                 # full table (CPU: about 10 minutes on a busy 2-core machine)
     python bench/cost_volume.py --quick         # level 2 only, 1 repeat
     python bench/cost_volume.py --device cuda   # on a GPU
 """
@@ -28,6 +28,7 @@ from typing import Callable, Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as nnf
+from tqdm import tqdm
 
 import fmgeo
 
@@ -148,7 +149,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats (the minimum is reported)")
     parser.add_argument("--chunk", type=int, default=None,
                         help="grid positions sampled at once (default: fmgeo.default_chunk(D, C))")
-    parser.add_argument("--quick", action="store_true", help="level 2 only, one repeat")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="passes over the whole table; each row reports its minimum over the passes")
+    parser.add_argument("--quick", action="store_true", help="level 2 only, one repeat, one round")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--no-dense", action="store_true", help="skip the naive dense reference rows")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (default 1: stable timings on a shared machine; 0 = torch default)")
@@ -159,26 +163,31 @@ def main() -> None:
     levels = [("L2 80x64", 80, 64, (32, 96))] if args.quick else [
         ("L1 160x128", 160, 128, (16, 96)), ("L2 80x64", 80, 64, (32, 96))]
     repeats = 1 if args.quick else args.repeats
+    if args.quick:
+        args.rounds = 1
     rows = [("epipolar", 45), ("epipolar", 21), ("window", 81)] + ([] if args.no_dense else [("dense", 45)])
     print(f"device={device} threads={torch.get_num_threads()} batch={args.batch} chunk={args.chunk} "
-          f"torch={torch.__version__}")
+          f"repeats={repeats} rounds={args.rounds} torch={torch.__version__}")
     header = (f"{'level':<11} {'C':>3} {'volume':<13} {'fwd ms':>8} {'bwd ms':>8} {'peak MiB':>9} {'saved MiB':>9}"
               f" {'fwd/win':>7} {'bwd/win':>7} {'mem/win':>7}")
     print(header)
     print("-" * len(header))
-    for name, W, H, channels in levels:
-        for C in channels:
-            res = {}
-            for kind, D in rows:
-                res[(kind, D)] = measure(kind, D, args.batch, C, H, W, device, repeats, args.chunk)
-            win = res[("window", 81)]
-            for kind, D in rows:
-                r = res[(kind, D)]
-                label = f"{kind} {D}"
-                print(f"{name:<11} {C:>3} {label:<13} {r['fwd_ms']:>8.1f} {r['bwd_ms']:>8.1f} "
-                      f"{r['peak_mib']:>9.1f} {r['saved_mib']:>9.1f} {r['fwd_ms'] / win['fwd_ms']:>7.2f} "
-                      f"{r['bwd_ms'] / win['bwd_ms']:>7.2f} {r['peak_mib'] / win['peak_mib']:>7.2f}")
-
+    configs = [(name, W, H, C) for name, W, H, channels in levels for C in channels]
+    res: Dict[Tuple[str, int, str, int], Dict[str, float]] = {}
+    jobs = [(name, W, H, C, kind, D) for _ in range(args.rounds) for name, W, H, C in configs for kind, D in rows]
+    # Rounds interleave the rows, so a load spike on a shared machine spoils at most one round of a row.
+    for name, W, H, C, kind, D in tqdm(jobs, desc="cost volumes", disable=args.quiet, leave=False):
+        r = measure(kind, D, args.batch, C, H, W, device, repeats, args.chunk)
+        key = (name, C, kind, D)
+        res[key] = r if key not in res else {k: min(v, res[key][k]) for k, v in r.items()}
+    for name, W, H, C in configs:
+        win = res[(name, C, "window", 81)]
+        for kind, D in rows:
+            r = res[(name, C, kind, D)]
+            label = f"{kind} {D}"
+            print(f"{name:<11} {C:>3} {label:<13} {r['fwd_ms']:>8.1f} {r['bwd_ms']:>8.1f} "
+                  f"{r['peak_mib']:>9.1f} {r['saved_mib']:>9.1f} {r['fwd_ms'] / win['fwd_ms']:>7.2f} "
+                  f"{r['bwd_ms'] / win['bwd_ms']:>7.2f} {r['peak_mib'] / win['peak_mib']:>7.2f}")
 
 if __name__ == "__main__":
     main()

@@ -6,7 +6,9 @@ Usage:
 
 Prints a table: scenes, views, wall and CPU seconds, frames/s of ``SceneGenerator.frames`` (camera placement, shadow map,
 rendering) and of ``SceneGenerator.sample`` (the same plus relative poses, GT flow and occlusion test), and of
-``fmd generate``'s per-scene work (frames plus PNG encoding). The texture bank is built once before timing.
+``fmd generate``'s per-scene work (frames plus PNG encoding), single process; then full samples through a
+``DataLoader`` with worker processes (wall clock). The texture bank is built once before timing. The generator
+runs torch single-threaded (see ``SceneGenerator``), so one process uses one core.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ import cv2
 import numpy as np
 import torch
 
-from fmnet.data import GeneratorConfig, SceneGenerator, scene_seed
+from torch.utils.data import DataLoader
+
+from fmnet.data import GeneratorConfig, SceneGenerator, SyntheticDataset, scene_seed
 
 
 def _parse_size(text: str):
@@ -34,6 +38,8 @@ def main() -> None:
     parser.add_argument("--views", type=int, nargs="+", default=[2, 4], help="views per scene (default 2 4)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's default)")
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--workers", type=int, default=2,
+                        help="DataLoader worker processes for the wall-clock row (0 skips it; default 2)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -67,6 +73,19 @@ def main() -> None:
             n = len(seeds) * views
             print(f"| {size[0]}x{size[1]} | {views} | {len(seeds)} | {what} | {dt:.2f} | {n / dt:.1f} | {dc:.2f} "
                   f"| {n / dc:.1f} |")
+        if args.workers:
+            # full training samples through a DataLoader with worker processes (wall clock, both cores)
+            ds = SyntheticDataset(len(seeds) * args.workers, num_views=views, size=size, seed=args.seed)
+            loader = DataLoader(ds, batch_size=1, num_workers=args.workers, persistent_workers=False)
+            it = iter(loader)
+            next(it)  # worker start-up and texture bank are not timed
+            t0 = time.perf_counter()
+            count = 0
+            for _ in it:
+                count += 1
+            dt = time.perf_counter() - t0
+            print(f"| {size[0]}x{size[1]} | {views} | {count} | DataLoader sample, {args.workers} workers | {dt:.2f} "
+                  f"| {count * views / dt:.1f} | - | - |")
 
 
 if __name__ == "__main__":

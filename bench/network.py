@@ -3,7 +3,8 @@
 For each preset (``paper``, ``small``) and for ``joint=True`` vs the ``joint=False`` ablation side by side, with
 N = 1, 2, 4, 6 targets (batch 1, ``predict``-style inference: eval mode, no grad):
 
-- ``fwd ms``: median wall time of ``FMD.forward`` over ``--reps`` runs after one warm-up;
+- ``fwd ms``: median time of ``FMD.forward`` over ``--reps`` runs after one warm-up (wall clock, or with
+  ``--clock cpu`` this process's CPU time, for single-thread runs on a shared machine);
 - ``peak MiB``: peak of live torch allocations during one forward above what was allocated before (CUDA:
   ``max_memory_allocated``; CPU: running sum of the profiler's raw ``[memory]`` allocation/free records);
 - ``cv %``: share of the forward's time inside the cost volumes (the ``fmd.cost_volume.*`` ``record_function``
@@ -19,6 +20,7 @@ A last table times forward + backward of the full training loss inputs (``--trai
 Usage:
     python bench/network.py                   # CPU, both presets (about 3 minutes on 2 cores)
     python bench/network.py --presets small --views 1 2 --reps 1
+    python bench/network.py --threads 1 --clock cpu   # the figures in docs/performance.md (shared 2-core CPU)
     python bench/network.py --device cuda
 """
 
@@ -50,15 +52,19 @@ def _inputs(B: int, N: int, H: int, W: int, device: torch.device, seed: int = 0)
     return src.to(device), tgt.to(device), K.to(device)
 
 
+_CLOCK = {"wall": time.perf_counter, "cpu": time.process_time}
+_clock = time.perf_counter
+
+
 def _timed(run: Callable[[], None], device: torch.device, reps: int) -> float:
     run()
     _sync(device)
     times = []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0 = _clock()
         run()
         _sync(device)
-        times.append(time.perf_counter() - t0)
+        times.append(_clock() - t0)
     return 1000 * statistics.median(times)
 
 
@@ -161,15 +167,22 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    ap.add_argument("--clock", choices=sorted(_CLOCK), default="wall",
+                    help="wall time, or this process's CPU time (with --threads 1 on a shared CPU: the time on "
+                         "one free core, immune to other processes)")
     ap.add_argument("--no-train", action="store_true", help="skip the forward+backward row")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.clock == "cpu" and device.type == "cuda":
+        ap.error("--clock cpu is for CPU runs")
+    global _clock
+    _clock = _CLOCK[args.clock]
     views = sorted(set(args.views) | {1})
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
     print(f"# FMD network benchmark: {args.size[0]}x{args.size[1]}, batch 1, eval/no-grad, {name}, "
-          f"torch {torch.__version__}, median of {args.reps}")
+          f"torch {torch.__version__}, {args.clock} clock, median of {args.reps}")
     print()
     print("| preset | params (joint / no-joint) | N | fwd ms joint | fwd ms joint=False | peak MiB joint | "
           "peak MiB joint=False | cv % joint | cv % joint=False | cv l2+l1 ms joint | cv l2+l1 ms joint=False | "

@@ -3,10 +3,12 @@
 Cost of a source pixel ``x`` and a target position ``p``: ``c = f_src(x)^T f_tgt(p) / C`` with ``f_tgt`` read by
 bilinear sampling (``grid_sample``, ``align_corners=True``, zeros outside the image).
 
-No ``(B, C, D, H, W)`` tensor is materialised, neither in the forward pass nor for autograd: the samples are
-computed in chunks of ``chunk`` grid positions and recomputed in the backward pass, so the peak memory is
-``O(B D H W + B C chunk H W)``, i.e. ``O(B D H W + B C H W)`` with the default chunk. Gradients flow to
-``f_src``, ``f_tgt`` and the sampling positions (hence to the flow and, through ``F``, to the pose).
+No ``(B, C, D, H, W)`` tensor is materialised, neither in the forward pass nor for autograd: custom autograd
+functions sample ``chunk`` grid positions at a time and re-sample them in the backward pass. The epipolar and
+window volumes go further and keep only the per-pixel lattice ``center + a d_a + b d_b`` (three ``(B, 2, H, W)``
+maps), rebuilding each chunk's positions on the fly, so not even a ``(B, D, H, W, 2)`` grid is stored. Peak
+memory is ``O(B D H W + B C chunk H W)``, i.e. ``O(B D H W + B C H W)`` with the default chunk. Gradients flow
+to ``f_src``, ``f_tgt`` and the sampling positions (hence to the flow and, through ``F``, to the pose).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from ._checks import check_tensor
 __all__ = ["depth_metrics", "flow_epe"]
 
 _REDUCTIONS = ("none", "mean")
-_SCALES = ("depth", "inv_depth", "none")
+_SCALES = ("depth", "inv_depth", "log", "none")
 
 
 def _as_b1hw(x: torch.Tensor, name: str) -> torch.Tensor:
@@ -39,10 +39,13 @@ def depth_metrics(pred: torch.Tensor, gt: torch.Tensor, mask: Optional[torch.Ten
     """DeMoN's depth metrics after optimal scaling of the prediction.
 
     Protocol: pixels count where ``pred`` and ``gt`` are both finite and > 0 (and ``mask`` is True). The
-    prediction is then scaled by the least-squares optimal factor ``s`` per batch element; with
-    ``scale="depth"`` (default) ``s = argmin sum (s pred - gt)^2 = sum(pred gt) / sum(pred^2)`` (depth
-    least squares, the DESIGN's "scale optimally (least squares)"); ``scale="inv_depth"`` minimises
-    ``sum (1/(s pred) - 1/gt)^2`` instead; ``scale="none"`` keeps metric predictions. Then, with ``d = s pred``:
+    prediction is then scaled by the least-squares optimal factor ``s`` per batch element. With
+    ``scale="depth"`` (default) ``s = argmin sum (s pred - gt)^2 = sum(pred gt) / sum(pred^2)``: least squares on
+    **depth**, which is the default of DeMoN's evaluation code (``compute_depth_scale_factor`` with
+    ``depth_scaling='abs'``, applied after converting its inverse depths to depths). ``scale="inv_depth"``
+    minimises ``sum (1/(s pred) - 1/gt)^2`` (DeMoN's ``'inv'``), ``scale="log"`` minimises
+    ``sum (log(s pred) - log gt)^2`` (DeMoN's ``'log'``), ``scale="none"`` keeps metric predictions.
+    Then, with ``d = s pred``:
 
     - ``l1_inv = mean |1/d - 1/gt|``
     - ``sc_inv = sqrt(mean z^2 - (mean z)^2)``, ``z = log d - log gt`` (independent of ``s``)
@@ -54,7 +57,7 @@ def depth_metrics(pred: torch.Tensor, gt: torch.Tensor, mask: Optional[torch.Ten
         mask: optional bool tensor of the same shape; False excludes a pixel.
         reduction: ``"none"`` returns ``(B,)`` tensors (one value per batch element; NaN for an element without
             any valid pixel), ``"mean"`` averages over the elements that have valid pixels (scalar tensors).
-        scale: ``"depth"``, ``"inv_depth"`` or ``"none"`` (see above).
+        scale: ``"depth"``, ``"inv_depth"``, ``"log"`` or ``"none"`` (see above).
 
     Returns:
         Dict with ``l1_inv``, ``sc_inv``, ``l1_rel``, ``scale`` (the factor ``s``) and ``n_valid`` (valid
@@ -86,6 +89,8 @@ def depth_metrics(pred: torch.Tensor, gt: torch.Tensor, mask: Optional[torch.Ten
         s = (mf * p * g).sum(1) / (mf * p * p).sum(1).clamp_min(torch.finfo(pred.dtype).tiny)
     elif scale == "inv_depth":
         s = (mf / (p * p)).sum(1) / (mf / (p * g)).sum(1).clamp_min(torch.finfo(pred.dtype).tiny)
+    elif scale == "log":
+        s = torch.exp((mf * (torch.log(g) - torch.log(p))).sum(1) / n_safe)
     else:
         s = torch.ones_like(n)
     s = torch.where(n > 0, s, torch.ones_like(s))

@@ -99,8 +99,17 @@ def _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, multiple
         if pose_known is None:
             pose_known = torch.ones(B, N, dtype=torch.bool, device=targets.device)
         _check_bool(pose_known, "pose_known", B, N)
-        if not bool(torch.isfinite(T_tgt_src[pose_known]).all()):
+        T_used = T_tgt_src[pose_known].double()
+        if not bool(torch.isfinite(T_used).all()):
             raise ValueError("T_tgt_src contains non-finite values where pose_known is True")
+        if T_used.numel():
+            R = T_used[:, :3, :3]
+            err = (R.transpose(-2, -1) @ R - torch.eye(3, dtype=R.dtype, device=R.device)).abs().amax()
+            det = torch.linalg.det(R)
+            if err > 1e-3 or bool(((det - 1).abs() > 1e-3).any()):
+                raise ValueError(f"T_tgt_src[..., :3, :3] must be rotations where pose_known is True "
+                                 f"(|R^T R - I| = {err.item():.3g}, det in [{det.min().item():.3g}, "
+                                 f"{det.max().item():.3g}])")
     elif pose_known is not None:
         _check_bool(pose_known, "pose_known", B, N)
         if bool(pose_known.any()):
@@ -254,8 +263,9 @@ def load(path: str | os.PathLike | None = None, device: str | torch.device = "cp
     if not p.is_file():
         if path is None:
             raise FileNotFoundError(
-                f"shipped weights not found at {p}: train them with `fmd train` (see docs/training.md), which "
-                "writes fmnet/weights/fmd_default.pt, or pass the path of a checkpoint")
+                f"shipped weights not found at {p}: make them with `fmd train --config fmnet/configs/cpu_small.toml "
+                "--out runs/shipped` (it exports fmnet/weights/fmd_default.pt; see docs/training.md), or pass the "
+                "path of a checkpoint to fmnet.load(path)")
         raise FileNotFoundError(f"checkpoint not found: {p}")
     return FMD.load(p, map_location=device).eval()
 

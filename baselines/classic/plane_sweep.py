@@ -37,6 +37,8 @@ class PlaneSweepConfig:
             the best one more than one plane away.
         texture_threshold: invalid where the source intensity standard deviation over the window (gray in [0, 1])
             is below this.
+        max_cost: invalid where the matching cost ``(1 - ZNCC) / 2`` at the chosen plane (before aggregation) is
+            above this (photo-inconsistent pixels, e.g. occluded in every target).
         max_parallax: with no depth range given, the nearest plane moves a pixel by at most this fraction of the
             image size for the largest translation.
         far_factor: with no depth range given, the farthest plane is this many times the largest translation away.
@@ -48,6 +50,7 @@ class PlaneSweepConfig:
     p2: float = 0.25
     uniqueness: float = 0.01
     texture_threshold: float = 0.01
+    max_cost: float = 1.0
     max_parallax: float = 0.25
     far_factor: float = 500.0
 
@@ -231,7 +234,8 @@ def plane_sweep_sgm(img_src: np.ndarray | torch.Tensor, imgs_tgt, K: np.ndarray 
     textured = std_s >= config.texture_threshold
     visible = seen.gather(0, best[None])[0] > 0
     interior = (best > 0) & (best < D - 1)
-    valid = unique & textured & visible & interior & (inv_best > 0)
+    matched = cost.gather(0, best[None])[0] <= config.max_cost
+    valid = unique & textured & visible & interior & matched & (inv_best > 0)
     depth = torch.where(valid, 1.0 / inv_best.clamp(min=1e-12), torch.zeros_like(inv_best))
     logger.debug("plane sweep: %d planes in [%.4g, %.4g], %.1f%% valid", D, near, far,
                  100.0 * float(valid.float().mean()))

@@ -165,7 +165,7 @@ def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor, config: Ran
     log_fail = math.log(max(1e-12, 1.0 - config.confidence))
     while drawn < min(max(needed, config.min_iterations), config.max_iterations):
         b = int(min(config.batch_size, config.max_iterations - drawn))
-        idx = torch.rand(b, n, generator=gen).argsort(dim=1)[:, :8]
+        idx = torch.rand(b, n, generator=gen).topk(8, dim=1).indices
         F = fundamental_from_matches(pts_src[idx], pts_tgt[idx])
         ok = torch.isfinite(F).flatten(1).all(dim=1)
         F = torch.where(ok[:, None, None], F, torch.zeros_like(F))

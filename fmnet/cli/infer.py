@@ -44,6 +44,9 @@ examples:
   # a video: every frame is a source, its 2 nearest frames the targets; metric depth from a known 0.1 m baseline
   fmd infer frames/ --sequence --neighbours 2 --intrinsics 585,585,320,240 --baseline 0.1 --out out/
 
+  # only some files of a mixed folder (here 7-Scenes colour frames beside their depth maps)
+  fmd infer seq-01/ --glob '*.color.png' --sequence --intrinsics 585,585,319.5,239.5 --out out/
+
   # camera from a COLMAP model (sparse/0 or a cameras.txt / cameras.bin)
   fmd infer images/a.jpg images/b.jpg --colmap sparse/0 --out out/ --size 448x320
 
@@ -77,9 +80,12 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
     p.add_argument("--baseline", type=float, metavar="METRES",
                    help="length of the first target's translation: makes depth and poses metric")
     p.add_argument("--source", metavar="NAME", help="with a folder: the file name of the source (default: first)")
+    p.add_argument("--glob", metavar="PATTERN", help="with a folder: only the images whose name matches, e.g. "
+                   "'*.color.jpg'")
     p.add_argument("--sequence", action="store_true",
                    help="every image is a source in turn, its --neighbours nearest frames the targets")
-    p.add_argument("--neighbours", type=int, default=2, metavar="K", help="targets per source with --sequence")
+    p.add_argument("--neighbours", type=int, default=None, metavar="K",
+                   help="targets per source with --sequence (default: 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages, only warnings and errors")
     p.set_defaults(func=run)
     return p
@@ -88,9 +94,11 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
 # ----------------------------------------------------------------------------------------------------------------
 # jobs: which images are sources and which are their targets
 
-def _expand(paths: list[str]) -> list[Path]:
+def _expand(paths: list[str], pattern: str | None = None) -> list[Path]:
     if len(paths) == 1 and Path(paths[0]).is_dir():
-        return list_images(paths[0])
+        return list_images(paths[0], pattern)
+    if pattern is not None:
+        raise ValueError("--glob only applies to a folder")
     out = []
     for p in paths:
         path = Path(p)
@@ -104,8 +112,8 @@ def _expand(paths: list[str]) -> list[Path]:
     return out
 
 
-def make_jobs(images: list[str], source: str | None = None, sequence: bool = False, neighbours: int = 2
-              ) -> list[tuple[Path, list[Path]]]:
+def make_jobs(images: list[str], source: str | None = None, sequence: bool = False, neighbours: int = 2,
+              pattern: str | None = None) -> list[tuple[Path, list[Path]]]:
     """Turn the positional arguments into ``(source, targets)`` pairs.
 
     Args:
@@ -114,12 +122,13 @@ def make_jobs(images: list[str], source: str | None = None, sequence: bool = Fal
         sequence: every image is a source; its ``neighbours`` nearest frames (by position, earlier first on ties)
             are its targets.
         neighbours: targets per source in sequence mode.
+        pattern: with a folder, a glob on file names selecting its images (``"*.color.jpg"``).
 
     Raises:
         FileNotFoundError: a missing image or folder.
         ValueError: fewer than two images, a source that is also a target, ``--source`` not in the folder.
     """
-    paths = _expand(images)
+    paths = _expand(images, pattern)
     if len(paths) < 2:
         raise ValueError(f"need at least two images (a source and a target), got {len(paths)}: "
                          f"{', '.join(p.name for p in paths)}")
@@ -407,7 +416,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.baseline is not None and not (math.isfinite(args.baseline) and args.baseline > 0):
         raise ValueError(f"--baseline must be a positive length, got {args.baseline}")
-    jobs = make_jobs(args.images, source=args.source, sequence=args.sequence, neighbours=args.neighbours)
+    if args.neighbours is not None and not args.sequence:
+        raise ValueError("--neighbours only applies with --sequence")
+    neighbours = 2 if args.neighbours is None else args.neighbours
+    jobs = make_jobs(args.images, source=args.source, sequence=args.sequence, neighbours=neighbours,
+                     pattern=args.glob)
     if args.intrinsics is not None:  # fail early on a bad camera, before loading the model
         read_intrinsics(args.intrinsics, image_name=jobs[0][0].name)
     else:
@@ -415,7 +428,7 @@ def run(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     train_size = network_size_for(args.weights)
     pixels = train_size[0] * train_size[1] if train_size else DEFAULT_PIXELS
-    frames = _Frames(args.size, pixels, capacity=2 * args.neighbours + 4)
+    frames = _Frames(args.size, pixels, capacity=2 * neighbours + 4)
     for path in [jobs[0][0], *jobs[0][1]]:  # unreadable or mismatched images fail before the model loads
         frames.get(path)
     from fmnet.train.export import load_any_model

@@ -66,7 +66,7 @@ class GeneratorConfig:
     sun_intensity: Range = (0.6, 1.0)
     ambient: Range = (0.2, 0.45)
     shadows: bool = True
-    shadow_map_size: int = 768
+    shadow_map_size: int = 512
     texture_size: int = 256
     num_textures: int = 40
     texture_seed: int = 0

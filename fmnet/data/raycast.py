@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -27,6 +28,8 @@ __all__ = ["ShadowMap", "shadow_map_from_scene", "ray_directions", "render_views
 _EPS = 1e-4
 _OTHERS = torch.tensor([[1, 2], [0, 2], [0, 1]])
 _UPV = torch.tensor([0.0, 0.0, 1.0])
+# the 12 edges of a box whose corner k has signs (bit 2, bit 1, bit 0) = (x, y, z)
+_EDGES = np.array([(i, i | b) for b in (1, 2, 4) for i in range(8) if not i & b])
 _BIG = 1e30
 _GROUND_FAR = 400.0  # the ground plane ends at this ray parameter (sky beyond)
 
@@ -55,10 +58,12 @@ def _box_t(o: torch.Tensor, d: torch.Tensor, center: torch.Tensor, rot: torch.Te
     inv = (d @ rot).reciprocal_()  # +-inf for axis-parallel rays: the slab test still works
     t1 = (-half - ol) * inv
     t2 = (half - ol) * inv
-    tfar = torch.maximum(t1, t2).amin(-1)
+    hi = torch.maximum(t1, t2)
+    tfar = torch.minimum(torch.minimum(hi[..., 0], hi[..., 1]), hi[..., 2])
     if inside:
         return tfar.masked_fill_(~(tfar > _EPS), _BIG)
-    tnear = torch.minimum(t1, t2).amax(-1)
+    lo = torch.minimum(t1, t2)
+    tnear = torch.maximum(torch.maximum(lo[..., 0], lo[..., 1]), lo[..., 2])
     return tnear.masked_fill_(~((tnear <= tfar) & (tnear > _EPS)), _BIG)
 
 
@@ -81,24 +86,51 @@ def _box_corners(scene: Scene) -> torch.Tensor:
     return torch.cat([boxes, spheres], 0)
 
 
-def _rects(corners_img: torch.Tensor, depth: torch.Tensor, height: int, width: int, full: torch.Tensor):
-    """Pixel rectangles (y0, y1, x0, x1) covering each primitive; None where it is entirely behind."""
+def _rect_list(x0, x1, y0, y1, height: int, width: int, skip):
     out = []
-    for k in range(corners_img.shape[0]):
-        z = depth[k]
-        if full[k] or ((z <= 1e-3).any() and (z > 1e-3).any()):
-            out.append((0, height, 0, width))
-            continue
-        if (z <= 1e-3).all():
+    for k in range(len(x0)):
+        if skip[k]:
             out.append(None)
             continue
-        x0 = int(math.floor(float(corners_img[k, :, 0].min()))) - 1
-        x1 = int(math.ceil(float(corners_img[k, :, 0].max()))) + 2
-        y0 = int(math.floor(float(corners_img[k, :, 1].min()))) - 1
-        y1 = int(math.ceil(float(corners_img[k, :, 1].max()))) + 2
-        x0, x1, y0, y1 = max(x0, 0), min(x1, width), max(y0, 0), min(y1, height)
-        out.append((y0, y1, x0, x1) if x0 < x1 and y0 < y1 else None)
+        a, b = max(int(math.floor(x0[k])) - 1, 0), min(int(math.ceil(x1[k])) + 2, width)
+        c, d = max(int(math.floor(y0[k])) - 1, 0), min(int(math.ceil(y1[k])) + 2, height)
+        out.append((c, d, a, b) if a < b and c < d else None)
     return out
+
+
+def _rects_ortho(img: torch.Tensor, height: int, width: int):
+    """Rectangles (y0, y1, x0, x1) of primitives whose 8 bounding corners project to ``img (M, 8, 2)``."""
+    img = img.numpy()
+    return _rect_list(img[..., 0].min(1), img[..., 0].max(1), img[..., 1].min(1), img[..., 1].max(1), height, width,
+                      np.zeros(len(img), bool))
+
+
+def _rects_perspective(cam: torch.Tensor, K: torch.Tensor, height: int, width: int, full: torch.Tensor):
+    """Pixel rectangles covering each primitive from its bounding corners ``cam (M, 8, 3)`` in camera frame.
+
+    Corners behind the near plane are replaced by the intersections of the box edges with that plane, so a box
+    that surrounds or passes the camera still gets a tight rectangle; None where a primitive is behind.
+    """
+    near = 1e-2
+    c = cam.double().numpy()
+    za, zb = c[:, _EDGES[:, 0], 2], c[:, _EDGES[:, 1], 2]
+    cross = (za > near) != (zb > near)
+    t = np.where(cross, (near - za) / np.where(cross, zb - za, 1.0), 0.0)
+    pts_e = c[:, _EDGES[:, 0]] + t[..., None] * (c[:, _EDGES[:, 1]] - c[:, _EDGES[:, 0]])
+    pts = np.concatenate([c, pts_e], 1)
+    ok = np.concatenate([c[..., 2] > near, cross], 1)
+    z = np.maximum(pts[..., 2], near)
+    fx, fy, cx, cy = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+    u = np.where(ok, fx * pts[..., 0] / z + cx, np.nan)
+    v = np.where(ok, fy * pts[..., 1] / z + cy, np.nan)
+    skip = ~ok.any(1)
+    with np.errstate(all="ignore"):
+        x0, x1 = np.nanmin(np.where(skip[:, None], 0, u), 1), np.nanmax(np.where(skip[:, None], 0, u), 1)
+        y0, y1 = np.nanmin(np.where(skip[:, None], 0, v), 1), np.nanmax(np.where(skip[:, None], 0, v), 1)
+    fullk = full.numpy()
+    x0, y0 = np.where(fullk, 0, x0), np.where(fullk, 0, y0)
+    x1, y1 = np.where(fullk, width, x1), np.where(fullk, height, y1)
+    return _rect_list(x0, x1, y0, y1, height, width, skip & ~fullk)
 
 
 def _zbuffer(scene: Scene, o: torch.Tensor, dirs: torch.Tensor, rects, casters_only: bool = False):
@@ -188,8 +220,7 @@ def shadow_map_from_scene(scene: Scene, size: int) -> ShadowMap:
     corners = _box_corners(scene)
     rel = (corners - origin) @ axes.t()
     img = torch.stack([rel[..., 0] / texel + size / 2 - 0.5, rel[..., 1] / texel + size / 2 - 0.5], -1)
-    full = torch.zeros(corners.shape[0], dtype=torch.bool)
-    rects = _rects(img, rel[..., 2], size, size, full)
+    rects = _rects_ortho(img, size, size)
     t, _ = _zbuffer(scene, origins, w, rects, casters_only=True)
     return ShadowMap(depth=t, origin=origin, axes=axes, texel=texel)
 
@@ -209,11 +240,11 @@ def _shade(scene: Scene, bank: TextureBank, origin: torch.Tensor, dirs: torch.Te
     bp = scene.box_table.index_select(0, kk.clamp(0, mb - 1))
     rot = bp[:, :9].view(n, 3, 3)
     half = bp[:, 12:15]
-    p = torch.bmm((x - bp[:, 9:12]).unsqueeze(1), rot).squeeze(1)
+    dx = x - bp[:, 9:12]
+    p = dx[:, 0:1] * rot[:, 0] + dx[:, 1:2] * rot[:, 1] + dx[:, 2:3] * rot[:, 2]  # R^T (x - c)
     axis = (p.abs() / half).argmax(-1)
     side = p.gather(1, axis[:, None]).squeeze(1) > 0
-    onehot = torch.nn.functional.one_hot(axis, 3).to(x.dtype) * (side.to(x.dtype) * 2 - 1)[:, None]
-    normal = torch.bmm(rot, onehot.unsqueeze(2)).squeeze(2)
+    normal = rot.gather(2, axis.view(n, 1, 1).expand(n, 3, 1)).squeeze(2) * (side.to(x.dtype) * 2 - 1)[:, None]
     others = _OTHERS.index_select(0, axis)
     local = p.gather(1, others) + half.gather(1, others)
     face = kk.clamp(0, mb - 1) * 6 + axis * 2 + side.long()
@@ -243,8 +274,9 @@ def _shade(scene: Scene, bank: TextureBank, origin: torch.Tensor, dirs: torch.Te
     lod = torch.log2((tt * ft[:, 6] / (focal * cos_view.sqrt())).clamp_min(1e-6))
     albedo = bank.sample(scene.face_tex.index_select(0, face), torch.stack([u, v], -1), lod) * ft[:, 7:10]
     wv = scene.waves
-    mod = torch.sin(x @ wv[:, :3].t() + wv[:, 3]) @ wv[:, 4] + 1.0
-    diffuse = (normal @ scene.sun_dir).clamp_min(0)
+    mod = torch.sin(torch.mm(x, wv[:, :3].t()).add_(wv[:, 3])).mul_(wv[:, 4]).sum(1).add_(1.0)
+    sd = scene.sun_dir
+    diffuse = (normal[:, 0] * sd[0] + normal[:, 1] * sd[1] + normal[:, 2] * sd[2]).clamp_min(0)
     if smap is not None:
         diffuse = diffuse * smap.visibility(x + (normal + 1.5 * scene.sun_dir) * smap.texel)
     light = torch.addcmul(scene.ambient, diffuse[:, None], scene.sun_color) * mod[:, None]
@@ -284,9 +316,7 @@ def render_views(scene: Scene, bank: Optional[TextureBank], K: torch.Tensor, cam
     for i in range(cam2world.shape[0]):
         r, o = cam2world[i, :3, :3], cam2world[i, :3, 3]
         cam = (corners - o) @ r  # camera coordinates
-        z = cam[..., 2]
-        img = cam[..., :2] / z.clamp_min(1e-6)[..., None] * torch.stack([K[0, 0], K[1, 1]]) + torch.stack([K[0, 2], K[1, 2]])
-        rects = _rects(img, z, height, width, full)
+        rects = _rects_perspective(cam, K, height, width, full)
         t, ids = _zbuffer(scene, o, dirs[i], rects)
         depths.append(torch.where(ids >= 0, t, torch.zeros_like(t)))
         if not depth_only:

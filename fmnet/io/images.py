@@ -10,6 +10,7 @@ Every image leaves this module as a ``(H, W, 3)`` float32 RGB array in ``[0, 1]`
 
 from __future__ import annotations
 
+import fnmatch
 import logging
 import re
 from collections.abc import Sequence
@@ -41,26 +42,28 @@ def _natural_key(path: Path) -> list:
     return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", path.name)]
 
 
-def list_images(folder: str | Path) -> list[Path]:
+def list_images(folder: str | Path, pattern: str | None = None) -> list[Path]:
     """The image files of a folder (not recursive), in natural order (``img2`` before ``img10``).
 
     Args:
         folder: a directory.
+        pattern: optional glob on the file names (``"*.color.jpg"``) to pick some images of a mixed folder.
 
     Returns:
-        The paths whose suffix is one of :data:`IMAGE_EXTENSIONS` (case-insensitive).
+        The paths whose suffix is one of :data:`IMAGE_EXTENSIONS` (case-insensitive) and that match ``pattern``.
 
     Raises:
         FileNotFoundError: ``folder`` does not exist or is not a directory.
-        ValueError: ``folder`` holds no image file.
+        ValueError: ``folder`` holds no (matching) image file.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"image folder {str(folder)!r} does not exist or is not a directory")
-    paths = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS),
-                   key=_natural_key)
+    paths = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
+                    and (pattern is None or fnmatch.fnmatch(p.name, pattern))), key=_natural_key)
     if not paths:
-        raise ValueError(f"image folder {str(folder)!r} holds no image file (looked for {', '.join(IMAGE_EXTENSIONS)})")
+        what = f"matching {pattern!r}" if pattern is not None else f"(looked for {', '.join(IMAGE_EXTENSIONS)})"
+        raise ValueError(f"image folder {str(folder)!r} holds no image file {what}")
     return paths
 
 

@@ -122,7 +122,8 @@ def _read_colmap_cameras(path_str: str, mtime_ns: int):
         try:
             (rec.read_binary if binary else rec.read_text)(str(folder))
         except (ValueError, RuntimeError) as exc:
-            raise ValueError(f"COLMAP model at {str(folder if have_all else path)!r} could not be read: {exc}") from None
+            where = str(folder if have_all else path)
+            raise ValueError(f"COLMAP model at {where!r} could not be read: {exc}") from None
     if rec.num_cameras() == 0:
         raise ValueError(f"COLMAP camera file {str(path)!r} holds no camera")
     return rec
@@ -155,8 +156,8 @@ def intrinsics_from_colmap(path: str | Path, camera_id: int | None = None, image
             camera_id = match.camera_id
     if camera_id is None:
         if len(cameras) != 1:
-            raise ValueError(f"COLMAP model {str(path)!r} has {len(cameras)} cameras (ids {sorted(cameras.keys())}) and "
-                             f"no image named {image_name!r}; cannot tell which camera to use")
+            raise ValueError(f"COLMAP model {str(path)!r} has {len(cameras)} cameras (ids {sorted(cameras.keys())}) "
+                             f"and no image named {image_name!r}; cannot tell which camera to use")
         camera_id = next(iter(cameras.keys()))
     if camera_id not in cameras:
         raise ValueError(f"COLMAP model {str(path)!r} has no camera {camera_id} (ids {sorted(cameras.keys())})")

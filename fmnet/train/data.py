@@ -20,6 +20,7 @@ from fmnet.train.config import AugmentSection, ConfigError, OptimSection, StageC
 
 __all__ = [
     "StreamSampler",
+    "check_data_path",
     "build_dataset",
     "make_loader",
     "step_generator",
@@ -67,6 +68,15 @@ class StreamSampler(Sampler):
             k += self.world
 
 
+def check_data_path(format: str, path: str, what: str = "data") -> None:
+    """Raises FileNotFoundError (naming ``what.path``) when a non-synthetic format lacks an existing path."""
+    if format != "synthetic":
+        if not path:
+            raise FileNotFoundError(f"{what}.path: the {format!r} format needs a dataset path")
+        if not Path(path).exists():
+            raise FileNotFoundError(f"{what}.path: dataset not found: {path}")
+
+
 def build_dataset(format: str, path: str, num_views: int, size: tuple[int, int], options: dict[str, Any],
                   what: str = "data") -> Dataset:
     """``fmnet.data.make_dataset`` with a clear error for a missing path.
@@ -75,11 +85,7 @@ def build_dataset(format: str, path: str, num_views: int, size: tuple[int, int],
         FileNotFoundError: a non-synthetic format whose ``path`` does not exist (the message names ``what.path``).
         ConfigError: the dataset is empty.
     """
-    if format != "synthetic":
-        if not path:
-            raise FileNotFoundError(f"{what}.path: the {format!r} format needs a dataset path")
-        if not Path(path).exists():
-            raise FileNotFoundError(f"{what}.path: dataset not found: {path}")
+    check_data_path(format, path, what)
     from fmnet.data import make_dataset
 
     dataset = make_dataset(format, path or None, num_views=num_views, size=tuple(size), **options)

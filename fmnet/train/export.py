@@ -121,6 +121,7 @@ def export_run(run_dir: str | Path, dest: str | Path, command: str | None = None
         "steps_total": int(sum(s["steps"] for s in ckpt["config"]["stages"])),
         "finished": bool(ckpt.get("done")) and ckpt["stage_index"] == last_stage,
         "command": train_command,
+        "commands": list(ckpt.get("commands") or [train_command]),
         "export_command": command if command is not None else " ".join(["fmd", *sys.argv[1:]]),
         "best": best,
         "final_metrics": ckpt.get("last_val") or {},

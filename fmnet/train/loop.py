@@ -35,7 +35,7 @@ from fmnet.model import FMD
 from fmnet.train.checkpoint import (CHECKPOINT_VERSION, atomic_torch_save, capture_rng_state, latest_checkpoint,
                                     load_checkpoint, restore_rng_state, strip_module_prefix)
 from fmnet.train.config import ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict
-from fmnet.train.data import StreamSampler, build_dataset, make_loader, prepare_batch, step_generator
+from fmnet.train.data import StreamSampler, build_dataset, check_data_path, make_loader, prepare_batch, step_generator
 from fmnet.train.export import export_run
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from fmnet.train.logger import TrainLogger
@@ -118,6 +118,9 @@ def check_data(cfg: TrainConfig, world: int = 1) -> tuple[dict[int, Any], dict[i
             larger than the validation data.
     """
     size = cfg.size
+    check_data_path(cfg.data.format, cfg.data.path, "data")
+    if cfg.val.samples > 0:
+        check_data_path(cfg.val.format, cfg.val.path, "val")
     train_sets: dict[int, Any] = {}
     val_sets: dict[int, Any] = {}
     for i, stage in enumerate(cfg.stages):
@@ -231,6 +234,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
     state: dict[str, Any] = {"step": 0, "stage_index": 0, "stage_step": 0, "position": 0, "best": {},
                              "last_val": {}}
     ckpt = None
+    commands = [command]
     if resume and existing is not None:
         ckpt = load_checkpoint(existing, map_location="cpu")
         saved = config_from_dict(ckpt["config"])
@@ -240,6 +244,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
         model.load_state_dict(ckpt["model"], strict=True)
         for k in state:
             state[k] = ckpt[k]
+        commands = list(ckpt.get("commands") or [ckpt.get("command", "")]) + [command]
         restore_rng_state(ckpt["rng"])
         log.info("resuming %s at step %d (stage %d, data position %d)", out, state["step"], state["stage_index"],
                  state["position"])
@@ -264,7 +269,8 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
             "model": strip_module_prefix({k: v.detach().cpu() for k, v in bare.state_dict().items()}),
             "model_config": bare.config.to_dict(),
             "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "scaler": scaler.state_dict(),
-            "rng": capture_rng_state(), "config": config_to_dict(cfg), "command": command, "done": done,
+            "rng": capture_rng_state(), "config": config_to_dict(cfg), "command": commands[0],
+            "commands": commands, "done": done,
             **{k: state[k] for k in ("step", "stage_index", "stage_step", "position", "best", "last_val")},
         }, ckpt_path)
 

@@ -164,6 +164,13 @@ class TestInferErrors:
                              caplog)
         assert rc == 2 and "w.pt" in text
 
+    def test_option_misuse(self, scene, tmp_path, caplog):
+        base = [str(p) for p in scene["paths"][:2]] + ["--intrinsics", scene["K_arg"], "--out", str(tmp_path)]
+        rc, text = self._run(base + ["--neighbours", "3"], caplog)
+        assert rc == 2 and "--neighbours only applies with --sequence" in text
+        rc, text = self._run(base + ["--baseline", "-1"], caplog)
+        assert rc == 2 and "--baseline" in text
+
     def test_help_has_examples(self, capsys):
         with pytest.raises(SystemExit):
             main(["infer", "--help"])
@@ -177,6 +184,12 @@ class TestMakeJobs:
         assert got == [("frame00.png", ["frame01.png", "frame02.png"]),
                        ("frame01.png", ["frame00.png", "frame02.png"]),
                        ("frame02.png", ["frame01.png", "frame00.png"])]
+
+    def test_glob(self, scene):
+        jobs = make_jobs([str(scene["folder"])], pattern="frame0[12].png")
+        assert [(s.name, [t.name for t in ts]) for s, ts in jobs] == [("frame01.png", ["frame02.png"])]
+        with pytest.raises(ValueError, match="--glob"):
+            make_jobs([str(p) for p in scene["paths"]], pattern="*.png")
 
     def test_bad(self, scene, tmp_path):
         with pytest.raises(ValueError, match="at least two"):

@@ -62,7 +62,8 @@ class TestDepthMetrics:
         pred, gt = _depths(seed=3)
         p, g = pred[:1], gt[:1]
         for scale, objective in (("depth", lambda s: ((s * p - g) ** 2).sum()),
-                                 ("inv_depth", lambda s: ((1 / (s * p) - 1 / g) ** 2).sum())):
+                                 ("inv_depth", lambda s: ((1 / (s * p) - 1 / g) ** 2).sum()),
+                                 ("log", lambda s: ((torch.log(s * p) - torch.log(g)) ** 2).sum())):
             s = fmgeo.depth_metrics(p, g, scale=scale)["scale"].item()
             best = objective(s)
             for f in (0.99, 1.01):

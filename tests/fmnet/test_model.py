@@ -134,6 +134,14 @@ class TestKnownPoses:
         assert len(out["rotations"]) == 3 and not torch.allclose(out["rotations"][-1][0, 1],
                                                                  fmgeo.matrix_to_axis_angle(T[0, 1:, :3, :3])[0])
 
+    def test_unknown_entries_are_ignored(self, model, pair):
+        T = pair.T_tgt_src.clone()
+        T[0, 0] = float("nan")
+        known = torch.tensor([[False, True]])
+        a = model(pair.source, pair.targets, pair.K, T_tgt_src=T, pose_known=known)
+        b = model(pair.source, pair.targets, pair.K, T_tgt_src=pair.T_tgt_src, pose_known=known)
+        assert torch.equal(a["depth"], b["depth"]) and bool(torch.isfinite(a["depth"]).all())
+
     def test_view_mask_ignores_invalid_views(self, model, pair):
         two = model(pair.source, pair.targets, pair.K)
         junk = torch.cat([pair.targets, torch.rand(1, 1, 3, 64, 64)], dim=1)
@@ -190,6 +198,10 @@ class TestBadInputs:
         ((_S, _T * float("inf"), _K), {}, "targets contain non-finite"),
         ((_S, _T, _K), {"T_tgt_src": torch.eye(4).expand(1, 3, 4, 4)}, "T_tgt_src"),
         ((_S, _T, _K), {"pose_known": torch.ones(1, 2, dtype=torch.bool)}, "T_tgt_src is None"),
+        ((_S, _T, _K), {"T_tgt_src": 2 * torch.eye(4).expand(1, 2, 4, 4)}, "must be rotations"),
+        ((_S, _T, _K), {"T_tgt_src": torch.full((1, 2, 4, 4), float("nan"))}, "non-finite"),
+        ((_S, _T, _K), {"T_tgt_src": torch.eye(4).expand(1, 2, 4, 4), "pose_known": torch.ones(1, 2)},
+         "pose_known"),
         ((_S, _T, _K), {"view_mask": torch.ones(1, 2)}, "view_mask"),
         ((_S, _T, _K), {"view_mask": torch.zeros(1, 2, dtype=torch.bool)}, "no valid target"),
     ])

@@ -70,6 +70,13 @@ class TestListImages:
             (tmp_path / name).write_bytes(b"x")
         assert [p.name for p in list_images(tmp_path)] == ["img1.jpg", "img2.png", "img10.png"]
 
+    def test_pattern(self, tmp_path):
+        for name in ["f1.color.png", "f1.depth.png", "f2.color.png"]:
+            (tmp_path / name).write_bytes(b"x")
+        assert [p.name for p in list_images(tmp_path, "*.color.png")] == ["f1.color.png", "f2.color.png"]
+        with pytest.raises(ValueError, match="matching"):
+            list_images(tmp_path, "*.jpg")
+
     def test_empty_and_missing(self, tmp_path):
         with pytest.raises(ValueError, match="no image"):
             list_images(tmp_path)

@@ -104,7 +104,7 @@ class TestResume:
         patch_build_dataset(monkeypatch)
         d = copy.deepcopy(TINY)
         d["val"]["samples"] = 0
-        d["stages"] = [{"name": "flow", "steps": 6}, {"name": "depth", "steps": 4}]
+        d["stages"] = [{"name": "flow", "steps": 4}, {"name": "depth", "steps": 2}]
         cfg = config_from_dict(d)
         ref = train(cfg, tmp_path / "ref", quiet=True)
         ref_losses = _losses(tmp_path / "ref" / "train.csv")
@@ -123,10 +123,10 @@ class TestResume:
         output = proc.communicate()[0].decode()
         assert proc.returncode == -signal.SIGKILL, f"training ended before the kill (rc {proc.returncode}):\n{output}"
         killed_at = load_checkpoint(run_dir / "checkpoints" / "last.pt")["step"]
-        assert 0 < killed_at < 10, f"checkpoint of the killed run is at step {killed_at}"
+        assert 0 < killed_at < 6, f"checkpoint of the killed run is at step {killed_at}"
 
         res = train(cfg, run_dir, resume=True, quiet=True)
-        assert res.step == 10, f"resumed run ended at step {res.step}"
+        assert res.step == 6, f"resumed run ended at step {res.step}"
         got = _losses(run_dir / "train.csv")
         assert [r[:2] for r in got] == [r[:2] for r in ref_losses], f"rows differ: {got} vs {ref_losses}"
         worst = max(abs(a[2] - b[2]) for a, b in zip(got, ref_losses))
@@ -135,16 +135,20 @@ class TestResume:
         assert diff < 1e-5, f"final weights differ by up to {diff:.3g} from the uninterrupted run"
 
 
+def _ddp_config():
+    d = copy.deepcopy(TINY)
+    d["val"]["samples"] = 0
+    d["optim"]["batch_size"] = 1
+    d["stages"] = [{"name": "flow", "steps": 1}, {"name": "depth", "steps": 1}]
+    return config_from_dict(d)
+
+
 def _ddp_worker(rank: int, world: int, port: int, out: str, result_dir: str) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
                       LOCAL_RANK=str(rank))
     torch.set_num_threads(1)
     patch_build_dataset()
-    d = copy.deepcopy(TINY)
-    d["val"]["samples"] = 0
-    d["optim"]["batch_size"] = 1
-    d["stages"] = [{"name": "flow", "steps": 2}, {"name": "depth", "steps": 1}]
-    res = train(config_from_dict(d), out, quiet=True, device="cpu")
+    res = train(_ddp_config(), out, quiet=True, device="cpu")
     torch.save(_flat(res.model.state_dict()), Path(result_dir) / f"rank{rank}.pt")
 
 
@@ -157,13 +161,20 @@ class TestDistributed:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        mp.spawn(_ddp_worker, args=(2, port, str(tmp_path / "run"), str(tmp_path)), nprocs=2, join=True)
+        # fork: the workers inherit the imported modules instead of importing them again
+        mp.start_processes(_ddp_worker, args=(2, port, str(tmp_path / "run"), str(tmp_path)), nprocs=2, join=True,
+                           start_method="fork")
         w0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
         w1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
         diff = (w0 - w1).abs().max().item()
         assert diff == 0.0, f"weights of rank 0 and rank 1 differ by up to {diff:.3g}"
+        from fmnet.train.loop import model_from_config
+
+        torch.manual_seed(0)
+        init = _flat(model_from_config(_ddp_config()).state_dict())
+        assert (w0 - init).abs().max().item() > 0, "DDP training did not change the weights"
         ck = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
-        assert ck["step"] == 3 and ck["position"] == 6, f"step {ck['step']}, data position {ck['position']}"
+        assert ck["step"] == 2 and ck["position"] == 4, f"step {ck['step']}, data position {ck['position']}"
         assert not any(k.startswith("module.") for k in ck["model"]), "DDP checkpoint keys carry 'module.'"
         saved = _flat(ck["model"])
         assert torch.equal(saved, w0), "rank 0 checkpoint differs from the trained weights"

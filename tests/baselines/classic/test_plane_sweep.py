@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+import torch
+
+import fmgeo
+from baselines.classic import PlaneSweepConfig, default_depth_range, plane_sweep_cost, plane_sweep_sgm
+from baselines.classic._inputs import image_to_gray_tensor
+from tests.baselines.conftest import textureless, to_tensor
+
+
+def _poses(room, idx):
+    Rs = np.stack([room.T_tgt_src[i][:3, :3] for i in idx])
+    ts = np.stack([room.T_tgt_src[i][:3, 3] for i in idx])
+    return Rs, ts
+
+
+def _l1_rel(depth, gt):
+    m = fmgeo.depth_metrics(depth[None, None].double(), torch.as_tensor(gt)[None, None].double())
+    return float(m["l1_rel"].reshape(-1)[0])
+
+
+@pytest.fixture(scope="module")
+def sweep_two(room):
+    Rs, ts = _poses(room, [0, 1])
+    return plane_sweep_sgm(room.source, np.stack(room.targets), room.K, Rs, ts, min_depth=2.0, max_depth=12.0)
+
+
+class TestPlaneSweepSgm:
+    def test_quality_bar_two_targets(self, room, sweep_two):
+        depth = sweep_two
+        assert depth.shape == room.depth.shape and depth.dtype == torch.float32
+        err = _l1_rel(depth, room.depth)
+        valid = float((depth > 0).float().mean())
+        assert err < 0.15, f"L1-rel {err:.4f} with the true poses (bar 0.15)"
+        assert valid > 0.7, f"only {valid:.2%} of the pixels valid"
+        # metric translation -> metric depth (no rescaling needed)
+        m = (depth > 0) & (torch.from_numpy(room.depth) > 0)
+        ratio = float((torch.from_numpy(room.depth)[m] / depth[m]).median())
+        assert abs(ratio - 1.0) < 0.02, f"median gt/pred {ratio:.4f}: depth does not follow the translation's units"
+
+    def test_quality_bar_one_target_default_range(self, room):
+        Rs, ts = _poses(room, [0])
+        depth = plane_sweep_sgm(to_tensor(room.source), to_tensor(room.targets[0])[None], torch.tensor(room.K),
+                                torch.tensor(Rs), torch.tensor(ts), config=PlaneSweepConfig(num_planes=48))
+        err = _l1_rel(depth, room.depth)
+        assert err < 0.15, f"L1-rel {err:.4f} with one target and the default range"
+
+    def test_scale_follows_translation(self, room, sweep_two):
+        Rs, ts = _poses(room, [0, 1])
+        depth2 = plane_sweep_sgm(room.source, np.stack(room.targets), room.K, Rs, 2.0 * ts, min_depth=4.0,
+                                 max_depth=24.0)
+        m = (depth2 > 0) & (sweep_two > 0)
+        assert torch.allclose(depth2[m], 2.0 * sweep_two[m], rtol=1e-3), "doubling t must double the depth"
+
+    def test_invalid_pixels(self, room, sweep_two):
+        # the sky-less room has every pixel on a surface; the invalid ones are textureless, occluded or unseen
+        H, W = room.depth.shape
+        Rs, ts = _poses(room, [0])
+        # a target that sees only the right half of the source: a large sideways translation
+        depth = plane_sweep_sgm(room.source, room.targets[0][None], room.K, Rs, ts * 0 + np.array([[-3.0, 0, 0]]),
+                                min_depth=2.0, max_depth=12.0, config=PlaneSweepConfig(num_planes=16))
+        assert (depth >= 0).all() and torch.isfinite(depth).all()
+        flat = plane_sweep_sgm(textureless(H, W), textureless(H, W)[None], room.K, Rs, ts)
+        assert (flat == 0).all(), f"{int((flat > 0).sum())} pixels valid on a textureless image"
+
+    def test_zero_translation(self, room):
+        with pytest.raises(ValueError, match="translations are zero"):
+            plane_sweep_sgm(room.source, room.targets[0][None], room.K, np.eye(3)[None], np.zeros((1, 3)))
+
+    @pytest.mark.parametrize("near,far", [(0.0, 5.0), (5.0, 2.0), (1.0, float("inf"))])
+    def test_bad_range(self, room, near, far):
+        Rs, ts = _poses(room, [0])
+        with pytest.raises(ValueError, match="min_depth"):
+            plane_sweep_sgm(room.source, room.targets[0][None], room.K, Rs, ts, min_depth=near, max_depth=far)
+
+    def test_pose_count_mismatch(self, room):
+        Rs, ts = _poses(room, [0, 1])
+        with pytest.raises(ValueError, match="one pose per target"):
+            plane_sweep_sgm(room.source, room.targets[0][None], room.K, Rs, ts)
+
+    def test_bad_rotation_and_sizes(self, room):
+        _, ts = _poses(room, [0])
+        with pytest.raises(ValueError, match="rotation"):
+            plane_sweep_sgm(room.source, room.targets[0][None], room.K, 2 * np.eye(3)[None], ts)
+        Rs, _ = _poses(room, [0])
+        with pytest.raises(ValueError, match="sizes differ"):
+            plane_sweep_sgm(room.source, room.targets[0][None, :128], room.K, Rs, ts)
+
+
+class TestPlaneSweepCost:
+    def test_true_plane_is_cheapest(self, room):
+        Rs, ts = _poses(room, [0])
+        gt = torch.from_numpy(room.depth)
+        inv = 1.0 / torch.linspace(2.0, 8.0, 25)
+        cost, seen = plane_sweep_cost(image_to_gray_tensor(room.source), image_to_gray_tensor(room.targets[0])[None],
+                                      torch.tensor(room.K), torch.tensor(Rs), torch.tensor(ts), inv)
+        assert cost.shape == (25, *gt.shape) and seen.shape == cost.shape
+        assert float(cost.min()) >= 0.0 and float(cost.max()) <= 1.0
+        k = (inv[:, None, None] - 1.0 / gt.clamp(min=1e-3)).abs().argmin(0)
+        at_truth = cost.gather(0, k[None])[0]
+        visible = seen.gather(0, k[None])[0] > 0
+        frac = float((at_truth[visible] <= cost.mean(0)[visible]).float().mean())
+        assert frac > 0.9, f"the true plane beats the mean cost at only {frac:.2%} of the pixels"
+
+
+class TestDefaultDepthRange:
+    def test_parallax(self):
+        K = torch.tensor([[300.0, 0, 160], [0, 300.0, 128], [0, 0, 1]], dtype=torch.float64)
+        near, far = default_depth_range(K, torch.tensor([[0.5, 0.0, 0.0]]), 256, 320, PlaneSweepConfig())
+        assert abs(300.0 * 0.5 / near - 0.25 * 320) < 1e-9 and far > near

@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+import torch
+
+import fmgeo
+from baselines.classic import ClassicFailure, estimate_pose, estimate_two_view
+from tests.baselines.conftest import textureless, to_tensor
+
+
+def _errors(R, t, T):
+    T = torch.as_tensor(T)
+    return (float(fmgeo.rotation_error_deg(R.double(), T[:3, :3])),
+            float(fmgeo.translation_error_deg(t.double(), T[:3, 3])))
+
+
+class TestEstimatePose:
+    @pytest.mark.parametrize("target", [0, 1])
+    def test_quality_bar_rendered(self, room, target):
+        R, t, info = estimate_pose(room.source, room.targets[target], room.K)
+        r_err, t_err = _errors(R, t, room.T_tgt_src[target])
+        assert r_err < 1.0, f"rotation error {r_err:.3f} deg (bar: 1 deg)"
+        assert t_err < 3.0, f"translation direction error {t_err:.3f} deg (bar: 3 deg)"
+        assert R.shape == (3, 3) and t.shape == (3,) and R.dtype == torch.float32
+        assert abs(float(t.norm()) - 1.0) < 1e-5
+        assert info["num_inliers"] <= info["num_matches"] and info["num_inliers"] >= 100
+        assert info["reproj_error_after"] <= info["reproj_error_before"] + 1e-9
+
+    def test_tensor_input_and_K_tensor(self, room):
+        R, t, _ = estimate_pose(to_tensor(room.source), to_tensor(room.targets[0]), torch.tensor(room.K))
+        r_err, t_err = _errors(R, t, room.T_tgt_src[0])
+        assert r_err < 1.0 and t_err < 3.0, f"errors {r_err:.3f} / {t_err:.3f} deg with tensor inputs"
+
+    def test_direction_is_tgt_from_src(self, room):
+        """Swapping the images gives the inverse motion."""
+        R, t, _ = estimate_pose(room.targets[0], room.source, room.K)
+        T_inv = np.linalg.inv(room.T_tgt_src[0])
+        r_err, t_err = _errors(R, t, T_inv)
+        assert r_err < 1.0 and t_err < 3.0, f"inverse motion errors {r_err:.3f} / {t_err:.3f} deg"
+
+    def test_two_view_geometry_depths(self, room):
+        geo = estimate_two_view(room.source, room.targets[0], room.K)
+        T = room.T_tgt_src[0]
+        scale = np.linalg.norm(T[:3, 3])  # unit translation -> metric
+        u, v = geo.pts_src[:, 0].round().long(), geo.pts_src[:, 1].round().long()
+        gt = torch.from_numpy(room.depth)[v, u].double()
+        ok = (geo.depth > 0) & (gt > 0)
+        rel = ((geo.depth[ok] * scale - gt[ok]).abs() / gt[ok]).median()
+        assert rel < 0.02, f"median relative error of the sparse depths {rel:.4f}"
+
+    def test_textureless_fails(self):
+        img = textureless()
+        with pytest.raises(ClassicFailure, match="too few matches") as e:
+            estimate_pose(img, img, np.array([[300.0, 0, 160], [0, 300.0, 128], [0, 0, 1]]))
+        assert e.value.reason == "matches" and e.value.info["num_matches"] == 0
+
+    def test_unrelated_images_fail(self, room):
+        rng = np.random.default_rng(0)
+        noise = (rng.random(room.source.shape) * 255).astype(np.uint8)
+        with pytest.raises(ClassicFailure):
+            estimate_pose(room.source, noise, room.K)
+
+    def test_size_mismatch(self, room):
+        with pytest.raises(ValueError, match="sizes differ"):
+            estimate_pose(room.source, room.targets[0][:200], room.K)
+
+    @pytest.mark.parametrize("K", [np.eye(2), np.zeros((3, 3)), np.array([[300.0, 0, 160], [0, 300.0, 128], [0, 0, np.nan]])])
+    def test_bad_K(self, room, K):
+        with pytest.raises(ValueError, match="K"):
+            estimate_pose(room.source, room.targets[0], K)
+
+    def test_bad_image(self, room):
+        with pytest.raises(ValueError, match="img_tgt"):
+            estimate_pose(room.source, np.zeros((256, 320, 2), np.uint8), room.K)

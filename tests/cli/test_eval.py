@@ -1,0 +1,50 @@
+"""``fmd eval``: JSON shape and values on a couple of generated samples, markdown output, argument errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from fmnet.cli import main
+from fmnet.evaluate import METRICS
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    from fmnet.config import FMDConfig
+    from fmnet.model import FMD
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("w") / "fmd.pt"
+    FMD(FMDConfig.small()).save(path)
+    return path
+
+
+class TestEvalCommand:
+    def test_json_and_markdown(self, weights, tmp_path, capsys):
+        js, md = tmp_path / "r.json", tmp_path / "r.md"
+        rc = main(["eval", "--format", "synthetic", "--option", "seed=2000", "--size", "64x64", "--views", "2,3",
+                   "--limit", "1", "--weights", str(weights), "--json", str(js), "--md", str(md), "--quiet"])
+        assert rc == 0
+        res = json.loads(js.read_text())
+        assert list(res) == ["fmd"] and list(res["fmd"]) == ["2", "3"], res.keys()
+        for views, e in res["fmd"].items():
+            assert e["samples"] == 1 and e["failures"] == 0 and e["seconds_per_sample"] > 0
+            for k in METRICS:
+                assert set(e[k]) == {"median", "mean"}, f"{views} views, {k}: {e[k]}"
+            assert 0 <= e["rot_deg"]["median"] <= 180 and e["l1_rel"]["mean"] > 0 and e["epe"]["mean"] > 0, e
+        printed = capsys.readouterr().out
+        assert printed == md.read_text() and "| fmd | 3 |" in printed
+
+    @pytest.mark.parametrize("args, message", [
+        (["--format", "tum"], "--data: the 'tum' format needs a dataset path"),
+        (["--format", "tum", "--data", "/no/such"], "dataset not found"),
+        (["--format", "synthetic", "--views", "1"], "--views"),
+        (["--format", "synthetic", "--method", "deepmvs"], "unknown"),
+        (["--format", "synthetic", "--size", "64"], "--size"),
+    ])
+    def test_errors(self, weights, caplog, args, message):
+        assert main(["eval", "--weights", str(weights), "--quiet", *args]) == 2
+        assert message in caplog.text, caplog.text

@@ -1,0 +1,74 @@
+"""``fmd train``: a run from a TOML file, --set overrides, --check, clear errors, --resume and --export."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+
+import pytest
+import torch
+
+from fmnet.cli import main
+from tests.fmnet.train.standin import TINY, patch_build_dataset, to_toml
+
+
+@pytest.fixture
+def tiny_toml(tmp_path, monkeypatch):
+    patch_build_dataset(monkeypatch)
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    d = copy.deepcopy(TINY)
+    d["stages"] = [{"name": "flow", "steps": 1}, {"name": "depth", "steps": 1}]
+    path = tmp_path / "tiny.toml"
+    path.write_text(to_toml(d))
+    yield path
+    torch.set_num_threads(n)
+
+
+class TestTrainCommand:
+    def test_run_resume_export(self, tiny_toml, tmp_path):
+        out = tmp_path / "run"
+        assert main(["train", "--config", str(tiny_toml), "--out", str(out), "--quiet",
+                     "--set", "stages.depth.steps=2"]) == 0
+        with open(out / "train.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        assert [r["stage"] for r in rows] == ["flow", "depth", "depth"], "the --set override was not applied"
+        saved = json.loads((out / "resolved.json").read_text())
+        assert saved["stages"][1]["steps"] == 2, "resolved config does not hold the override"
+        # resuming a finished run does nothing more
+        assert main(["train", "--config", str(tiny_toml), "--out", str(out), "--quiet", "--resume",
+                     "--set", "stages.depth.steps=2"]) == 0
+        with open(out / "train.csv") as fh:
+            assert len(list(csv.DictReader(fh))) == 3
+        dest = tmp_path / "w" / "fmd_default.pt"
+        assert main(["train", "--export", str(out), "--to", str(dest), "--quiet"]) == 0
+        record = json.loads(dest.with_suffix(".json").read_text())
+        assert record["sha256"] and record["finished"] and record["steps_done"] == 3
+        assert record["command"].startswith("fmd") and record["config"]["stages"][1]["steps"] == 2
+        assert (dest.parent / "fmd_default_train.csv").is_file() and (dest.parent / "fmd_default_val.csv").is_file()
+        from fmnet.model import FMD
+
+        sd = torch.load(dest, weights_only=True)["state_dict"]
+        assert all(v.dtype == torch.float16 for v in sd.values() if v.is_floating_point()), "export is not fp16"
+        FMD.load(dest)  # loads back (as float32)
+
+    def test_check_prints_resolved_config(self, tiny_toml, capsys):
+        assert main(["train", "--config", str(tiny_toml), "--check", "--set", "optim.lr=0.002"]) == 0
+        assert json.loads(capsys.readouterr().out)["optim"]["lr"] == 0.002
+
+    @pytest.mark.parametrize("args, message", [
+        (["--set", "optim.lr=fast"], "optim.lr: expected float"),
+        (["--set", "optim.nope=1"], "unknown key optim.nope"),
+        (["--set", "optim.batch_size=50"], "larger than the data"),
+        (["--set", "data.format=gta", "--set", "data.path=/no/such/dir"], "dataset not found"),
+    ])
+    def test_errors_before_training(self, tiny_toml, tmp_path, caplog, args, message):
+        out = tmp_path / "bad"
+        assert main(["train", "--config", str(tiny_toml), "--out", str(out), "--quiet", *args]) == 2
+        assert message in caplog.text, caplog.text
+        assert not (out / "checkpoints").exists(), "training started despite the bad config"
+
+    def test_missing_config_file(self, tmp_path, caplog):
+        assert main(["train", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")]) == 2
+        assert "config: file not found" in caplog.text
