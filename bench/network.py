@@ -9,8 +9,8 @@ N = 1, 2, 4, 6 targets (batch 1, ``predict``-style inference: eval mode, no grad
   ``max_memory_allocated``; CPU: running sum of the profiler's raw ``[memory]`` allocation/free records);
 - ``cv %``: share of the forward's time inside the cost volumes (the ``fmd.cost_volume.*`` ``record_function``
   labels of :mod:`fmnet.flow_motion`, which include F, the epipolar regularisation and the sampling), measured in
-  one profiled forward; ``cv l2+l1 ms``: the time of the level-2 and level-1 cost volumes alone (epipolar 45 / 21
-  samples with ``joint``, 81-sample windows without);
+  one profiled forward; ``cv l2+l1 ms``: the level-2 and level-1 cost volumes alone (epipolar 45 / 21 samples with
+  ``joint``, 81-sample windows without), as their share of the profiled forward times ``fwd ms``;
 - ``N x 2-view ms``: N separate two-view calls (N times the N = 1 time), against one call with N targets, and
   their ratio (``< 1``: the shared source features and the batched targets pay off).
 
@@ -124,7 +124,7 @@ def bench_inference(preset: str, views: List[int], size, device: torch.device, r
             cv = _profiled(run, device)
             rows.append({"preset": preset, "joint": joint, "N": N, "params": n_params, "ms": ms,
                          "mib": cv["mib"], "cv_share": 100 * cv["cv"] / max(cv["total"], 1e-9),
-                         "cv12": cv["cv12"], "separate": None if single is None else N * single})
+                         "cv12": ms * cv["cv12"] / max(cv["total"], 1e-9), "separate": None if single is None else N * single})
     return rows
 
 

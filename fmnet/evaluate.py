@@ -53,6 +53,22 @@ _LABELS = {"rot_deg": "rot (deg)", "trans_deg": "trans (deg)", "l1_inv": "L1-inv
 Method = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], dict]
 
 
+def _method_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError]
+    try:
+        import cv2
+
+        errors.append(cv2.error)
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(errors)
+
+
+# What a method may raise on a hard sample (counted as a failure, not a crash): torch/pycolmap RuntimeErrors
+# (incl. the baselines' ClassicFailure), ValueErrors, numerical and OpenCV errors.
+_METHOD_ERRORS = _method_errors()
+
+
 class FMDMethod:
     """The FMD network as an evaluation method (poses and depth predicted, no known poses).
 
@@ -210,7 +226,7 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
             try:
                 pred = method(sample["source"], targets, sample["K"])
                 reason = _is_failure(pred, n, hw)
-            except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
+            except _METHOD_ERRORS as exc:
                 pred, reason = None, f"raised {type(exc).__name__}: {exc}"
             a["seconds"] += time.perf_counter() - start
             a["samples"] += 1

@@ -50,7 +50,7 @@ class PlaneSweepConfig:
     p2: float = 0.25
     uniqueness: float = 0.01
     texture_threshold: float = 0.01
-    max_cost: float = 1.0
+    max_cost: float = 0.15
     max_parallax: float = 0.25
     far_factor: float = 500.0
 

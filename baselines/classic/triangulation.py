@@ -26,7 +26,7 @@ def triangulate_matches(pts_src: torch.Tensor, pts_tgt: torch.Tensor, K: torch.T
 
     Returns:
         ``(X (N, 3), finite (N,) bool)``: points in the source frame; ``finite`` is False for points at infinity
-        (homogeneous weight ~ 0), whose ``X`` is then set to the source ray at a large depth.
+        (homogeneous weight ~ 0) and for every point when ``t = 0``; their ``X`` is the source ray at a large depth.
     """
     xs = normalized_from_pixels(pts_src, K)
     xt = normalized_from_pixels(pts_tgt, K)
@@ -44,6 +44,8 @@ def triangulate_matches(pts_src: torch.Tensor, pts_tgt: torch.Tensor, K: torch.T
     Xh = Vh[:, -1, :]
     w = Xh[:, 3]
     finite = w.abs() > 1e-9 * Xh[:, :3].norm(dim=1)
+    if float(t.norm()) < 1e-12:  # no baseline: the DLT returns the shared camera centre; nothing is observable
+        finite = torch.zeros_like(finite)
     safe_w = torch.where(finite, w, torch.ones_like(w))
     X = Xh[:, :3] / safe_w[:, None]
     far = torch.cat([xs, torch.ones_like(xs[:, :1])], dim=1) * 1e6

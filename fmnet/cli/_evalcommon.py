@@ -43,7 +43,7 @@ def parse_views(text: str) -> list[int]:
 
 def parse_options(items: list[str]) -> dict[str, Any]:
     """``["seed=3", "scene=room"]`` -> ``{"seed": 3, "scene": "room"}`` (values parsed as TOML, else strings)."""
-    import tomllib
+    from fmnet.train.config import tomllib
 
     out: dict[str, Any] = {}
     for item in items:

@@ -225,49 +225,77 @@ def shadow_map_from_scene(scene: Scene, size: int) -> ShadowMap:
     return ShadowMap(depth=t, origin=origin, axes=axes, texel=texel)
 
 
-def _shade(scene: Scene, bank: TextureBank, origin: torch.Tensor, dirs: torch.Tensor, inv_norm: torch.Tensor,
-           t: torch.Tensor, ids: torch.Tensor, focal: float, smap: Optional[ShadowMap]) -> torch.Tensor:
-    """RGB (H, W, 3) of one frame from its z-buffer (computed for every pixel, sky blended in at the end)."""
-    h, w = t.shape
-    n = h * w
-    d = dirs.reshape(n, 3)
-    kk = ids.reshape(n)
-    sky = kk < 0
-    tt = t.reshape(n).masked_fill(sky, 1.0)
-    x = torch.addcmul(origin, tt[:, None], d)
-    mb, ms = scene.num_boxes, scene.num_spheres
-    # boxes (computed for all pixels, replaced below where another primitive was hit)
-    bp = scene.box_table.index_select(0, kk.clamp(0, mb - 1))
-    rot = bp[:, :9].view(n, 3, 3)
+def _box_hits(scene: Scene, x: torch.Tensor, k: torch.Tensor):
+    """Normal, face coordinates (metres) and face index of points ``x (m, 3)`` on boxes ``k (m,)``."""
+    m = x.shape[0]
+    bp = scene.box_table.index_select(0, k)
+    rot = bp[:, :9].view(m, 3, 3)
     half = bp[:, 12:15]
     dx = x - bp[:, 9:12]
-    p = dx[:, 0:1] * rot[:, 0] + dx[:, 1:2] * rot[:, 1] + dx[:, 2:3] * rot[:, 2]  # R^T (x - c)
+    p = torch.bmm(dx.unsqueeze(1), rot).squeeze(1)  # R^T (x - c)
     axis = (p.abs() / half).argmax(-1)
     side = p.gather(1, axis[:, None]).squeeze(1) > 0
-    normal = rot.gather(2, axis.view(n, 1, 1).expand(n, 3, 1)).squeeze(2) * (side.to(x.dtype) * 2 - 1)[:, None]
+    normal = rot.gather(2, axis.view(m, 1, 1).expand(m, 3, 1)).squeeze(2) * (side.to(x.dtype) * 2 - 1)[:, None]
     others = _OTHERS.index_select(0, axis)
     local = p.gather(1, others) + half.gather(1, others)
-    face = kk.clamp(0, mb - 1) * 6 + axis * 2 + side.long()
+    return normal, local, k * 6 + axis * 2 + side.long()
+
+
+def _shade(scene: Scene, bank: TextureBank, origin: torch.Tensor, dirs: torch.Tensor, inv_norm: torch.Tensor,
+           t: torch.Tensor, ids: torch.Tensor, focal: float, smap: Optional[ShadowMap]) -> torch.Tensor:
+    """RGB (H, W, 3) of one frame from its z-buffer: hit points are shaded per primitive kind (index subsets)."""
+    h, w = t.shape
+    n = h * w
+    kk = ids.reshape(n)
+    rgb = torch.empty(n, 3, dtype=dirs.dtype)
+    hit = (kk >= 0).nonzero().squeeze(1)
+    sky = (kk < 0).nonzero().squeeze(1)
+    dall = dirs.reshape(n, 3)
+    if sky.numel():
+        ds = dall.index_select(0, sky)
+        el = (ds[:, 2] * inv_norm.index_select(0, sky)).clamp(0, 1).sqrt()[:, None]
+        rgb.index_copy_(0, sky, scene.sky_horizon + (scene.sky_zenith - scene.sky_horizon) * el)
+    m = hit.numel()
+    if m == 0:
+        return rgb.view(h, w, 3)
+    k = kk.index_select(0, hit)
+    d = dall.index_select(0, hit)
+    tt = t.reshape(n).index_select(0, hit)
+    x = torch.addcmul(origin, tt[:, None], d)
+    mb, ms = scene.num_boxes, scene.num_spheres
+    normal = torch.empty(m, 3, dtype=x.dtype)
+    local = torch.empty(m, 2, dtype=x.dtype)
+    face = torch.empty(m, dtype=torch.long)
+    kinds = [("box", (k < mb).nonzero().squeeze(1))]
     if ms:
-        isph = (kk >= mb) & (kk < mb + ms)
-        ks = (kk - mb).clamp(0, ms - 1)
-        c = scene.sph_center.index_select(0, ks)
-        r = scene.sph_radius.index_select(0, ks)
-        nrm = (x - c) / r[:, None]
-        phi = torch.atan2(nrm[:, 1], nrm[:, 0]) + math.pi
-        theta = torch.acos(nrm[:, 2].clamp(-1, 1))
-        normal = torch.where(isph[:, None], nrm, normal)
-        local = torch.where(isph[:, None], torch.stack([phi * r, theta * r], -1), local)
-        face = torch.where(isph, 6 * mb + ks, face)
+        kinds.append(("sphere", ((k >= mb) & (k < mb + ms)).nonzero().squeeze(1)))
     if scene.ground:
-        isg = kk == mb + ms
-        normal = torch.where(isg[:, None], _UPV, normal)
-        local = torch.where(isg[:, None], x[:, :2], local)
-        face = face.masked_fill(isg, 6 * mb + ms)
+        kinds.append(("ground", (k == mb + ms).nonzero().squeeze(1)))
+    for kind, sub in kinds:
+        if sub.numel() == 0:
+            continue
+        xs = x.index_select(0, sub)
+        if kind == "box":
+            nrm, loc, fc = _box_hits(scene, xs, k.index_select(0, sub))
+        elif kind == "sphere":
+            ks = k.index_select(0, sub) - mb
+            r = scene.sph_radius.index_select(0, ks)
+            nrm = (xs - scene.sph_center.index_select(0, ks)) / r[:, None]
+            phi = torch.atan2(nrm[:, 1], nrm[:, 0]) + math.pi
+            theta = torch.acos(nrm[:, 2].clamp(-1, 1))
+            loc = torch.stack([phi * r, theta * r], -1)
+            fc = ks + 6 * mb
+        else:
+            nrm = _UPV.expand(sub.numel(), 3)
+            loc = xs[:, :2]
+            fc = torch.full((sub.numel(),), 6 * mb + ms, dtype=torch.long)
+        normal.index_copy_(0, sub, nrm)
+        local.index_copy_(0, sub, loc)
+        face.index_copy_(0, sub, fc)
     # face the camera
     facing = (normal * d).sum(-1)
-    normal = torch.where((facing > 0)[:, None], -normal, normal)
-    cos_view = (facing.abs() * inv_norm).clamp_min(1.0 / 16)
+    normal = normal * (1.0 - 2.0 * (facing > 0).to(x.dtype))[:, None]
+    cos_view = (facing.abs() * inv_norm.index_select(0, hit)).clamp_min(1.0 / 16)
     ft = scene.face_table.index_select(0, face)
     u = ft[:, 0] * local[:, 0] + ft[:, 1] * local[:, 1] + ft[:, 2]
     v = ft[:, 3] * local[:, 0] + ft[:, 4] * local[:, 1] + ft[:, 5]
@@ -280,11 +308,8 @@ def _shade(scene: Scene, bank: TextureBank, origin: torch.Tensor, dirs: torch.Te
     if smap is not None:
         diffuse = diffuse * smap.visibility(x + (normal + 1.5 * scene.sun_dir) * smap.texel)
     light = torch.addcmul(scene.ambient, diffuse[:, None], scene.sun_color) * mod[:, None]
-    rgb = albedo * light
-    if sky.any():
-        el = (d[:, 2] * inv_norm).clamp(0, 1).sqrt()[:, None]
-        rgb = torch.where(sky[:, None], scene.sky_horizon + (scene.sky_zenith - scene.sky_horizon) * el, rgb)
-    return rgb.clamp_(0, 1).view(h, w, 3)
+    rgb.index_copy_(0, hit, (albedo * light).clamp_(0, 1))
+    return rgb.view(h, w, 3)
 
 
 def render_views(scene: Scene, bank: Optional[TextureBank], K: torch.Tensor, cam2world: torch.Tensor,

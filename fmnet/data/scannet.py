@@ -12,9 +12,8 @@ from __future__ import annotations
 import functools
 import logging
 from pathlib import Path
-from typing import Dict, List, Optional, Union
+from typing import Dict, List, Union
 
-import cv2
 import numpy as np
 
 from fmnet.data.posed_frames import Frame, PosedFramesDataset

@@ -115,8 +115,8 @@ class TUMDataset(PosedFramesDataset):
         root = Path(path)
         if not root.is_dir():
             raise FileNotFoundError(f"TUM folder not found: {root}")
-        K_default = np.asarray(K, np.float64) if K is not None else (_read_k(root) if _read_k(root) is not None
-                                                                     else TUM_K)
+        K_file = _read_k(root)
+        K_default = np.asarray(K, np.float64) if K is not None else (K_file if K_file is not None else TUM_K)
         sequences: Dict[str, List[Frame]] = {}
         seq_dirs = [root] if (root / "rgb.txt").is_file() else sorted(d for d in root.iterdir()
                                                                         if (d / "rgb.txt").is_file())

@@ -11,8 +11,8 @@ from fmnet.train.checkpoint import (atomic_torch_save, capture_rng_state, latest
 from fmnet.train.config import (STAGES, AugmentSection, ConfigError, DataSection, LogSection, ModelSection,
                                 OptimSection, StageConfig, TrainConfig, ValSection, apply_overrides,
                                 config_from_dict, config_to_dict, load_config, parse_size)
-from fmnet.train.data import (StreamSampler, augment_images, build_dataset, check_data_path, make_loader, perturb_pose,
-                              prepare_batch, step_generator)
+from fmnet.train.data import (StreamSampler, augment_images, build_dataset, check_data_path, make_loader,
+                              perturb_pose, prepare_batch, step_generator)
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from fmnet.train.export import export_run, load_any_model, sha256_of
 from fmnet.train.logger import TRAIN_COLUMNS, VAL_COLUMNS, CsvLog, TrainLogger

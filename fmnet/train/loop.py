@@ -2,7 +2,7 @@
 
 Run folder layout (``OUT``)::
 
-    OUT/config.toml-like  resolved.json   the resolved config (also inside every checkpoint)
+    OUT/resolved.json                     the resolved config (also inside every checkpoint)
     OUT/checkpoints/last.pt               training checkpoint (model, optimiser, scheduler, RNG, data position)
     OUT/checkpoints/best.pt               FMD.save file of the best validation of the current/last stage
     OUT/train.csv, OUT/val.csv            training curve and validation rows
@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from fmnet.checkpoint import load_into, read_checkpoint, unwrap_model
+from fmnet.checkpoint import load_into, read_checkpoint
 from fmnet.config import FMDConfig
 from fmnet.evaluate import FMDMethod, evaluate
 from fmnet.model import FMD

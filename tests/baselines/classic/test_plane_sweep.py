@@ -45,23 +45,27 @@ class TestPlaneSweepSgm:
         err = _l1_rel(depth, room.depth)
         assert err < 0.15, f"L1-rel {err:.4f} with one target and the default range"
 
-    def test_scale_follows_translation(self, room, sweep_two):
-        Rs, ts = _poses(room, [0, 1])
-        depth2 = plane_sweep_sgm(room.source, np.stack(room.targets), room.K, Rs, 2.0 * ts, min_depth=4.0,
-                                 max_depth=24.0)
-        m = (depth2 > 0) & (sweep_two > 0)
-        assert torch.allclose(depth2[m], 2.0 * sweep_two[m], rtol=1e-3), "doubling t must double the depth"
-
-    def test_invalid_pixels(self, room, sweep_two):
-        # the sky-less room has every pixel on a surface; the invalid ones are textureless, occluded or unseen
-        H, W = room.depth.shape
+    def test_scale_follows_translation(self, room):
         Rs, ts = _poses(room, [0])
-        # a target that sees only the right half of the source: a large sideways translation
-        depth = plane_sweep_sgm(room.source, room.targets[0][None], room.K, Rs, ts * 0 + np.array([[-3.0, 0, 0]]),
-                                min_depth=2.0, max_depth=12.0, config=PlaneSweepConfig(num_planes=16))
-        assert (depth >= 0).all() and torch.isfinite(depth).all()
-        flat = plane_sweep_sgm(textureless(H, W), textureless(H, W)[None], room.K, Rs, ts)
+        src, tgt = room.source[::2, ::2].copy(), room.targets[0][None, ::2, ::2].copy()
+        K = fmgeo.scale_intrinsics(torch.tensor(room.K), 0.5, 0.5)
+        cfg = PlaneSweepConfig(num_planes=24)
+        d1 = plane_sweep_sgm(src, tgt, K, Rs, ts, min_depth=2.0, max_depth=12.0, config=cfg)
+        d2 = plane_sweep_sgm(src, tgt, K, Rs, 2.0 * ts, min_depth=4.0, max_depth=24.0, config=cfg)
+        m = (d1 > 0) & (d2 > 0)
+        assert m.float().mean() > 0.5 and torch.allclose(d2[m], 2.0 * d1[m], rtol=1e-3), "2 t must give 2 depth"
+
+    def test_invalid_pixels(self, room):
+        H, W = 64, 80
+        K = fmgeo.scale_intrinsics(torch.tensor(room.K), 0.25, 0.25)
+        Rs, ts = _poses(room, [0])
+        flat = plane_sweep_sgm(textureless(H, W), textureless(H, W)[None], K, Rs, ts)
         assert (flat == 0).all(), f"{int((flat > 0).sum())} pixels valid on a textureless image"
+        # a target translated so far sideways that it sees nothing of the source: nothing is valid
+        src = room.source[::4, ::4].copy()
+        unseen = plane_sweep_sgm(src, room.targets[0][None, ::4, ::4].copy(), K, np.eye(3)[None],
+                                 np.array([[-50.0, 0.0, 0.0]]), min_depth=2.0, max_depth=12.0)
+        assert (unseen == 0).all(), f"{int((unseen > 0).sum())} pixels valid although no target sees them"
 
     def test_zero_translation(self, room):
         with pytest.raises(ValueError, match="translations are zero"):

@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 import torch
 
-from fmnet.data import (DeMoNDataset, SceneGenerator, camera_from_demon, check_sample, make_dataset,
+from fmnet.data import (DeMoNDataset, camera_from_demon, check_sample, make_dataset,
                         read_lz4half_depth, write_demon_view)
 from fmnet.data.generator import scene_seed
 
-from .conftest import SMALL, warp_to_source
+from .conftest import warp_to_source
 
 
 @pytest.fixture(scope="module")

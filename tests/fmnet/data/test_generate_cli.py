@@ -2,7 +2,6 @@
 
 import h5py
 import pytest
-import torch
 
 from fmnet.cli import main
 from fmnet.data import make_dataset

@@ -1,7 +1,6 @@
 import pytest
 import torch
 
-import fmgeo
 from fmnet.data import flow_from_depth
 
 
