@@ -48,6 +48,7 @@ class ColmapConfig:
         abs_pose_min_num_inliers: 2D-3D inliers to register a further image.
         num_threads: CPU threads for extraction, matching and mapping (-1 = all).
         seed: random seed of the mapper.
+        quiet: silence COLMAP's log below ERROR while it runs.
         sweep: plane-sweep / SGM options of the dense depth.
         depth: compute dense depth.
         depth_percentiles: percentiles of the source's sparse-point depths that bound the sweep.
@@ -60,6 +61,7 @@ class ColmapConfig:
     abs_pose_min_num_inliers: int = 15
     num_threads: int = -1
     seed: int = 0
+    quiet: bool = True
     sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
     depth: bool = True
     depth_percentiles: tuple = (2.0, 98.0)
@@ -196,6 +198,10 @@ class ColmapMethod:
                   "sparse_points": torch.zeros(0, 3)}
         t0 = time.perf_counter()
         images = [_to_uint8(src)] + [_to_uint8(x) for x in tgts]
+        pycolmap = _pycolmap()
+        old_level = pycolmap.logging.minloglevel
+        if cfg.quiet:
+            pycolmap.logging.minloglevel = 2  # COLMAP's INFO/WARNING lines would flood the evaluation's output
         try:
             with tempfile.TemporaryDirectory(prefix="fmd_colmap_") as tmp:
                 names, recs = self._reconstruct(images, Kd, Path(tmp))
@@ -226,6 +232,8 @@ class ColmapMethod:
             info.update(failure=f"COLMAP failed: {e}")
             info["time_pose_s"] = time.perf_counter() - t0
             return result
+        finally:
+            pycolmap.logging.minloglevel = old_level
         if not registered[0] or float(t[0].norm()) < 1e-12:
             info.update(failure="the first target was not registered (or has zero baseline)")
             info["time_pose_s"] = time.perf_counter() - t0

@@ -132,8 +132,11 @@ def run(args) -> int:
         pool = mp.get_context("spawn").Pool(args.workers, initializer=_init_worker,
                                             initargs=(config, args.seed, str(out)))
         results = pool.imap_unordered(_scene, todo)
+    t_first = None
     try:
         for _, kind, _ in results:
+            if t_first is None:
+                t_first = time.perf_counter()
             kinds[kind] = kinds.get(kind, 0) + 1
             bar.update(1)
     finally:
@@ -141,8 +144,11 @@ def run(args) -> int:
         if pool is not None:
             pool.close()
             pool.join()
-    dt = time.perf_counter() - t0
+    t_end = time.perf_counter()
     frames = len(todo) * args.views
-    logger.info("wrote %d scene(s) (%s), %d frames in %.1f s (%.1f frames/s)", len(todo),
-                ", ".join(f"{k}: {v}" for k, v in sorted(kinds.items())), frames, dt, frames / max(dt, 1e-9))
+    rate = ""
+    if len(todo) > 1 and t_first is not None:  # after the first scene: excludes start-up and texture bank
+        rate = f", {(len(todo) - 1) * args.views / max(t_end - t_first, 1e-9):.1f} frames/s after start-up"
+    logger.info("wrote %d scene(s) (%s), %d frames in %.1f s%s", len(todo),
+                ", ".join(f"{k}: {v}" for k, v in sorted(kinds.items())), frames, t_end - t0, rate)
     return 0

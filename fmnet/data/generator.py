@@ -80,6 +80,11 @@ class SceneFrames:
 class SceneGenerator:
     """Random scenes with cameras and ground truth.
 
+    The methods run torch with one intra-op thread (the global setting is restored afterwards): the tensors are
+    small and on a shared 2-core machine two threads were 5-10x slower. Parallelise with processes
+    (DataLoader workers, ``fmd generate --workers``). Do not call it while other threads of the same process
+    run torch work that relies on the thread setting.
+
     Args:
         config: generator options (defaults: :class:`GeneratorConfig`).
     """
@@ -147,6 +152,9 @@ class SceneGenerator:
                 continue
             T = fmgeo.relative_pose(torch.tensor(source)[None], torch.tensor(pose)[None]).float()
             d_tgt, _ = self._lowres(scene, K, pose[None])
+            seen = d_tgt[d_tgt > 0]
+            if seen.numel() == 0 or float(torch.quantile(seen, 0.05)) < 0.25:  # sky only, or against a wall
+                continue
             _, valid = flow_from_depth(d_low[None, None], K_low[None].float(), T, d_tgt, rel_tol=0.05)
             overlap = float(valid.sum()) / max(float((d_low > 0).sum()), 1.0)
             if overlap >= cfg.min_overlap:

@@ -60,6 +60,8 @@ class PosedFramesDataset(Dataset):
         mode: ``crop`` (uniform scale + centre crop) or ``resize``.
         with_flow: compute GT flow (and its occlusion test) when every view of a sample has depth.
         occlusion_tolerance: relative depth tolerance of the occlusion test.
+        nonfinite_depth: ``"error"`` (default) raises on NaN/inf depth; ``"zero"`` treats it as invalid (0), for
+            datasets that mark missing depth that way.
         transform: optional callable applied to each sample.
     """
 
@@ -67,6 +69,7 @@ class PosedFramesDataset(Dataset):
                  size: Optional[Tuple[int, int]] = (320, 256), grouping: str = "gap", gap: int = 1, stride: int = 1,
                  min_baseline: float = 0.05, max_baseline: float = 1.0, max_rotation_deg: float = 30.0,
                  mode: str = "crop", with_flow: bool = True, occlusion_tolerance: float = 0.01,
+                 nonfinite_depth: str = "error",
                  transform: Optional[Callable[[Dict[str, object]], Dict[str, object]]] = None):
         if num_views < 2:
             raise ValueError(f"num_views counts all views (source + targets) and must be >= 2, got {num_views}")
@@ -74,6 +77,9 @@ class PosedFramesDataset(Dataset):
             raise ValueError(f"grouping must be 'gap', 'baseline' or 'all', got {grouping!r}")
         if mode not in ("crop", "resize"):
             raise ValueError(f"mode must be 'crop' or 'resize', got {mode!r}")
+        if nonfinite_depth not in ("error", "zero"):
+            raise ValueError(f"nonfinite_depth must be 'error' or 'zero', got {nonfinite_depth!r}")
+        self.nonfinite_depth = nonfinite_depth
         self.sequences = sequences
         self.num_views = int(num_views)
         self.size = None if size is None else (int(size[0]), int(size[1]))
@@ -109,8 +115,12 @@ class PosedFramesDataset(Dataset):
             if depth.shape != image.shape[:2]:
                 raise ValueError(f"{frame.name}: depth size {depth.shape[1]}x{depth.shape[0]} differs from the "
                                  f"image size {image.shape[1]}x{image.shape[0]}")
-            if not np.isfinite(depth).all():
-                raise ValueError(f"{frame.name}: depth has {int((~np.isfinite(depth)).sum())} non-finite values")
+            bad = ~np.isfinite(depth)
+            if bad.any():
+                if self.nonfinite_depth == "error":
+                    raise ValueError(f"{frame.name}: depth has {int(bad.sum())} non-finite values (pass "
+                                     f"nonfinite_depth='zero' if the dataset marks missing depth that way)")
+                depth = np.where(bad, 0.0, depth).astype(np.float32)
             if (depth < 0).any():
                 raise ValueError(f"{frame.name}: depth has negative values (min {float(depth.min()):.3g})")
         size = self.size or (image.shape[1], image.shape[0])

@@ -62,7 +62,9 @@ class TestSparseDepthAccuracy:
         gt = torch.from_numpy(room.depth).double()
         v, u = torch.meshgrid(torch.arange(0, 256, 16), torch.arange(0, 320, 16), indexing="ij")
         z = gt[v, u].reshape(-1)
-        uv1 = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones_like(z)], 1).double()
+        keep = z > 0
+        z = z[keep]
+        uv1 = torch.stack([u.reshape(-1)[keep], v.reshape(-1)[keep], torch.ones_like(z)], 1).double()
         pts = uv1 @ torch.linalg.inv(K).T * z[:, None] * 0.5  # any scale: metrics scale optimally
         m = sparse_depth_accuracy(pts, K, gt)
         assert m["num_points"] == len(z) and m["l1_rel"] < 1e-6 and m["sc_inv"] < 1e-6, m

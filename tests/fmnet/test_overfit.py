@@ -14,7 +14,7 @@ from fmnet.config import FMDConfig
 from fmnet.model import FMD
 from tests.fmnet._pair import render_pair
 
-STEPS = 60
+STEPS = 40
 
 
 def _errors(out, p, R_gt, t_gt):

@@ -5,7 +5,7 @@ import torch
 import fmgeo
 from baselines.classic import PlaneSweepConfig, default_depth_range, plane_sweep_cost, plane_sweep_sgm
 from baselines.classic._inputs import image_to_gray_tensor
-from tests.baselines.conftest import textureless, to_tensor
+from tests.baselines.conftest import to_tensor
 
 
 def _poses(room, idx):
@@ -59,8 +59,9 @@ class TestPlaneSweepSgm:
         H, W = 64, 80
         K = fmgeo.scale_intrinsics(torch.tensor(room.K), 0.25, 0.25)
         Rs, ts = _poses(room, [0])
-        flat = plane_sweep_sgm(textureless(H, W), textureless(H, W)[None], K, Rs, ts)
-        assert (flat == 0).all(), f"{int((flat > 0).sum())} pixels valid on a textureless image"
+        gray = np.full((H, W, 3), 128, np.uint8)
+        flat = plane_sweep_sgm(gray, gray[None], K, Rs, ts)
+        assert (flat == 0).all(), f"{int((flat > 0).sum())} pixels valid on a constant image"
         # a target translated so far sideways that it sees nothing of the source: nothing is valid
         src = room.source[::4, ::4].copy()
         unseen = plane_sweep_sgm(src, room.targets[0][None, ::4, ::4].copy(), K, np.eye(3)[None],

@@ -79,6 +79,8 @@ class TestGTASfMDataset:
                        torch.eye(4).expand(2, 4, 4).double(), depth)
         with pytest.raises(ValueError, match="non-finite"):
             GTASfMDataset(tmp_path / "nan.hdf5", size=(16, 16))[0]
+        s = GTASfMDataset(tmp_path / "nan.hdf5", size=(16, 16), nonfinite_depth="zero")[0]
+        assert s["depth"][0, 3, 3] == 0 and s["depth"][0, 0, 0] == 1
         pose = torch.eye(4).expand(2, 4, 4).clone().double()
         pose[1, 0, 0] = 1.5
         write_gta_file(tmp_path / "rot.hdf5", imgs, torch.tensor([[20.0, 0, 7.5], [0, 20, 7.5], [0, 0, 1]]), pose,
