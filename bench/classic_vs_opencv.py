@@ -82,7 +82,7 @@ def scannet_pairs(root: Path):
                    K, np.linalg.inv(Tb) @ Ta)
 
 
-def opencv_pose(p_src: np.ndarray, p_tgt: np.ndarray, K: np.ndarray, threshold: float):
+def opencv_pose(p_src: np.ndarray, p_tgt: np.ndarray, K: np.ndarray, threshold: float = 1.0):
     """OpenCV's essential matrix with USAC_MAGSAC and recoverPose: (R, t) of T_tgt_src or None."""
     E, mask = cv2.findEssentialMat(p_src, p_tgt, K, method=cv2.USAC_MAGSAC, prob=0.9999, threshold=threshold)
     if E is None or E.shape[0] < 3 or E.shape[0] % 3 or E.shape[1] != 3:
@@ -102,7 +102,7 @@ def _err(R, t, T):
             float(fmgeo.translation_error_deg(torch.as_tensor(t, dtype=torch.float64), tg)))
 
 
-def run(data: Path, max_pairs: int, quiet: bool) -> list[dict]:
+def run(data: Path, max_pairs: int, quiet: bool, cv_threshold: float) -> list[dict]:
     config = PoseConfig()
     pairs = []
     s7 = list(seven_scenes_pairs(data / "7scenes_redkitchen"))
@@ -126,7 +126,7 @@ def run(data: Path, max_pairs: int, quiet: bool) -> list[dict]:
             row["ours"] = None
         row["ours_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        cv = opencv_pose(p_src, p_tgt, K, config.ransac.threshold) if len(idx) >= 8 else None
+        cv = opencv_pose(p_src, p_tgt, K, cv_threshold) if len(idx) >= 8 else None
         row["opencv"] = _err(*cv, T) if cv is not None else None
         row["opencv_s"] = time.perf_counter() - t0
         rows.append(row)
@@ -153,6 +153,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "real")
     ap.add_argument("--max-pairs", type=int, default=40, help="7-Scenes pairs at most (spread over the sequence)")
+    ap.add_argument("--opencv-threshold", type=float, default=1.0,
+                    help="findEssentialMat threshold in pixels (OpenCV's default: 1.0)")
+    ap.add_argument("--per-pair", action="store_true", help="also print every pair's errors")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
@@ -160,7 +163,15 @@ def main() -> int:
         raise FileNotFoundError(f"--data: {args.data} is not a directory")
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    rows = run(args.data, args.max_pairs, args.quiet)
+    rows = run(args.data, args.max_pairs, args.quiet, args.opencv_threshold)
+    if args.per_pair:
+        for r in rows:
+            fmt = lambda e: "failed" if e is None else f"{e[0]:6.2f} {e[1]:6.2f}"  # noqa: E731
+            print(f"{r['pair']:24s} b={r['baseline_m']:.3f} m  matches {r['matches']:4d}  ours {fmt(r['ours'])}  "
+                  f"opencv {fmt(r['opencv'])}")
+        print()
+    print(f"OpenCV findEssentialMat threshold: {args.opencv_threshold} px; ours: RANSAC threshold "
+          f"{PoseConfig().ransac.threshold} px (Sampson)\n")
     print(table(rows))
     ours_t = np.mean([r["ours_s"] for r in rows])
     cv_t = np.mean([r["opencv_s"] for r in rows])
