@@ -135,17 +135,22 @@ def run(data: Path, max_pairs: int, quiet: bool, cv_threshold: float) -> list[di
 
 
 def table(rows: list[dict]) -> str:
+    """Errors per dataset over the pairs each method solved, then over the pairs both solved."""
     out = ["| data | pairs | baseline (m) | method | rot. median | rot. mean | transl. median | transl. mean | failed |",
            "|---|---|---|---|---|---|---|---|---|"]
     for ds in sorted({r["dataset"] for r in rows}):
         sub = [r for r in rows if r["dataset"] == ds]
-        base = np.array([r["baseline_m"] for r in sub])
-        for m, label in (("ours", "classic (ours)"), ("opencv", "OpenCV MAGSAC")):
-            ok = [r[m] for r in sub if r[m] is not None]
-            e = np.array(ok) if ok else np.full((1, 2), np.nan)
-            out.append(f"| {ds} | {len(sub)} | {base.min():.2f}-{base.max():.2f} | {label} | {np.median(e[:, 0]):.2f} | "
-                       f"{e[:, 0].mean():.2f} | {np.median(e[:, 1]):.2f} | {e[:, 1].mean():.2f} | "
-                       f"{len(sub) - len(ok)} |")
+        both = [r for r in sub if r["ours"] is not None and r["opencv"] is not None]
+        for subset, tag in ((sub, ""), (both, " (both solved)")):
+            if tag and (len(both) == len(sub) or not both):
+                continue
+            base = np.array([r["baseline_m"] for r in subset])
+            for m, label in (("ours", "classic (ours)"), ("opencv", "OpenCV MAGSAC")):
+                ok = [r[m] for r in subset if r[m] is not None]
+                e = np.array(ok) if ok else np.full((1, 2), np.nan)
+                out.append(f"| {ds}{tag} | {len(subset)} | {base.min():.2f}-{base.max():.2f} | {label} | "
+                           f"{np.median(e[:, 0]):.2f} | {e[:, 0].mean():.2f} | {np.median(e[:, 1]):.2f} | "
+                           f"{e[:, 1].mean():.2f} | {len(subset) - len(ok)} |")
     return "\n".join(out)
 
 

@@ -30,7 +30,7 @@ class BundleAdjustmentConfig:
     iterations: int = 30
     huber: float = 1.0
     initial_damping: float = 1e-3
-    tolerance: float = 1e-10
+    tolerance: float = 1e-8
 
 
 @dataclass(frozen=True)

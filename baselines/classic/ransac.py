@@ -26,8 +26,8 @@ class RansacConfig:
 
     threshold: float = 3.0
     confidence: float = 0.9999
-    max_iterations: int = 5000
-    min_iterations: int = 2000
+    max_iterations: int = 20000
+    min_iterations: int = 10000
     batch_size: int = 256
     lo_iterations: int = 8
     seed: int = 0

@@ -360,6 +360,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                 if bad_steps >= _MAX_BAD_STEPS:
                     raise RuntimeError(f"the loss was non-finite for {bad_steps} steps in a row at step "
                                        f"{state['step']}; lower the learning rate (stages.{stage_i}.lr)")
+            lr_used = opt.param_groups[0]["lr"]
             sched.step()
             state["step"] += 1
             state["stage_step"] += 1
@@ -373,7 +374,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                 now = time.perf_counter()
                 n_steps = max(len(window.get("loss", [])), 1)
                 row = {k: sum(v) / len(v) for k, v in window.items() if v}
-                row.update(step=step, stage=stage.name, lr=opt.param_groups[0]["lr"],
+                row.update(step=step, stage=stage.name, lr=lr_used,
                            seconds_per_step=(now - t_window) / n_steps)
                 logger.log_train(row)
                 bar.set_postfix(stage=stage.name, loss=f"{row.get('loss', float('nan')):.3f}")

@@ -49,7 +49,7 @@ class TestStageLoss:
     def test_terms_per_stage(self, prep, stage, keys):
         loss, terms = stage_loss(fake_output(prep, noise=0.3), prep, stage, OptimSection())
         assert set(terms) == keys and loss.ndim == 0 and float(loss.detach()) > 0
-        assert float(loss) == pytest.approx(sum(terms.values()), rel=1e-5)
+        assert float(loss.detach()) == pytest.approx(sum(terms.values()), rel=1e-5)
 
     def test_ground_truth_output_has_small_loss(self, prep):
         exact = stage_loss(fake_output(prep), prep, "joint", OptimSection())[1]
