@@ -4,4 +4,13 @@ pycolmap)."""
 
 from baselines.classic import ClassicFailure, ClassicMethod, estimate_pose, plane_sweep_sgm
 
-__all__ = ["ClassicMethod", "ClassicFailure", "estimate_pose", "plane_sweep_sgm"]
+__all__ = ["ClassicMethod", "ClassicFailure", "ColmapMethod", "estimate_pose", "plane_sweep_sgm"]
+
+
+def __getattr__(name: str):
+    """``baselines.ColmapMethod`` loads pycolmap only when first asked for."""
+    if name == "ColmapMethod":
+        from baselines.colmap import ColmapMethod
+
+        return ColmapMethod
+    raise AttributeError(f"module 'baselines' has no attribute {name!r}")

@@ -179,6 +179,7 @@ class ColmapMethod:
         opts.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
         opts.mapper.abs_pose_refine_focal_length = False
         opts.mapper.abs_pose_refine_extra_params = False
+        opts.triangulation.ignore_two_view_tracks = False  # with one target every track is a two-view track
         out = tmp / "sparse"
         out.mkdir()
         recs = pycolmap.incremental_mapping(db, img_dir, out, options=opts)

@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 import fmgeo
-from baselines.classic import ClassicFailure, PoseConfig, estimate_two_view, fundamental_ransac
+from baselines.classic import ClassicFailure, PoseConfig, estimate_two_view
 from baselines.classic.features import match_descriptors, sift_features
 
 REPO = Path(__file__).resolve().parents[1]

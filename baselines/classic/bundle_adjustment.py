@@ -141,7 +141,18 @@ def refine_two_view(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts
 
     Returns:
         The refined motion (unit ``t``), points, and the mean reprojection errors before and after.
+
+    Raises:
+        ValueError: shapes that differ or fewer than 5 matches, non-finite inputs, or a zero translation.
     """
+    if pts_src.ndim != 2 or pts_src.shape[-1] != 2 or pts_src.shape != pts_tgt.shape or pts_src.shape[0] < 5:
+        raise ValueError(f"pts_src/pts_tgt: expected two (N, 2) tensors of the same shape with N >= 5, got "
+                         f"{tuple(pts_src.shape)} and {tuple(pts_tgt.shape)}")
+    for name, x in (("R", R), ("t", t), ("pts_src", pts_src), ("pts_tgt", pts_tgt)):
+        if not torch.isfinite(x).all():
+            raise ValueError(f"{name}: contains non-finite values")
+    if float(t.norm()) < 1e-12:
+        raise ValueError("t: zero translation; the two-view structure is not observable")
     config = config or BundleAdjustmentConfig()
     dt = torch.float64
     R, t, K = R.to(dt), t.to(dt), K.to(dt)

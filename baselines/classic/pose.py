@@ -15,6 +15,7 @@ from baselines.classic.essential import essential_from_fundamental_k, pose_from_
 from baselines.classic.features import SiftConfig, SiftFeatures, match_descriptors, sift_features
 from baselines.classic.eight_point import sampson_error_sq
 from baselines.classic.ransac import RansacConfig, fundamental_from_motion, fundamental_ransac
+from baselines.classic.triangulation import triangulate_matches
 
 logger = logging.getLogger(__name__)
 
@@ -135,8 +136,6 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         info.update(reproj_error_before=error_before, reproj_error_after=ba.error_after,
                     ba_iterations=ba.iterations)
     else:
-        from baselines.classic.triangulation import triangulate_matches
-
         X, finite = triangulate_matches(s_in, t_in, Kd, R, t)
         depth = torch.where(finite & (X[:, 2] > 0), X[:, 2], torch.zeros_like(X[:, 2]))
     logger.debug("classic pose: %s", info)

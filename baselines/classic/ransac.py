@@ -7,7 +7,9 @@ from dataclasses import dataclass
 
 import torch
 
+from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, refine_two_view
 from baselines.classic.eight_point import fundamental_from_matches, sampson_error_sq, sampson_gradient_norm_sq
+from baselines.classic.essential import essential_from_fundamental_k, pose_from_essential
 
 
 @dataclass(frozen=True)
@@ -99,9 +101,6 @@ def calibrated_local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, 
     Returns:
         ``(F (3, 3), MSAC score)`` of the best calibrated model found (or the input when nothing improves).
     """
-    from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, refine_two_view
-    from baselines.classic.essential import essential_from_fundamental_k, pose_from_essential
-
     best_F = F
     best_score = float(_msac_score(sampson_error_sq(pts_src, pts_tgt, F[None]), thr_sq))
     cur = F

@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -102,6 +103,7 @@ def export_run(run_dir: str | Path, dest: str | Path, command: str | None = None
     extra = {"source": "best" if use_best else "last", "step": int(best["step"]) if use_best else int(ckpt["step"]),
              "train_command": train_command}
     model.save(dest, extra=extra, half=True)
+    os.chmod(dest, 0o644)  # shipped file: readable by everyone (the atomic write creates it private)
     stem = dest.with_suffix("")
     copies = {}
     for name in ("train", "val"):

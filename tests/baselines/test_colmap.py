@@ -44,6 +44,17 @@ class TestColmapMethod:
         m = fmgeo.depth_metrics(d[None, None].double(), torch.from_numpy(room.depth)[None, None].double())
         assert float(m["l1_rel"].reshape(-1)[0]) < 0.15, f"dense L1-rel {float(m['l1_rel'].reshape(-1)[0]):.4f}"
 
+    def test_single_target(self, room):
+        """Two images only: every track is a two-view track, which COLMAP's triangulator must not ignore."""
+        out = ColmapMethod(ColmapConfig(num_threads=1, depth=False))(
+            to_tensor(room.source), to_tensor(room.targets[1])[None], torch.tensor(room.K))
+        assert out["failed"] is False, out["info"].get("failure")
+        T = torch.tensor(room.T_tgt_src[1], dtype=torch.float32)
+        r_err = float(fmgeo.rotation_error_deg(out["R"][0], T[:3, :3]))
+        t_err = float(fmgeo.translation_error_deg(out["t"][0], T[:3, 3]))
+        assert r_err < 1.0 and t_err < 3.0, f"rotation {r_err:.3f}, translation {t_err:.3f} deg"
+        assert (out["depth"] == 0).all() and len(out["sparse_points"]) > 100
+
     def test_failure_is_a_result(self, room):
         flat = to_tensor(textureless(128, 160))
         K = torch.tensor(room.K) * torch.tensor([[0.5], [0.5], [1.0]])

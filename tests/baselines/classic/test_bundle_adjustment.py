@@ -39,3 +39,16 @@ class TestRefineTwoView:
         pt[:5] += 40.0
         res = refine_two_view(R, t, ps, pt, K, BundleAdjustmentConfig(huber=1.0))
         assert fmgeo.rotation_error_deg(res.R, R) < 0.1 and fmgeo.translation_error_deg(res.t, t) < 1.0
+
+    def test_bad_input(self):
+        ps, pt, _, K, R, t = make_matches(10)
+        with pytest.raises(ValueError, match="pts_src"):
+            refine_two_view(R, t, ps[:4], pt[:4], K)
+        with pytest.raises(ValueError, match="pts_src"):
+            refine_two_view(R, t, ps, pt[:9], K)
+        with pytest.raises(ValueError, match="translation"):
+            refine_two_view(R, torch.zeros(3, dtype=t.dtype), ps, pt, K)
+        bad = pt.clone()
+        bad[0, 0] = float("nan")
+        with pytest.raises(ValueError, match="pts_tgt"):
+            refine_two_view(R, t, ps, bad, K)

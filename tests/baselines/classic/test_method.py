@@ -66,3 +66,18 @@ class TestClassicMethod:
             src[0, 0, 0] = float("nan")
         with pytest.raises(ValueError, match="source|targets"):
             ClassicMethod()(src, tgts, torch.tensor(room.K))
+
+
+class TestClassicMethodOnGeneratedScenes:
+    def test_fmnet_synthetic_sample(self):
+        """Runs on a sample of the project's scene generator (the evaluation's input); contract only."""
+        data = pytest.importorskip("fmnet.data", reason="fmnet.data is not importable")
+        s = data.make_dataset("synthetic", None, num_views=2, size=(192, 160), seed=0, length=1)[0]
+        out = ClassicMethod(ClassicConfig(sweep=PlaneSweepConfig(num_planes=32)))(s["source"], s["targets"], s["K"])
+        n = s["targets"].shape[0]
+        assert out["R"].shape == (n, 3, 3) and out["t"].shape == (n, 3) and out["depth"].shape == s["source"].shape[1:]
+        assert torch.isfinite(out["depth"]).all() and (out["depth"] >= 0).all()
+        if not out["failed"]:
+            eye = torch.eye(3).expand(n, 3, 3)
+            assert torch.allclose(out["R"].transpose(1, 2) @ out["R"], eye, atol=1e-4)
+            assert abs(float(out["t"][0].norm()) - 1.0) < 1e-5

@@ -71,3 +71,28 @@ class TestEstimatePose:
     def test_bad_image(self, room):
         with pytest.raises(ValueError, match="img_tgt"):
             estimate_pose(room.source, np.zeros((256, 320, 2), np.uint8), room.K)
+
+
+class TestEstimatePoseRealData:
+    def test_tum_pair(self, real_data):
+        """A real TUM fr1 pair (mocap ground truth): the rotation is recovered within 1.5 deg."""
+        import cv2
+
+        case = real_data / "tum_fr1_xyz_pairs" / "case_2"
+        if not case.is_dir():
+            pytest.skip(f"{case} not found")
+
+        def c2w(name):
+            v = torch.tensor(np.loadtxt(case / name).reshape(-1), dtype=torch.float64)
+            T = torch.eye(4, dtype=torch.float64)
+            T[:3, :3] = fmgeo.quaternion_to_matrix(v[[6, 3, 4, 5]][None])[0]  # file: xyzw; fmgeo: wxyz
+            T[:3, 3] = v[:3]
+            return T
+
+        T = fmgeo.relative_pose(c2w("pose_prev.txt")[None], c2w("pose_curr.txt")[None])[0]
+        imgs = [cv2.cvtColor(cv2.imread(str(case / f)), cv2.COLOR_BGR2RGB) for f in ("img_prev.png", "img_curr.png")]
+        K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+        R, t, info = estimate_pose(imgs[0], imgs[1], K)
+        r_err = float(fmgeo.rotation_error_deg(R.double(), T[:3, :3]))
+        assert r_err < 1.5, f"rotation error {r_err:.3f} deg on TUM case_2 (2.7 deg true rotation)"
+        assert info["num_inliers"] > 300
