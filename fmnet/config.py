@@ -45,6 +45,10 @@ class FlowMotionConfig:
         pose_fc_channels: fully connected layers after the global mean pool (the last feeds ``Linear(., 6)``).
         upfeat_channels: channels of the transposed-conv "up-features" passed from a level to the next finer.
         leaky_slope: negative slope of every LeakyReLU.
+        normalize_features: L2-normalise the pyramid features per pixel (times sqrt(C)) before the cost
+            volumes, so the correlation is a scaled cosine similarity. The paper correlates raw features
+            (``False``); normalising gives a well-scaled matching signal from the first step, which makes short
+            training runs converge much faster (the small preset turns it on).
     """
 
     pyramid_channels: tuple[int, ...] = (16, 32, 64, 96, 128)
@@ -64,6 +68,7 @@ class FlowMotionConfig:
     pose_fc_channels: tuple[int, ...] = (256, 256)
     upfeat_channels: int = 2
     leaky_slope: float = 0.1
+    normalize_features: bool = False
 
     def __post_init__(self) -> None:
         for name in ("pyramid_channels", "estimator_channels", "h_max", "v_max"):
@@ -168,6 +173,7 @@ class FMDConfig:
             pose_feature_channels=16,
             pose_conv_channels=(32, 64, 128),
             pose_fc_channels=(128, 128),
+            normalize_features=True,
         )
         depth = DepthConfig(
             encoder_channels=(32, 64, 128, 256, 256),

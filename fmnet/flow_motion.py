@@ -20,6 +20,7 @@ The source pyramid is computed once and shared by the ``N`` targets, which are p
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as nnf
 from torch import nn
 from torch.profiler import record_function
 
@@ -143,6 +144,11 @@ class FlowMotionNet(nn.Module):
             fs = f_src[level - 1]
             fs = fs.unsqueeze(1).expand(B, N, *fs.shape[1:]).reshape(M, *fs.shape[1:])
             ft = f_tgt[level - 1]
+            fs_c, ft_c = fs, ft  # features correlated by the cost volume
+            if self.config.flow.normalize_features:
+                scale = fs.shape[1] ** 0.5
+                fs_c = nnf.normalize(fs, dim=1, eps=1e-6) * scale
+                ft_c = nnf.normalize(ft, dim=1, eps=1e-6) * scale
             h, w = fs.shape[-2:]
             if flow is None:
                 flow_init = fs.new_zeros(M, 2, h, w)
@@ -155,11 +161,11 @@ class FlowMotionNet(nn.Module):
                     F_l = fmgeo.fundamental_from_pose(K_l, K_l, pose[0], pose[1])
                     flow_init = fmgeo.regularize_flow(flow_init, F_l)
                     i = 5 - level
-                    cost = fmgeo.epipolar_cost_volume(fs, ft, flow_init, F_l, self.config.flow.h_max[i],
+                    cost = fmgeo.epipolar_cost_volume(fs_c, ft_c, flow_init, F_l, self.config.flow.h_max[i],
                                                       self.config.flow.v_max[i])
             else:
                 with record_function(f"fmd.cost_volume.window.l{level}"):
-                    cost = fmgeo.window_cost_volume(fs, ft, flow_init, self.config.flow.window_radius)
+                    cost = fmgeo.window_cost_volume(fs_c, ft_c, flow_init, self.config.flow.window_radius)
             with record_function("fmd.estimator"):
                 flow, feats, upfeat = self.estimators[str(level)](cost, fs, flow_init, upfeat)
             flows.append(flow.reshape(B, N, 2, h, w))

@@ -217,6 +217,9 @@ class StageConfig:
         mix_views: draw the number of targets per sample instead of per batch (padded, with ``view_mask``).
         val_metric: validation metric that picks the best checkpoint of this stage (lower is better); empty =
             ``epe`` for ``flow``, ``l1_rel`` for the others.
+        known_pose_prob: share of targets given their ground-truth pose (plus noise) in this stage; negative =
+            ``optim.known_pose_prob``. A high share early in the ``flow`` stage keeps the epipolar levels sampling
+            along the right lines while the pose heads are still untrained.
     """
 
     name: str = "flow"
@@ -232,6 +235,7 @@ class StageConfig:
     max_views: int = 2
     mix_views: bool = False
     val_metric: str = ""
+    known_pose_prob: float = -1.0
 
 
 @dataclass(frozen=True)
@@ -356,6 +360,8 @@ def _check_values(cfg: TrainConfig) -> None:
         key = f"stages.{i}"
         need(s.name in STAGES, f"{key}.name: expected one of {', '.join(STAGES)}, got {s.name!r}")
         need(s.steps >= 1, f"{key}.steps must be >= 1, got {s.steps}")
+        need(s.known_pose_prob <= 1.0, f"{key}.known_pose_prob must be <= 1 (negative = optim's), got "
+             f"{s.known_pose_prob}")
         need(s.lr >= 0 and s.batch_size >= 0, f"{key}: lr and batch_size must be >= 0")
         need(s.schedule in SCHEDULES, f"{key}.schedule: expected one of {', '.join(SCHEDULES)}, got {s.schedule!r}")
         need(0 <= s.warmup <= s.steps, f"{key}.warmup must be in [0, steps={s.steps}], got {s.warmup}")

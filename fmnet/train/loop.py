@@ -16,6 +16,7 @@ step and the data position (see ``fmnet.train.data``), which the checkpoint stor
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -328,12 +329,14 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
         log.info("stage %d/%d '%s': %d steps, lr %.3g, batch %d, %d-%d views", stage_i + 1, len(cfg.stages),
                  stage.name, stage.steps, cfg.stage_lr(stage), batch_size, stage.min_views, stage.max_views)
         fwd_stage = _forward_stage(stage.name)
+        stage_optim = (cfg.optim if stage.known_pose_prob < 0 else
+                       dataclasses.replace(cfg.optim, known_pose_prob=stage.known_pose_prob))
         window: dict[str, list[float]] = {}
         t_window = time.perf_counter()
         while state["stage_step"] < stage.steps:
             batch = next(loader)
             g = step_generator(cfg.seed, state["step"], info.rank)
-            prep = prepare_batch(batch, stage, cfg.optim, cfg.augment, g, device=dev)
+            prep = prepare_batch(batch, stage, stage_optim, cfg.augment, g, device=dev)
             opt.zero_grad(set_to_none=True)
             with _autocast(cfg, dev):
                 output = net(prep["source"], prep["targets"], prep["K"], T_tgt_src=prep["T_in"],
