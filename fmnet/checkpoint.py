@@ -159,7 +159,10 @@ def load_into(model: nn.Module, checkpoint: str | os.PathLike | dict, strict_con
     bare = unwrap_model(model)
     if strict_config:
         mine = {k: v for k, v in bare.config.to_dict().items() if k != "preset"}
-        theirs = {k: v for k, v in ckpt["config"].items() if k != "preset"}
+        # Fill fields added after the checkpoint was written with their defaults (older checkpoints stay
+        # loadable as long as those defaults match); unknown fields still raise, naming them.
+        theirs_cfg = type(bare.config).from_dict(ckpt["config"]).to_dict()
+        theirs = {k: v for k, v in theirs_cfg.items() if k != "preset"}
         diff = config_differences(theirs, mine)
         if diff:
             raise ValueError("checkpoint config differs from the model's (checkpoint != model): " + "; ".join(diff))

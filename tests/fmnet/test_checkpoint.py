@@ -62,6 +62,19 @@ class TestSaveCheckpoint:
 
 
 class TestLoad:
+    def test_older_config_without_new_field_loads(self, model, tmp_path):
+        """A checkpoint written before a config field existed loads when the field's default matches."""
+        path = model.save(tmp_path / "m.pt")
+        raw = torch.load(path, weights_only=True)
+        assert raw["config"]["flow"].pop("normalize_features") is False
+        torch.save(raw, tmp_path / "old.pt")
+        back = FMD.load(tmp_path / "old.pt")
+        assert back.config == model.config
+        raw["config"]["flow"]["no_such_field"] = 1
+        torch.save(raw, tmp_path / "newer.pt")
+        with pytest.raises(ValueError, match="no_such_field"):
+            load_into(model, tmp_path / "newer.pt")
+
     def test_other_config_names_difference(self, model, tmp_path):
         path = model.save(tmp_path / "m.pt")
         other = FMD(tiny_config(joint=False))
