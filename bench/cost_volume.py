@@ -31,6 +31,7 @@ import torch.nn.functional as nnf
 from tqdm import tqdm
 
 import fmgeo
+from _profiling import cpu_peak_bytes
 
 
 def _scene(B: int, C: int, H: int, W: int, device: torch.device, seed: int = 0):
@@ -79,14 +80,7 @@ def _cpu_peak_bytes(run: Callable[[], None]) -> int:
     allocation/free records (every ``[memory]`` record carries +bytes on allocation and -bytes on free)."""
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU], profile_memory=True) as prof:
         run()
-    records = [e for e in prof.profiler.kineto_results.events()
-               if e.name() == "[memory]" and str(e.device_type()).endswith("CPU")]
-    records.sort(key=lambda e: e.start_ns())
-    cur = peak = 0
-    for e in records:
-        cur += e.nbytes()
-        peak = max(peak, cur)
-    return peak
+    return cpu_peak_bytes(prof)
 
 
 def measure(kind: str, samples: int, B: int, C: int, H: int, W: int, device: torch.device, repeats: int,

@@ -34,6 +34,7 @@ from typing import Callable, Dict, List
 import torch
 
 import fmgeo
+from _profiling import cpu_peak_bytes
 from fmnet.config import PRESETS
 from fmnet.model import FMD
 
@@ -92,14 +93,7 @@ def _profiled(run: Callable[[], None], device: torch.device) -> Dict[str, float]
     if device.type == "cuda":
         out["mib"] = (torch.cuda.max_memory_allocated(device) - base) / 2**20
     else:
-        records = [e for e in prof.profiler.kineto_results.events()
-                   if e.name() == "[memory]" and str(e.device_type()).endswith("CPU")]
-        records.sort(key=lambda e: e.start_ns())
-        cur = peak = 0
-        for e in records:
-            cur += e.nbytes()
-            peak = max(peak, cur)
-        out["mib"] = peak / 2**20
+        out["mib"] = cpu_peak_bytes(prof) / 2**20
     return out
 
 
