@@ -12,6 +12,11 @@ optimal least-squares depth scale, ``fmgeo.depth_metrics``) and ``epe`` (per pai
 exists). A failed sample (the method says ``failed``, raises, or returns non-finite values) is counted in
 ``failures`` and left out of the metrics; ``seconds_per_sample`` averages over all samples.
 
+A method whose attribute ``uses_gt_pose`` is true (e.g. ``FMDMethod(model, gt_pose=True)``, the ``fmd-gtpose``
+method of the CLI) is also given the sample's ground-truth ``T_tgt_src (N,4,4)`` as a keyword argument, like the
+paper's depth table (methods given the true poses); its pose metrics are not reported (they would be zero), and
+samples without a ground-truth pose count as failures.
+
 Example:
     >>> results = evaluate({"fmd": FMDMethod(fmnet.load())}, make_dataset("synthetic", None, num_views=2))
     >>> print(results_markdown(results))
@@ -70,22 +75,26 @@ _METHOD_ERRORS = _method_errors()
 
 
 class FMDMethod:
-    """The FMD network as an evaluation method (poses and depth predicted, no known poses).
+    """The FMD network as an evaluation method.
 
     Args:
         model: an :class:`fmnet.FMD` (or a DDP-wrapped one); put in eval mode while called.
         device: where the network runs.
+        gt_pose: give the network the ground-truth poses (``T_tgt_src`` keyword of the call) in place of its own,
+            so only flow and depth are estimated (the paper's depth evaluation with known poses).
 
     Example:
         >>> out = FMDMethod(fmnet.load())(source, targets, K)
         >>> out["depth"].shape  # (H, W)
     """
 
-    def __init__(self, model: torch.nn.Module, device: str | torch.device = "cpu") -> None:
+    def __init__(self, model: torch.nn.Module, device: str | torch.device = "cpu", gt_pose: bool = False) -> None:
         self.model = getattr(model, "module", model)
         self.device = torch.device(device)
+        self.uses_gt_pose = bool(gt_pose)
 
-    def __call__(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor) -> dict:
+    def __call__(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                 T_tgt_src: torch.Tensor | None = None) -> dict:
         if source.ndim != 3 or source.shape[0] != 3:
             raise ValueError(f"source must be (3, H, W), got {tuple(source.shape)}")
         if targets.ndim != 4 or targets.shape[1:] != source.shape:
@@ -93,18 +102,26 @@ class FMDMethod:
                              f"{tuple(targets.shape)}")
         if K.shape != (3, 3):
             raise ValueError(f"K must be (3, 3), got {tuple(K.shape)}")
+        if self.uses_gt_pose and (T_tgt_src is None or tuple(T_tgt_src.shape) != (targets.shape[0], 4, 4)):
+            raise ValueError(f"gt_pose: T_tgt_src must be ({targets.shape[0]}, 4, 4), got "
+                             f"{None if T_tgt_src is None else tuple(T_tgt_src.shape)}")
+        known = {}
+        if self.uses_gt_pose:
+            known = {"T_tgt_src": T_tgt_src[None].to(self.device, torch.float32),
+                     "pose_known": torch.ones(1, targets.shape[0], dtype=torch.bool, device=self.device)}
         was_training = self.model.training
         self.model.eval()
         try:
             res = self.model.predict(source[None].to(self.device), targets[None].to(self.device),
-                                     K[None].to(self.device))
+                                     K[None].to(self.device), **known)
         finally:
             self.model.train(was_training)
         R, t = res.R[0].float().cpu(), res.t[0].float().cpu()
         depth = res.depth[0, 0].float().cpu()
         flows = res.flows[0].float().cpu()
         failed = not (bool(torch.isfinite(R).all()) and bool(torch.isfinite(t).all()))
-        return {"R": R, "t": t, "depth": depth, "failed": failed, "info": {"flow": flows}}
+        return {"R": R, "t": t, "depth": depth, "failed": failed, "info": {"flow": flows},
+                "pose_given": self.uses_gt_pose}
 
 
 def _finite(values: torch.Tensor) -> list[float]:
@@ -116,7 +133,8 @@ def sample_metrics(pred: Mapping[str, Any], sample: Mapping[str, Any]) -> dict[s
     """DeMoN-protocol metric values of one prediction against one dataset sample.
 
     Args:
-        pred: method output (``R (N,3,3)``, ``t (N,3)``, ``depth (H,W)``, optional ``info["flow"] (N,2,H,W)``).
+        pred: method output (``R (N,3,3)``, ``t (N,3)``, ``depth (H,W)``, optional ``info["flow"] (N,2,H,W)``;
+            ``pose_given`` true when the method was handed the ground-truth poses: no pose metrics then).
         sample: dataset item (``T_tgt_src (N,4,4)``, ``depth (1,H,W)``, ``flow``, ``flow_valid``,
             ``view_valid``, ``has_*``).
 
@@ -126,7 +144,7 @@ def sample_metrics(pred: Mapping[str, Any], sample: Mapping[str, Any]) -> dict[s
     """
     out: dict[str, list[float]] = {}
     valid = torch.as_tensor(sample["view_valid"]).bool().reshape(-1)
-    if bool(sample["has_pose"]) and pred.get("R") is not None:
+    if bool(sample["has_pose"]) and pred.get("R") is not None and not pred.get("pose_given"):
         T = sample["T_tgt_src"].double()
         R_pred, t_pred = pred["R"].double(), pred["t"].double()
         out["rot_deg"] = _finite(rotation_error_deg(R_pred[valid], T[valid, :3, :3]))
@@ -224,7 +242,12 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
             a = acc.setdefault((name, views), {"values": {}, "failures": 0, "samples": 0, "seconds": 0.0})
             start = time.perf_counter()
             try:
-                pred = method(sample["source"], targets, sample["K"])
+                if getattr(method, "uses_gt_pose", False):
+                    if not bool(sample["has_pose"]):
+                        raise ValueError("the sample has no ground-truth pose for a method that uses it")
+                    pred = method(sample["source"], targets, sample["K"], T_tgt_src=sample["T_tgt_src"])
+                else:
+                    pred = method(sample["source"], targets, sample["K"])
                 reason = _is_failure(pred, n, hw)
             except _METHOD_ERRORS as exc:
                 pred, reason = None, f"raised {type(exc).__name__}: {exc}"

@@ -13,7 +13,7 @@ __all__ = ["FORMATS", "METHODS", "add_data_arguments", "parse_views", "parse_opt
 log = logging.getLogger("fmd.eval")
 
 FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "colmap", "synthetic")
-METHODS = ("fmd", "classic", "colmap")
+METHODS = ("fmd", "fmd-gtpose", "classic", "colmap")
 
 
 def add_data_arguments(p: argparse.ArgumentParser) -> None:
@@ -58,14 +58,16 @@ def parse_options(items: list[str]) -> dict[str, Any]:
 
 
 def build_methods(names: list[str], weights: str | None, device: str) -> dict[str, Callable]:
-    """Method callables by name: ``fmd`` (``FMDMethod``), ``classic``, ``colmap`` (imported lazily)."""
+    """Method callables by name: ``fmd`` (``FMDMethod``), ``fmd-gtpose`` (``FMDMethod`` given the ground-truth
+    poses), ``classic``, ``colmap`` (imported lazily)."""
     methods: dict[str, Callable] = {}
     for name in names:
-        if name == "fmd":
+        if name in ("fmd", "fmd-gtpose"):
             from fmnet.evaluate import FMDMethod
             from fmnet.train.export import load_any_model
 
-            methods[name] = FMDMethod(load_any_model(weights, device=device), device=device)
+            methods[name] = FMDMethod(load_any_model(weights, device=device), device=device,
+                                      gt_pose=name == "fmd-gtpose")
         elif name == "classic":
             from baselines.classic import ClassicMethod
 

@@ -127,3 +127,46 @@ class TestFMDMethod:
             method(torch.rand(3, 64, 64), torch.rand(3, 64, 64), torch.eye(3))
         with pytest.raises(ValueError, match="K"):
             method(torch.rand(3, 64, 64), torch.rand(1, 3, 64, 64), torch.eye(4))
+
+
+class TestGroundTruthPoseMethods:
+    def test_gt_pose_is_passed_and_pose_metrics_dropped(self):
+        ds = PlaneDataset(num_views=3, length=2)
+        inner = oracle(ds)
+        seen = []
+
+        class GivenPose:
+            uses_gt_pose = True
+
+            def __call__(self, source, targets, K, T_tgt_src=None):
+                seen.append(T_tgt_src)
+                return dict(inner(source, targets, K), pose_given=True)
+
+        res = evaluate({"given": GivenPose()}, ds, progress=False)
+        entry = res["given"]["3"]
+        assert len(seen) == 2 and all(T is not None and T.shape == (2, 4, 4) for T in seen)
+        for k in ("rot_deg", "trans_deg"):
+            assert entry[k]["median"] is None, f"{k} reported for a method given the true pose: {entry[k]}"
+        assert entry["l1_rel"]["median"] < 1e-6 and entry["failures"] == 0
+
+    def test_fmd_method_uses_the_given_pose(self):
+        from fmnet.config import FMDConfig
+        from fmnet.model import FMD
+
+        torch.manual_seed(0)
+        ds = PlaneDataset(num_views=2, length=1)
+        s = ds[0]
+        model = FMD(FMDConfig.small())
+        T = s["T_tgt_src"].clone()
+        own = FMDMethod(model)(s["source"], s["targets"], s["K"])
+        given = FMDMethod(model, gt_pose=True)(s["source"], s["targets"], s["K"], T_tgt_src=T)
+        assert given["pose_given"] and not own["pose_given"]
+        err = (given["R"] - T[:, :3, :3]).abs().max().item()
+        assert err < 1e-5, f"returned rotation differs from the given one by {err}"
+        T2 = T.clone()
+        T2[:, :3, 3] *= 2.0
+        twice = FMDMethod(model, gt_pose=True)(s["source"], s["targets"], s["K"], T_tgt_src=T2)
+        ratio = (twice["depth"] / given["depth"].clamp_min(1e-9)).median().item()
+        assert abs(ratio - 2.0) < 1e-3, f"metric depth should double with the baseline, ratio {ratio}"
+        with pytest.raises(ValueError, match="T_tgt_src"):
+            FMDMethod(model, gt_pose=True)(s["source"], s["targets"], s["K"])
