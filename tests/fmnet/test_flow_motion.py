@@ -76,6 +76,40 @@ class TestFlowMotionNet:
         assert spies["epipolar_cost_volume"].calls == [] and spies["regularize_flow"].calls == []
         assert len(out["rotations"]) == 1 and out["rotations"][0].shape == (1, 2, 3)
 
+    @pytest.mark.parametrize("normalize", [False, True])
+    def test_normalize_features(self, monkeypatch, normalize):
+        """With normalize_features the cost volumes correlate per-pixel unit features times sqrt(C)."""
+        import dataclasses
+
+        norms = []
+
+        def record(fn):
+            def wrapped(f_src, f_tgt, *args, **kwargs):
+                norms.append((f_src.norm(dim=1) / f_src.shape[1] ** 0.5, f_tgt.norm(dim=1) / f_tgt.shape[1] ** 0.5))
+                return fn(f_src, f_tgt, *args, **kwargs)
+            return wrapped
+
+        for name in ("window_cost_volume", "epipolar_cost_volume"):
+            monkeypatch.setattr(fmgeo, name, record(getattr(fmgeo, name)))
+        cfg = tiny_config()
+        cfg = cfg.replace(flow=dataclasses.replace(cfg.flow, normalize_features=normalize))
+        torch.manual_seed(0)
+        FlowMotionNet(cfg)(*_inputs(1, 1))
+        assert len(norms) == 5
+        for level, (ns, nt) in enumerate(norms):
+            for n in (ns, nt):
+                unit = (n - 1).abs().max().item()
+                if normalize:
+                    assert unit < 1e-4, f"cost volume {level}: feature norm / sqrt(C) off 1 by {unit}"
+                else:
+                    assert unit > 1e-2, f"cost volume {level}: raw features unexpectedly unit-norm"
+
+    def test_small_preset_normalizes_paper_does_not(self):
+        import fmnet
+
+        assert fmnet.FMDConfig.small().flow.normalize_features
+        assert not fmnet.FMDConfig().flow.normalize_features
+
     def test_joint_changes_the_computation(self):
         torch.manual_seed(0)
         a = FlowMotionNet(tiny_config())
