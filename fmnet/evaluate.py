@@ -82,16 +82,23 @@ class FMDMethod:
         device: where the network runs.
         gt_pose: give the network the ground-truth poses (``T_tgt_src`` keyword of the call) in place of its own,
             so only flow and depth are estimated (the paper's depth evaluation with known poses).
+        pose_method: another method whose poses replace the network's (e.g. the classic pipeline without its
+            depth, ``ClassicMethod(ClassicConfig(depth=False))``: the ``fmd-classic`` method of the CLI). Its
+            ``R, t`` are returned and scored; when it fails, the sample fails.
 
     Example:
         >>> out = FMDMethod(fmnet.load())(source, targets, K)
         >>> out["depth"].shape  # (H, W)
     """
 
-    def __init__(self, model: torch.nn.Module, device: str | torch.device = "cpu", gt_pose: bool = False) -> None:
+    def __init__(self, model: torch.nn.Module, device: str | torch.device = "cpu", gt_pose: bool = False,
+                 pose_method: Method | None = None) -> None:
+        if gt_pose and pose_method is not None:
+            raise ValueError("FMDMethod: give either gt_pose=True or a pose_method, not both")
         self.model = getattr(model, "module", model)
         self.device = torch.device(device)
         self.uses_gt_pose = bool(gt_pose)
+        self.pose_method = pose_method
 
     def __call__(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                  T_tgt_src: torch.Tensor | None = None) -> dict:
@@ -106,7 +113,16 @@ class FMDMethod:
             raise ValueError(f"gt_pose: T_tgt_src must be ({targets.shape[0]}, 4, 4), got "
                              f"{None if T_tgt_src is None else tuple(T_tgt_src.shape)}")
         known = {}
-        if self.uses_gt_pose:
+        pose_info: dict = {}
+        if self.pose_method is not None:
+            posed = self.pose_method(source, targets, K)
+            pose_info = {"pose_method": posed.get("info", {})}
+            if posed.get("failed"):
+                return {"R": posed.get("R"), "t": posed.get("t"), "depth": None, "failed": True, "info": pose_info}
+            T_tgt_src = torch.eye(4).repeat(targets.shape[0], 1, 1)
+            T_tgt_src[:, :3, :3] = posed["R"].float()
+            T_tgt_src[:, :3, 3] = posed["t"].float()
+        if self.uses_gt_pose or self.pose_method is not None:
             known = {"T_tgt_src": T_tgt_src[None].to(self.device, torch.float32),
                      "pose_known": torch.ones(1, targets.shape[0], dtype=torch.bool, device=self.device)}
         was_training = self.model.training
@@ -120,7 +136,7 @@ class FMDMethod:
         depth = res.depth[0, 0].float().cpu()
         flows = res.flows[0].float().cpu()
         failed = not (bool(torch.isfinite(R).all()) and bool(torch.isfinite(t).all()))
-        return {"R": R, "t": t, "depth": depth, "failed": failed, "info": {"flow": flows},
+        return {"R": R, "t": t, "depth": depth, "failed": failed, "info": {"flow": flows, **pose_info},
                 "pose_given": self.uses_gt_pose}
 
 

@@ -13,7 +13,7 @@ __all__ = ["FORMATS", "METHODS", "add_data_arguments", "parse_views", "parse_opt
 log = logging.getLogger("fmd.eval")
 
 FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "colmap", "synthetic")
-METHODS = ("fmd", "fmd-gtpose", "classic", "colmap")
+METHODS = ("fmd", "fmd-gtpose", "fmd-classic", "classic", "colmap")
 
 
 def add_data_arguments(p: argparse.ArgumentParser) -> None:
@@ -59,15 +59,21 @@ def parse_options(items: list[str]) -> dict[str, Any]:
 
 def build_methods(names: list[str], weights: str | None, device: str) -> dict[str, Callable]:
     """Method callables by name: ``fmd`` (``FMDMethod``), ``fmd-gtpose`` (``FMDMethod`` given the ground-truth
-    poses), ``classic``, ``colmap`` (imported lazily)."""
+    poses), ``fmd-classic`` (``FMDMethod`` given the classic pipeline's poses), ``classic``, ``colmap`` (imported
+    lazily)."""
     methods: dict[str, Callable] = {}
     for name in names:
-        if name in ("fmd", "fmd-gtpose"):
+        if name in ("fmd", "fmd-gtpose", "fmd-classic"):
             from fmnet.evaluate import FMDMethod
             from fmnet.train.export import load_any_model
 
+            pose_method = None
+            if name == "fmd-classic":
+                from baselines.classic import ClassicConfig, ClassicMethod
+
+                pose_method = ClassicMethod(ClassicConfig(depth=False))
             methods[name] = FMDMethod(load_any_model(weights, device=device), device=device,
-                                      gt_pose=name == "fmd-gtpose")
+                                      gt_pose=name == "fmd-gtpose", pose_method=pose_method)
         elif name == "classic":
             from baselines.classic import ClassicMethod
 

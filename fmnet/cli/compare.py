@@ -26,8 +26,8 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "compare", he
                               "one side-by-side table (median / mean per metric, failures, seconds per sample); "
                               "writes compare.md, compare.csv and compare.json (the `fmd eval --json` shape) "
                               "to --out.", epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--methods", default="fmd,classic", help="comma list of fmd, fmd-gtpose, classic, colmap "
-                   "(default fmd,classic)")
+    p.add_argument("--methods", default="fmd,classic",
+                   help="comma list of fmd, fmd-gtpose, fmd-classic, classic, colmap (default fmd,classic)")
     p.add_argument("--views", default="2", help="comma list of numbers of views (default 2)")
     add_data_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="folder for compare.md / compare.csv / compare.json")

@@ -27,7 +27,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "eval", help:
                               "and translation error (deg), L1-inv, sc-inv, L1-rel (optimal scale), flow EPE where "
                               "ground truth flow exists, and seconds per sample, per number of views.",
                               epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--method", default="fmd", help="comma list of fmd, fmd-gtpose (the network given the ground-truth poses), classic, colmap (default fmd)")
+    p.add_argument("--method", default="fmd",
+                   help="comma list of fmd, fmd-gtpose (the network given the ground-truth poses), fmd-classic "
+                        "(given the classic pipeline's poses), classic, colmap (default fmd)")
     p.add_argument("--views", default="2", help="comma list of numbers of views (source + targets), e.g. 2,4,6")
     add_data_arguments(p)
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")

@@ -170,3 +170,28 @@ class TestGroundTruthPoseMethods:
         assert abs(ratio - 2.0) < 1e-3, f"metric depth should double with the baseline, ratio {ratio}"
         with pytest.raises(ValueError, match="T_tgt_src"):
             FMDMethod(model, gt_pose=True)(s["source"], s["targets"], s["K"])
+
+    def test_pose_method_replaces_the_network_pose(self):
+        from fmnet.config import FMDConfig
+        from fmnet.model import FMD
+
+        torch.manual_seed(0)
+        ds = PlaneDataset(num_views=2, length=1)
+        s = ds[0]
+        model = FMD(FMDConfig.small())
+        T = s["T_tgt_src"].clone()
+
+        def gt_poses(source, targets, K):
+            return {"R": T[:, :3, :3], "t": T[:, :3, 3], "depth": torch.zeros(source.shape[1:]), "failed": False,
+                    "info": {"matches": 99}}
+
+        given = FMDMethod(model, gt_pose=True)(s["source"], s["targets"], s["K"], T_tgt_src=T)
+        posed = FMDMethod(model, pose_method=gt_poses)(s["source"], s["targets"], s["K"])
+        err = (posed["depth"] - given["depth"]).abs().max().item()
+        assert err < 1e-5, f"depth with the pose method's (true) poses differs from gt_pose by {err}"
+        assert not posed["pose_given"] and posed["info"]["pose_method"] == {"matches": 99}
+        res = evaluate({"posed": FMDMethod(model, pose_method=lambda *a: {"failed": True, "info": {}})}, ds,
+                       progress=False)
+        assert res["posed"]["2"]["failures"] == 1, "a failed pose method must fail the sample"
+        with pytest.raises(ValueError, match="not both"):
+            FMDMethod(model, gt_pose=True, pose_method=gt_poses)
