@@ -183,6 +183,16 @@ def run(args: argparse.Namespace) -> int:
             if res["failed"]:
                 note = f"pose failed for {int((~ok).sum())} of {n} target(s), left out"
             rows.append(dict(views=views, method="classic", time=elapsed, note=note, **err))
+            if bool(ok.any()):  # the network along the classic poses' epipolar lines (fmd infer --poses classic)
+                T_c = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
+                T_c[:, :3, :3], T_c[:, :3, 3] = res["R"].double(), res["t"].double()
+                t0 = time.perf_counter()
+                depth_c, flows_c, T_out = predict_views(model, source, targets, K, T_known=T_c, known=ok)
+                elapsed = time.perf_counter() - t0 + res.get("info", {}).get("time_pose_s", 0.0)
+                err = errors_against_truth(T_out[:, :3, :3], T_out[:, :3, 3], depth_c, R_gt, t_gt, depth_gt,
+                                           flows=flows_c, flows_gt=sample["flow"][:n],
+                                           flows_valid=sample["flow_valid"][:n])
+                rows.append(dict(views=views, method="fmd, classic poses", time=elapsed, **err))
             rng = inverse_depth_range(depth_gt)
             d = res["depth"].double()
             ok = (d > 0) & (depth_gt > 0)

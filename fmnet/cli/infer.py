@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from fmnet.io import (IMAGE_EXTENSIONS, default_size, intrinsics_from_colmap, list_images, parse_size, read_image,
-                      read_intrinsics, resize_image, tensor_from_image, write_prediction)
+                      read_intrinsics, read_poses_txt, resize_image, tensor_from_image, write_prediction)
 
 __all__ = ["add_parser", "run", "make_jobs", "predict_views", "translation_scales", "resolve_device",
            "network_size_for", "load_model"]
@@ -46,6 +46,14 @@ examples:
 
   # only some files of a mixed folder (here 7-Scenes colour frames beside their depth maps)
   fmd infer seq-01/ --glob '*.color.png' --sequence --intrinsics 585,585,319.5,239.5 --out out/
+
+  # the classic SIFT + 8-point pipeline's poses in place of the network's (the network then estimates flow
+  # and depth along the epipolar lines of those poses)
+  fmd infer src.png t1.png t2.png --intrinsics K.txt --poses classic --out out/
+
+  # known poses (odometry, COLMAP...): one 4x4 T_tgt_src per target, as written to poses.txt; depth and poses
+  # come out in the units of the file's translations
+  fmd infer src.png t1.png --intrinsics K.txt --poses my_poses.txt --out out/
 
   # camera from a COLMAP model (sparse/0 or a cameras.txt / cameras.bin)
   fmd infer images/a.jpg images/b.jpg --colmap sparse/0 --out out/ --size 448x320
@@ -79,6 +87,10 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
     p.add_argument("--device", default=None, metavar="cpu|cuda", help="default: cuda when available, else cpu")
     p.add_argument("--baseline", type=float, metavar="METRES",
                    help="length of the first target's translation: makes depth and poses metric")
+    p.add_argument("--poses", metavar="classic|FILE",
+                   help="poses that replace the network's: 'classic' (the SIFT + 8-point pipeline, per source; "
+                        "targets it fails on keep the network's pose) or a file of 4x4 T_tgt_src matrices, one per "
+                        "target in order (the poses.txt format); metric translations give metric depth")
     p.add_argument("--source", metavar="NAME", help="with a folder: the file name of the source (default: first)")
     p.add_argument("--glob", metavar="PATTERN", help="with a folder: only the images whose name matches, e.g. "
                    "'*.color.jpg'")
@@ -369,28 +381,47 @@ def translation_scales(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tensor
 # ----------------------------------------------------------------------------------------------------------------
 
 def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
-                  baseline: float | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  baseline: float | None = None, T_known: torch.Tensor | None = None,
+                  known: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Run ``model.predict`` on one source and put all its outputs on one scale.
 
     The first target's translation has length 1 (``baseline`` with ``baseline`` given) and the depth is in the
-    same unit; the other targets' translations are scaled by :func:`translation_scales`.
+    same unit; the other targets' translations are scaled by :func:`translation_scales`, except known ones, which
+    keep their length relative to the first target's.
 
     Args:
         model: an :class:`fmnet.FMD`.
         source: ``(3, H, W)`` in ``[0, 1]``; ``targets``: ``(N, 3, H, W)``; ``K``: ``(3, 3)`` of these pixels.
         baseline: length of the first target's translation (metres), or ``None``.
+        T_known: optional ``(N, 4, 4)`` poses ``T_tgt_src`` replacing the network's where ``known``.
+        known: optional ``(N,)`` bool (default: all of ``T_known``).
 
     Returns:
         ``(depth (1, H, W) float32, flows (N, 2, H, W) float32, T_tgt_src (N, 4, 4) float64)`` on the CPU.
     """
     device = next(model.parameters()).device
-    res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device))
+    extra = {}
+    n = targets.shape[0]
+    if T_known is not None:
+        if tuple(T_known.shape) != (n, 4, 4):
+            raise ValueError(f"known poses: expected ({n}, 4, 4) for {n} target(s), got {tuple(T_known.shape)}")
+        known = torch.ones(n, dtype=torch.bool) if known is None else known.bool().reshape(n)
+        if not bool(torch.isfinite(T_known[known]).all()):
+            raise ValueError("known poses contain non-finite values")
+        extra = {"T_tgt_src": T_known[None].float().to(device), "pose_known": known[None].to(device)}
+    res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device), **extra)
     depth, flows = res.depth[0].float().cpu(), res.flows[0].float().cpu()
     R, t = res.R[0].double().cpu(), res.t[0].double().cpu()
-    t = t / t[0].norm().clamp_min(1e-12)  # depth is in units of the first target's translation
+    unit = t[0].norm().clamp_min(1e-12)
+    t = t / unit  # the first target's translation is the unit
+    if T_known is not None and bool(known[0]):
+        depth = depth / float(unit)  # the network returned depth in the units of the known translation
     if t.shape[0] > 1:  # the first target fixes the scale; the others are fitted to the depth
-        scales = torch.cat([torch.ones(1, dtype=torch.float64),
-                            translation_scales(depth, flows[1:], K, R[1:], t[1:])])
+        fit = torch.ones(n, dtype=torch.bool) if T_known is None or not bool(known[0]) else ~known
+        fit[0] = False
+        scales = torch.ones(n, dtype=torch.float64)
+        if bool(fit.any()):
+            scales[fit] = translation_scales(depth, flows[fit], K, R[fit], t[fit])
         t = t * scales[:, None]
     if baseline is not None:
         depth, t = depth * float(baseline), t * float(baseline)
@@ -406,6 +437,47 @@ def _folder_names(jobs: list[tuple[Path, list[Path]]]) -> list[str]:
         seen[stem] = seen.get(stem, 0) + 1
         names.append(stem if seen[stem] == 1 else f"{stem}_{seen[stem]}")
     return names
+
+
+def _pose_source(args: argparse.Namespace, jobs) -> tuple[torch.Tensor | None, object | None]:
+    """``--poses``: the poses read from a file (checked against the job) or the classic pipeline (or neither)."""
+    if args.poses is None:
+        return None, None
+    if args.poses == "classic":
+        from baselines.classic import ClassicConfig, ClassicMethod
+
+        logging.getLogger("baselines").setLevel(logging.WARNING)
+        return None, ClassicMethod(ClassicConfig(depth=False))
+    if args.sequence or len(jobs) != 1:
+        raise ValueError("--poses FILE needs exactly one source with its targets (not --sequence); use "
+                         "--poses classic for several sources")
+    _, T = read_poses_txt(args.poses)
+    n = len(jobs[0][1])
+    if T.shape[0] != n:
+        raise ValueError(f"--poses {args.poses}: {T.shape[0]} pose(s) for {n} target(s)")
+    if np.linalg.norm(T[0, :3, 3]) < 1e-9:
+        raise ValueError(f"--poses {args.poses}: the first target's translation is zero, so depth has no scale")
+    return torch.from_numpy(T), None
+
+
+def _known_poses(args, pose_file, classic, source_t, targets_t, K):
+    """``(T_known (N,4,4) | None, known (N,) | None, scale | None)`` for one source."""
+    if pose_file is not None:
+        return pose_file, None, float(pose_file[0, :3, 3].norm())
+    if classic is None:
+        return None, None, None
+    res = classic(source_t, targets_t, K.float())
+    per_target = (res.get("info") or {}).get("targets") or []
+    known = torch.tensor([not p.get("failed", True) for p in per_target], dtype=torch.bool)
+    if not bool(known.any()):
+        log.warning("--poses classic failed on every target; using the network's poses")
+        return None, None, None
+    if not bool(known.all()):
+        log.warning("--poses classic failed on %d of %d target(s); those keep the network's pose",
+                    int((~known).sum()), known.numel())
+    T = torch.eye(4, dtype=torch.float64).repeat(known.numel(), 1, 1)
+    T[:, :3, :3], T[:, :3, 3] = res["R"].double(), res["t"].double()
+    return T, known, None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -431,12 +503,15 @@ def run(args: argparse.Namespace) -> int:
     frames = _Frames(args.size, pixels, capacity=2 * neighbours + 4)
     for path in [jobs[0][0], *jobs[0][1]]:  # unreadable or mismatched images fail before the model loads
         frames.get(path)
+    pose_file, classic = _pose_source(args, jobs)
     from fmnet.train.export import load_any_model
 
     model = load_any_model(args.weights, device=device)
     out_root = Path(args.out)
-    unit = "metre" if args.baseline is not None else "unit-length translation"
-    depth_unit = "metres" if args.baseline is not None else "units of the first target's translation"
+    metric = args.baseline is not None or pose_file is not None
+    unit = "metre" if metric else "unit-length translation"
+    depth_unit = ("metres" if args.baseline is not None else "units of the --poses file's translations"
+                  if pose_file is not None else "units of the first target's translation")
     rows = []
     for (src, tgts), folder in tqdm(list(zip(jobs, _folder_names(jobs))), desc="fmd infer", unit="source",
                                     disable=args.quiet):
@@ -444,7 +519,9 @@ def run(args: argparse.Namespace) -> int:
         tgt_imgs = [frames.get(p) for p in tgts]
         K = _camera(args, src, frames.first[1], frames.net_size)
         source_t, targets_t = tensor_from_image(src_img), tensor_from_image(np.stack(tgt_imgs))
-        depth, flows, T = predict_views(model, source_t, targets_t, K, baseline=args.baseline)
+        T_known, known, scale = _known_poses(args, pose_file, classic, source_t, targets_t, K)
+        depth, flows, T = predict_views(model, source_t, targets_t, K, baseline=args.baseline or scale,
+                                        T_known=T_known, known=known)
         R = T[:, :3, :3]
         write_prediction(out_root / folder, source_t, K, depth, flows, T, targets=targets_t,
                          source_name=src.name, target_names=[p.name for p in tgts], unit=unit)

@@ -40,7 +40,7 @@ def scene(tmp_path_factory):
     for i, img in enumerate(imgs):
         paths.append(write_image(folder / f"frame{i:02d}.png", img.permute(1, 2, 0).numpy()))
     K = s["K"].double()
-    return {"paths": paths, "folder": folder, "K": K,
+    return {"paths": paths, "folder": folder, "K": K, "T": s["T_tgt_src"].double(),
             "K_arg": f"{K[0, 0]:.6f},{K[1, 1]:.6f},{K[0, 2]:.6f},{K[1, 2]:.6f}"}
 
 
@@ -128,6 +128,45 @@ class TestInferEndToEnd:
                    "--weights", str(checkpoint), "--out", str(tmp_path / "o"), "--size", "64x32", "--quiet"])
         assert rc == 0
         assert np.allclose(np.loadtxt(tmp_path / "o" / "0" / "intrinsics.txt"), scene["K"].numpy(), atol=1e-5)
+
+
+class TestInferKnownPoses:
+    def _write(self, path, T):
+        with open(path, "w") as f:
+            for M in T:
+                f.write("\n".join(" ".join(f"{x:.12f}" for x in row) for row in M.tolist()) + "\n\n")
+        return path
+
+    def _infer(self, scene, checkpoint, out, poses):
+        p = scene["paths"]
+        return main(["infer", str(p[0]), str(p[1]), str(p[2]), "--intrinsics", scene["K_arg"], "--weights",
+                     str(checkpoint), "--out", str(out), "--size", f"{SIZE[0]}x{SIZE[1]}", "--device", "cpu",
+                     "--poses", str(poses), "--quiet"])
+
+    def test_pose_file_replaces_the_network_pose_and_sets_the_unit(self, scene, checkpoint, tmp_path):
+        T = scene["T"]
+        assert self._infer(scene, checkpoint, tmp_path / "a", self._write(tmp_path / "p.txt", T)) == 0
+        T2 = T.clone()
+        T2[:, :3, 3] *= 2.0
+        assert self._infer(scene, checkpoint, tmp_path / "b", self._write(tmp_path / "p2.txt", T2)) == 0
+        _, written = read_poses_txt(tmp_path / "a" / "frame00" / "poses.txt")
+        err = np.abs(written - T.numpy()).max()
+        assert err < 1e-5, f"written poses differ from the given ones by {err}"
+        da = np.load(tmp_path / "a" / "frame00" / "depth.npy")
+        db = np.load(tmp_path / "b" / "frame00" / "depth.npy")
+        ok = da > 0
+        ratio = np.median(db[ok] / da[ok])
+        assert abs(ratio - 2.0) < 1e-3, f"depth must follow the file's translation units (ratio {ratio})"
+
+    def test_pose_file_errors(self, scene, checkpoint, tmp_path, caplog):
+        one = self._write(tmp_path / "one.txt", scene["T"][:1])
+        with caplog.at_level(logging.ERROR):
+            assert self._infer(scene, checkpoint, tmp_path / "c", one) == 2
+        assert "1 pose(s) for 2 target(s)" in caplog.text
+        caplog.clear()
+        with caplog.at_level(logging.ERROR):
+            assert self._infer(scene, checkpoint, tmp_path / "d", tmp_path / "missing.txt") == 2
+        assert "missing.txt" in caplog.text
 
 
 class TestInferErrors:
