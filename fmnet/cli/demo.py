@@ -108,11 +108,14 @@ def _print_table(rows: list[dict], header_line: str) -> None:
             "time (s)")
     specs = (None, None, ".2f", ".2f", ".4f", ".3f", ".3f", ".2f", ".1f")
     keys = ("views", "method", "rot_deg", "trans_deg", "l1_inv", "sc_inv", "l1_rel", "epe", "time")
-    print("  ".join(c.ljust(len(c)) if i < 2 else c for i, c in enumerate(cols)))
+    widths = [max([len(c)] + [len(str(r[k])) for r in rows]) if i < 2 else len(c)
+              for i, (c, k) in enumerate(zip(cols, keys))]
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
     for r in rows:
         cells = [str(r[k]) if spec is None else _fmt(r.get(k), spec) for k, spec in zip(keys, specs)]
-        line = "  ".join(c.ljust(len(h)) if i < 2 else c.rjust(len(h)) for i, (c, h) in enumerate(zip(cells, cols)))
+        line = "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
         print(line + (f"  ({r['note']})" if r.get("note") else ""))
+    print("fmd+classic-pose: the network given the classic pipeline's poses (fmd infer --poses classic).")
     print("rot / trans err: angle to the ground-truth rotation / translation direction; flow EPE: end-point error;")
     print("all means over the targets. Depth: DeMoN's metrics after least-squares scaling. Lower is better; "
           "- = no estimate.")
@@ -192,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
                 err = errors_against_truth(T_out[:, :3, :3], T_out[:, :3, 3], depth_c, R_gt, t_gt, depth_gt,
                                            flows=flows_c, flows_gt=sample["flow"][:n],
                                            flows_valid=sample["flow_valid"][:n])
-                rows.append(dict(views=views, method="fmd, classic poses", time=elapsed, **err))
+                rows.append(dict(views=views, method="fmd+classic-pose", time=elapsed, **err))
             rng = inverse_depth_range(depth_gt)
             d = res["depth"].double()
             ok = (d > 0) & (depth_gt > 0)
