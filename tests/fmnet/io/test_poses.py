@@ -121,6 +121,18 @@ class TestWriteColmapModel:
             err = np.abs(by_name[name].cam_from_world().matrix() - T[i, :3]).max()
             assert err < 1e-9, f"{name}: cam_from_world differs from T_tgt_src by {err}"
 
+    @pytest.mark.parametrize("binary", [False, True])
+    def test_round_trip_with_intrinsics_reader(self, tmp_path, binary):
+        # Converter pair: fmd K -> COLMAP camera (cx + 0.5) -> fmd K (cx - 0.5) is the identity.
+        from fmnet.io import intrinsics_from_colmap
+        K = np.array([[311.25, 0, 157.3], [0, 309.5, 121.9], [0, 0, 1]])
+        folder = write_colmap_model(tmp_path / "m", K, (320, 256), _poses(2), ["b.png", "c.png"], "a.png",
+                                    binary=binary)
+        K_back, size = intrinsics_from_colmap(folder)
+        assert size == (320, 256)
+        err = np.abs(K_back - K).max()
+        assert err < 1e-9, f"K after the COLMAP round trip differs by {err}:\n{K_back}"
+
     def test_duplicate_names(self, tmp_path):
         with pytest.raises(ValueError, match="unique"):
             write_colmap_model(tmp_path / "m", np.eye(3), (4, 4), _poses(1), ["a.png"], "a.png")
