@@ -16,7 +16,7 @@ log = logging.getLogger("fmd.compare")
 EXAMPLES = """\
 examples:
   fmd compare --format synthetic --option seed=1000 --methods fmd,classic --views 2 --limit 20 --out out/cmp
-  fmd compare --format 7scenes --data ../shared/data/real/7scenes --methods fmd,classic,colmap --out out/7s
+  fmd compare --format 7scenes --data ../shared/data/real/7scenes_redkitchen --methods fmd,classic,colmap --out out/7s
 """
 
 

@@ -16,7 +16,7 @@ log = logging.getLogger("fmd.eval")
 EXAMPLES = """\
 examples:
   fmd eval --format synthetic --option seed=1000 --views 2,4,6 --limit 50 --json out/eval.json
-  fmd eval --format tum --data ../shared/data/real/tum --views 2 --method fmd,classic --md out/tum.md
+  fmd eval --format tum --data ../shared/data/real/tum_fr1_xyz_pairs --views 2 --method fmd,classic --md out/tum.md
   fmd eval --format gta --data /data/GTA-SfM/test --weights runs/small --views 2,3,4,5,6
 """
 
