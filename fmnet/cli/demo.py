@@ -32,10 +32,10 @@ VIEWS = (2, 4)
 
 EPILOG = """\
 examples:
-  fmd demo                         # shipped weights, scene seed 0, outputs in demo_out/
-  fmd demo --seed 3 --out /tmp/d   # another scene
+  fmd demo                            # shipped weights, scene seed 2000, outputs in demo_out/
+  fmd demo --seed 2003 --out /tmp/d   # another scene
   fmd demo --weights runs/x/best.pt --size 256x192
-  fmd demo --no-classic            # only the network (the classic baseline takes most of the time)
+  fmd demo --no-classic               # only the network (the classic baseline takes most of the time)
 
 output: OUT/views2/ and OUT/views4/ hold the files of 'fmd infer' (depth, flow, poses, point cloud, summary.png
 with the ground truth beside the prediction), gt_depth.npy and classic_depth_color.png.
@@ -49,9 +49,11 @@ def add_parser(subparsers, name: str = "demo", help: str | None = None) -> argpa
     p.add_argument("--out", default="demo_out", metavar="DIR", help="output folder (default: demo_out)")
     p.add_argument("--weights", metavar="PATH", help="an FMD.save file, a training checkpoint or a run folder "
                    "(default: the shipped fmnet/weights/fmd_default.pt)")
-    p.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
+    p.add_argument("--seed", type=int, default=2000,
+                   help="base seed of the generated scene (default: 2000, the held-out test split of docs/results.md; "
+                        "the shipped weights were trained on seeds 0-2 and validated on 1000)")
     p.add_argument("--size", type=parse_size, metavar="WxH",
-                   help="image size (default: the weights' training size, else 320x256)")
+                   help="image size (default: 320x256, the evaluation size of docs/results.md)")
     p.add_argument("--device", default=None, metavar="cpu|cuda", help="default: cuda when available, else cpu")
     p.add_argument("--no-classic", action="store_true", help="skip the classic baseline")
     p.add_argument("--quiet", action="store_true", help="no progress bar; the table is still printed")
@@ -130,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     device = resolve_device(args.device)
     try:
-        model, train_size = load_model(args.weights, device)
+        model, _ = load_model(args.weights, device)
     except FileNotFoundError as exc:
         if args.weights is not None:
             raise
@@ -138,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
             f"the demo needs the shipped weights {DEFAULT_WEIGHTS}, which are missing. Train and export them with "
             "`fmd train --config fmnet/configs/cpu_small.toml --out runs/small` then "
             "`fmd train --export runs/small` (see docs/training.md), or pass --weights PATH") from None
-    size = args.size or train_size or DEFAULT_SIZE
+    size = args.size or DEFAULT_SIZE
     steps = ["scene"] + [f"{who} {v} views" for v in VIEWS for who in ("fmd",) + (() if args.no_classic else
                                                                                ("classic",))]
     bar = tqdm(total=len(steps), desc="fmd demo", unit="step", disable=args.quiet)
