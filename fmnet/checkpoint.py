@@ -13,7 +13,10 @@ made of tensors, numbers, strings, lists and dicts. Keys never carry DDP's ``mod
 from __future__ import annotations
 
 import os
+import pickle
 import tempfile
+import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +24,7 @@ import torch
 from torch import nn
 
 __all__ = ["FORMAT", "VERSION", "save_checkpoint", "read_checkpoint", "load_into", "config_differences",
-           "unwrap_model"]
+           "unwrap_model", "torch_load_file"]
 
 FORMAT = "fmd-checkpoint"
 VERSION = 1
@@ -90,6 +93,47 @@ def save_checkpoint(model: nn.Module, path: str | os.PathLike, extra: dict | Non
     return path
 
 
+def torch_load_file(path: str | os.PathLike, what: str = "checkpoint",
+                    map_location: str | torch.device = "cpu") -> Any:
+    """``torch.load(path, weights_only=True)`` with one clear ``ValueError`` for anything that is not a readable
+    torch file of plain containers and tensors (empty, truncated, random bytes, a pickle of arbitrary objects).
+
+    torch's own messages for these cases are long and, for a pickle of objects, advise ``weights_only=False``
+    (which would run code from the file); this message names the file and what is wrong with it instead.
+
+    Args:
+        path: the file.
+        what: what the file should be, for the message (``"weights"``, ``"training checkpoint"``).
+        map_location: device for the tensors.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist (or is not a file).
+        ValueError: the file cannot be read as a torch checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} {str(path)!r} does not exist" if not path.exists() else
+                                f"{what} {str(path)!r} is not a file")
+    size = path.stat().st_size
+    if size == 0:
+        raise ValueError(f"{what} {str(path)!r} is an empty file (0 bytes), not a checkpoint")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # e.g. "Detected pickle protocol 4": the error below says it all
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except (pickle.UnpicklingError, EOFError, zipfile.BadZipFile, RuntimeError, ValueError, TypeError, KeyError,
+            AttributeError, ImportError, IndexError, UnicodeDecodeError, OSError) as exc:
+        if isinstance(exc, OSError) and exc.errno is not None:
+            raise  # a real I/O error (permission, disk): the caller reports it as such
+        if isinstance(exc, pickle.UnpicklingError) and "Unsupported global" in str(exc):
+            why = "it holds Python objects other than tensors and plain containers (not an fmd checkpoint)"
+        elif isinstance(exc, (pickle.UnpicklingError, EOFError)) or "zip archive" in str(exc):
+            why = "not a torch file, or truncated/corrupted"
+        else:
+            why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160] if str(exc) else 'unreadable'}"
+        raise ValueError(f"{what} {str(path)!r} ({size} bytes) is not a readable FMD checkpoint: {why}") from None
+
+
 def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read and validate a checkpoint written by :func:`save_checkpoint`.
 
@@ -107,10 +151,7 @@ def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # corrupt file, pickle of arbitrary objects...
-        raise ValueError(f"{path} is not a readable FMD checkpoint ({type(exc).__name__}: {exc})") from exc
+    ckpt = torch_load_file(path, "checkpoint", map_location)
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise ValueError(f"{path} is not an FMD checkpoint (missing format '{FORMAT}')")
     if ckpt.get("version") != VERSION:

@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     "train": ("fmnet.cli.train", "train the flow-motion, depth and fusion networks"),
     "eval": ("fmnet.cli.eval", "evaluate a method with the DeMoN protocol on any loader"),
     "compare": ("fmnet.cli.compare", "run fmd, classic and COLMAP on the same samples side by side"),
+    "export": ("fmnet.cli.export", "export the network to ONNX for one image size and number of views"),
 }
 
 __all__ = ["main", "SUBCOMMANDS"]
@@ -54,12 +55,31 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "verbose", False):
         level = logging.DEBUG
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    log = logging.getLogger("fmd")
     try:
         rc = args.func(args)
+    except KeyboardInterrupt:
+        log.error("interrupted (Ctrl-C); results completed before the interruption are kept, nothing half-written")
+        return 130
+    except MemoryError:
+        log.error("out of memory; try a smaller --size or fewer targets")
+        return 2
     except (ValueError, FileNotFoundError, RuntimeError) as exc:
-        logging.getLogger("fmd").error("%s", exc)
+        log.error("%s", _one_line(exc))
+        return 2
+    except OSError as exc:  # disk full, permission denied, a path that is a file...
+        log.error("%s", _one_line(exc))
         return 2
     return int(rc or 0)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The exception as one line (library messages sometimes span several)."""
+    text = str(exc) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.strerror:
+        where = f": {exc.filename!r}" if exc.filename else ""
+        text = f"{exc.strerror}{where}" + (" (the disk is full)" if exc.errno == 28 else "")
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,5 +1,10 @@
 """Training checkpoints: atomic writes, RNG state capture, and finding the latest one to resume from.
 
+``OUT/checkpoints/last.pt`` is the checkpoint ``--resume`` continues from; every time it is replaced, the one it
+replaces is kept as ``OUT/checkpoints/last.prev.pt`` (:func:`save_training_checkpoint`), so a ``last.pt`` that is
+corrupted later (a full disk, a copy gone wrong) costs one checkpoint interval, not the run:
+:func:`load_latest_checkpoint` falls back to ``last.prev.pt`` with a warning.
+
 A training checkpoint is a ``torch.save`` dict that ``torch.load(..., weights_only=True)`` reads back: the model
 ``state_dict`` (never with DDP's ``module.`` prefix), optimiser, scheduler and grad-scaler states, the step
 counters and data position, the RNG states (as tensors / plain ints) and the resolved config.
@@ -7,8 +12,10 @@ counters and data position, the RNG states (as tensors / plain ints) and the res
 
 from __future__ import annotations
 
+import logging
 import os
 import random
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -18,14 +25,20 @@ import torch
 __all__ = [
     "CHECKPOINT_VERSION",
     "atomic_torch_save",
+    "save_training_checkpoint",
     "load_checkpoint",
     "latest_checkpoint",
+    "load_latest_checkpoint",
     "capture_rng_state",
     "restore_rng_state",
     "strip_module_prefix",
 ]
 
 CHECKPOINT_VERSION = 1
+LAST_NAME = "last.pt"
+PREVIOUS_NAME = "last.prev.pt"
+
+log = logging.getLogger(__name__)
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
@@ -53,6 +66,46 @@ def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     return path
 
 
+def save_training_checkpoint(obj: Any, path: str | Path) -> Path:
+    """:func:`atomic_torch_save` that keeps the file it replaces as ``last.prev.pt`` beside it.
+
+    The new checkpoint is written completely (temporary file, fsync) before anything is renamed; the old
+    ``path`` is then hard-linked (or copied) to ``last.prev.pt`` and the new file renamed over ``path``, so at
+    every moment ``path`` is either the old or the new complete checkpoint.
+
+    Args:
+        obj: the checkpoint dict.
+        path: ``OUT/checkpoints/last.pt``.
+
+    Returns:
+        ``path``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    prev = path.with_name(PREVIOUS_NAME)
+    prev_tmp = path.with_name(f".{PREVIOUS_NAME}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as fh:
+            torch.save(obj, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        if path.is_file():
+            if prev_tmp.exists():
+                prev_tmp.unlink()
+            try:
+                os.link(path, prev_tmp)
+            except OSError:  # no hard links on this file system
+                shutil.copyfile(path, prev_tmp)
+            os.replace(prev_tmp, prev)
+        os.replace(tmp, path)
+    finally:
+        for t in (tmp, prev_tmp):
+            if t.exists():
+                t.unlink()
+    return path
+
+
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Reads a training checkpoint with ``weights_only=True``.
 
@@ -63,7 +116,9 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint: file not found: {path}")
-    ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    from fmnet.checkpoint import torch_load_file
+
+    ckpt = torch_load_file(path, "training checkpoint", map_location)
     if not isinstance(ckpt, dict) or ckpt.get("kind") != "fmd-train" or "model" not in ckpt:
         raise ValueError(f"checkpoint: {path} is not an fmd training checkpoint")
     if ckpt.get("version") != CHECKPOINT_VERSION:
@@ -72,9 +127,46 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
 
 def latest_checkpoint(out_dir: str | Path) -> Path | None:
-    """The checkpoint ``--resume`` continues from: ``OUT/checkpoints/last.pt`` if it exists, else None."""
-    path = Path(out_dir) / "checkpoints" / "last.pt"
-    return path if path.is_file() else None
+    """The checkpoint ``--resume`` continues from: ``OUT/checkpoints/last.pt`` if it exists, else
+    ``last.prev.pt`` if that exists, else None (no check that the file is readable: see
+    :func:`load_latest_checkpoint`)."""
+    folder = Path(out_dir) / "checkpoints"
+    for name in (LAST_NAME, PREVIOUS_NAME):
+        if (folder / name).is_file():
+            return folder / name
+    return None
+
+
+def load_latest_checkpoint(out_dir: str | Path, map_location: str | torch.device = "cpu"
+                           ) -> tuple[Path, dict[str, Any]]:
+    """Reads the checkpoint to resume from: ``last.pt``, or ``last.prev.pt`` (with a warning) when ``last.pt``
+    is missing or unreadable.
+
+    Returns:
+        ``(path, checkpoint)``.
+
+    Raises:
+        FileNotFoundError: the run folder has neither file.
+        ValueError: neither file is a readable training checkpoint (the message names both and why).
+    """
+    folder = Path(out_dir) / "checkpoints"
+    errors = []
+    for name in (LAST_NAME, PREVIOUS_NAME):
+        path = folder / name
+        if not path.is_file():
+            continue
+        try:
+            ckpt = load_checkpoint(path, map_location=map_location)
+        except ValueError as exc:
+            errors.append(str(exc))
+            continue
+        if errors:
+            log.warning("%s; resuming from the previous checkpoint %s (step %s) instead", errors[0], path,
+                        ckpt.get("step"))
+        return path, ckpt
+    if not errors:
+        raise FileNotFoundError(f"{Path(out_dir)} has no training checkpoint ({folder / LAST_NAME})")
+    raise ValueError(f"no readable training checkpoint in {folder}: " + "; ".join(errors))
 
 
 def capture_rng_state() -> dict[str, Any]:

@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from fmnet.checkpoint import read_checkpoint
+from fmnet.checkpoint import read_checkpoint, torch_load_file
 from fmnet.config import FMDConfig
 from fmnet.model import FMD
 from fmnet.train.checkpoint import latest_checkpoint, load_checkpoint
@@ -60,7 +60,7 @@ def load_any_model(path: str | Path | None, device: str | torch.device = "cpu") 
         p = best if best.is_file() else (latest_checkpoint(p) or best)
     if not p.is_file():
         raise FileNotFoundError(f"weights: no checkpoint at {path}")
-    raw = torch.load(p, map_location="cpu", weights_only=True)
+    raw = torch_load_file(p, "weights")
     if isinstance(raw, dict) and raw.get("kind") == "fmd-train":
         ckpt = load_checkpoint(p)
         model = FMD(FMDConfig.from_dict(ckpt["model_config"]))

@@ -2,12 +2,15 @@
 
 ``OUT/train.csv`` has one row per ``log.every`` steps, ``OUT/val.csv`` one row per validation; both keep a fixed
 header so stages with different losses share one file (missing values are empty cells). On resume, rows of steps
-after the checkpoint are dropped so the files read like those of an uninterrupted run.
+after the checkpoint are dropped so the files read like those of an uninterrupted run. A new run (not a resume)
+never appends to another run's rows: files left by an earlier run that saved no checkpoint are started afresh
+(with a warning).
 """
 
 from __future__ import annotations
 
 import csv
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -16,19 +19,36 @@ __all__ = ["TRAIN_COLUMNS", "VAL_COLUMNS", "CsvLog", "TrainLogger"]
 
 TRAIN_COLUMNS = ("step", "stage", "lr", "loss", "flow", "motion", "depth", "gradient", "epe", "rot_deg",
                  "trans_deg", "seconds_per_step")
+log = logging.getLogger(__name__)
+
 VAL_COLUMNS = ("step", "stage", "epe", "rot_deg", "trans_deg", "l1_inv", "sc_inv", "l1_rel", "samples",
                "failures")
 
 
 class CsvLog:
-    """Append-only CSV with a fixed header; ``truncate_after(step)`` drops rows of later steps (resume)."""
+    """Append-only CSV with a fixed header; ``truncate_after(step)`` drops rows of later steps (resume).
 
-    def __init__(self, path: str | Path, columns: tuple[str, ...]) -> None:
+    Args:
+        path: the file.
+        columns: the header.
+        fresh: start a new file even if ``path`` exists (a new run); an existing file with rows is replaced,
+            with a warning.
+    """
+
+    def __init__(self, path: str | Path, columns: tuple[str, ...], fresh: bool = False) -> None:
         self.path, self.columns = Path(path), columns
-        if not self.path.exists():
+        if fresh and self.path.exists():
+            with open(self.path, newline="") as fh:
+                rows = sum(1 for _ in fh) - 1
+            if rows > 0:
+                log.warning("%s holds %d row(s) of an earlier run that left no checkpoint; starting it afresh for "
+                            "this new run", self.path, rows)
+        if fresh or not self.path.exists():
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            with open(self.path, "w", newline="") as fh:
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            with open(tmp, "w", newline="") as fh:
                 csv.writer(fh).writerow(columns)
+            os.replace(tmp, self.path)
 
     def truncate_after(self, step: int) -> None:
         """Keeps only rows with ``step <= step`` (atomic rewrite)."""
@@ -57,17 +77,20 @@ class TrainLogger:
         out_dir: the run folder.
         tensorboard: also write TensorBoard event files to ``out_dir/tb``.
         enabled: False on non-zero ranks.
+        fresh: a new run: the CSV files start empty (never appended to an earlier run's rows); False when
+            resuming (rows after the checkpoint are dropped by :meth:`truncate_after`).
     """
 
-    def __init__(self, out_dir: str | Path, tensorboard: bool = True, enabled: bool = True) -> None:
+    def __init__(self, out_dir: str | Path, tensorboard: bool = True, enabled: bool = True,
+                 fresh: bool = False) -> None:
         self.enabled = enabled
         self.out_dir = Path(out_dir)
         self.train_csv = self.val_csv = None
         self.tb = None
         if not enabled:
             return
-        self.train_csv = CsvLog(self.out_dir / "train.csv", TRAIN_COLUMNS)
-        self.val_csv = CsvLog(self.out_dir / "val.csv", VAL_COLUMNS)
+        self.train_csv = CsvLog(self.out_dir / "train.csv", TRAIN_COLUMNS, fresh=fresh)
+        self.val_csv = CsvLog(self.out_dir / "val.csv", VAL_COLUMNS, fresh=fresh)
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 

@@ -29,12 +29,13 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from fmnet.checkpoint import load_into, read_checkpoint
+from fmnet.checkpoint import load_into, read_checkpoint, torch_load_file
 from fmnet.config import FMDConfig
 from fmnet.evaluate import FMDMethod, evaluate
 from fmnet.model import FMD
-from fmnet.train.checkpoint import (CHECKPOINT_VERSION, atomic_torch_save, capture_rng_state, latest_checkpoint,
-                                    load_checkpoint, restore_rng_state, strip_module_prefix)
+from fmnet.train.checkpoint import (CHECKPOINT_VERSION, capture_rng_state, latest_checkpoint,
+                                    load_latest_checkpoint, restore_rng_state, save_training_checkpoint,
+                                    strip_module_prefix)
 from fmnet.train.config import ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict
 from fmnet.train.data import StreamSampler, build_dataset, check_data_path, make_loader, prepare_batch, step_generator
 from fmnet.train.export import export_run
@@ -80,7 +81,7 @@ def model_from_config(cfg: TrainConfig) -> FMD:
         path = Path(cfg.model.init)
         if not path.is_file():
             raise FileNotFoundError(f"model.init: checkpoint not found: {path}")
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        ckpt = torch_load_file(path, "model.init checkpoint")
         if isinstance(ckpt, dict) and ckpt.get("kind") == "fmd-train":
             model.load_state_dict(ckpt["model"], strict=True)
         else:
@@ -200,7 +201,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, device: s
     Args:
         cfg: the validated config.
         out_dir: run folder (created).
-        resume: continue from ``OUT/checkpoints/last.pt`` (a fresh start if there is none).
+        resume: continue from ``OUT/checkpoints/last.pt`` (``last.prev.pt``, with a warning, when ``last.pt`` is
+            unreadable); refused when ``OUT`` holds no checkpoint.
         device: ``cpu`` / ``cuda`` / ``cuda:K`` / None (CUDA if available).
         quiet: no progress bar.
         command: the command line, stored in checkpoints and the export record.
@@ -210,7 +212,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, device: s
 
     Raises:
         ConfigError / FileNotFoundError: bad config or data (before any step).
-        RuntimeError: ``OUT`` already holds a run and ``resume`` is False, or the loss stayed non-finite.
+        RuntimeError: ``OUT`` already holds a run and ``resume`` is False, ``resume`` is True and ``OUT`` holds
+            no checkpoint, or the loss stayed non-finite.
+        ValueError: ``resume`` and no readable checkpoint (``last.pt`` and ``last.prev.pt`` both corrupt).
     """
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -228,6 +232,9 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
     if existing is not None and not resume:
         raise RuntimeError(f"{out} already holds a training run ({existing}); pass --resume to continue it or "
                            "choose another --out")
+    if existing is None and resume:
+        raise RuntimeError(f"--resume: {out} holds no training checkpoint ({out / 'checkpoints' / 'last.pt'}) to "
+                           "continue from; leave out --resume to start a new run there")
     train_sets, val_sets = check_data(cfg, info.world)
 
     torch.manual_seed(cfg.seed)
@@ -237,7 +244,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
     ckpt = None
     commands = [command]
     if resume and existing is not None:
-        ckpt = load_checkpoint(existing, map_location="cpu")
+        existing, ckpt = load_latest_checkpoint(out, map_location="cpu")
         saved = config_from_dict(ckpt["config"])
         if saved.model != cfg.model:
             raise ConfigError(f"--resume: the run in {out} was trained with model {saved.model}, the config asks "
@@ -250,7 +257,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
         log.info("resuming %s at step %d (stage %d, data position %d)", out, state["step"], state["stage_index"],
                  state["position"])
 
-    logger = TrainLogger(out, tensorboard=cfg.log.tensorboard, enabled=info.is_main)
+    logger = TrainLogger(out, tensorboard=cfg.log.tensorboard, enabled=info.is_main, fresh=ckpt is None)
     if info.is_main:
         out.mkdir(parents=True, exist_ok=True)
         (out / "resolved.json").write_text(_resolved_json(cfg))
@@ -265,7 +272,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
     def save_last(opt: torch.optim.Optimizer, sched: Any, done: bool = False) -> None:
         if not info.is_main:
             return
-        atomic_torch_save({
+        save_training_checkpoint({
             "kind": "fmd-train", "version": CHECKPOINT_VERSION,
             "model": strip_module_prefix({k: v.detach().cpu() for k, v in bare.state_dict().items()}),
             "model_config": bare.config.to_dict(),

@@ -72,3 +72,40 @@ class TestTrainCommand:
     def test_missing_config_file(self, tmp_path, caplog):
         assert main(["train", "--config", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")]) == 2
         assert "config: file not found" in caplog.text
+
+
+class TestTrainRobustness:
+    def test_resume_without_checkpoint_refused(self, tiny_toml, tmp_path, caplog):
+        out = tmp_path / "run"
+        assert main(["train", "--config", str(tiny_toml), "--out", str(out), "--quiet", "--resume"]) == 2
+        assert "--resume" in caplog.text and "no training checkpoint" in caplog.text
+        assert not (out / "train.csv").exists(), "a run started although --resume had nothing to resume"
+
+    def test_corrupt_last_falls_back_and_new_run_does_not_append(self, tiny_toml, tmp_path, caplog):
+        out = tmp_path / "run"
+        args = ["train", "--config", str(tiny_toml), "--out", str(out), "--quiet"]
+        assert main(args + ["--set", "log.checkpoint_every=1"]) == 0
+        ck = out / "checkpoints"
+        assert (ck / "last.prev.pt").is_file(), "the previous checkpoint was not kept"
+        prev_step = torch.load(ck / "last.prev.pt", weights_only=True)["step"]
+        (ck / "last.pt").write_bytes(b"\0" * 64)  # corrupted
+        caplog.clear()
+        with caplog.at_level("WARNING"):
+            assert main(args + ["--resume", "--set", "log.checkpoint_every=1"]) == 0
+        assert "previous checkpoint" in caplog.text, caplog.text
+        with open(out / "train.csv") as fh:
+            steps = [int(r["step"]) for r in csv.DictReader(fh)]
+        assert steps == sorted(set(steps)) and steps[-1] == 2 and prev_step == 1, steps
+        # both checkpoints unreadable: one line, exit 2
+        for name in ("last.pt", "last.prev.pt"):
+            (ck / name).write_bytes(b"")
+        caplog.clear()
+        assert main(args + ["--resume"]) == 2
+        assert "no readable training checkpoint" in caplog.text and "Traceback" not in caplog.text
+        # a new run in a folder with logs but no checkpoint starts its logs afresh
+        for name in ("last.pt", "last.prev.pt"):
+            (ck / name).unlink()
+        assert main(args) == 0
+        with open(out / "train.csv") as fh:
+            steps = [int(r["step"]) for r in csv.DictReader(fh)]
+        assert steps == [1, 2], f"the new run appended to the old run's rows: {steps}"

@@ -61,3 +61,54 @@ class TestStripModulePrefix:
     def test_strip(self):
         sd = {"module.a.weight": 1, "b": 2}
         assert strip_module_prefix(sd) == {"a.weight": 1, "b": 2}
+
+
+class TestPreviousCheckpoint:
+    """last.pt keeps its predecessor as last.prev.pt; a corrupt last.pt falls back to it with a warning."""
+
+    def _ck(self, step):
+        return {"kind": "fmd-train", "version": CHECKPOINT_VERSION, "model": {"w": torch.full((1,), float(step))},
+                "step": step}
+
+    def test_keeps_previous_and_falls_back(self, tmp_path, caplog):
+        from fmnet.train.checkpoint import load_latest_checkpoint, save_training_checkpoint
+
+        last = tmp_path / "checkpoints" / "last.pt"
+        save_training_checkpoint(self._ck(1), last)
+        assert not (last.parent / "last.prev.pt").exists(), "a first checkpoint has no predecessor"
+        save_training_checkpoint(self._ck(2), last)
+        assert load_checkpoint(last.parent / "last.prev.pt")["step"] == 1
+        assert sorted(p.name for p in last.parent.iterdir()) == ["last.prev.pt", "last.pt"], "temporary file left"
+        path, ck = load_latest_checkpoint(tmp_path)
+        assert path == last and ck["step"] == 2
+        last.write_bytes(last.read_bytes()[:100])  # truncated, e.g. by a full disk
+        with caplog.at_level("WARNING"):
+            path, ck = load_latest_checkpoint(tmp_path)
+        assert path.name == "last.prev.pt" and ck["step"] == 1
+        assert "last.pt" in caplog.text and "previous checkpoint" in caplog.text
+        (last.parent / "last.prev.pt").write_bytes(b"")
+        with pytest.raises(ValueError, match="no readable training checkpoint"):
+            load_latest_checkpoint(tmp_path)
+
+    def test_latest_falls_back_to_previous_when_last_is_missing(self, tmp_path):
+        from fmnet.train.checkpoint import save_training_checkpoint
+
+        save_training_checkpoint(self._ck(1), tmp_path / "checkpoints" / "last.prev.pt")
+        assert latest_checkpoint(tmp_path) == tmp_path / "checkpoints" / "last.prev.pt"
+
+
+class TestUnreadableFiles:
+    @pytest.mark.parametrize("content, why", [(b"", "empty file"), (b"\x13\x37" * 500, "not a torch file"),
+                                              (None, "not a readable FMD checkpoint")])
+    def test_one_clear_message(self, tmp_path, content, why):
+        import pickle
+
+        path = tmp_path / "w.pt"
+        if content is None:
+            path.write_bytes(pickle.dumps(random.Random()))
+        else:
+            path.write_bytes(content)
+        with pytest.raises(ValueError) as info:
+            load_checkpoint(path)
+        msg = str(info.value)
+        assert why in msg and "w.pt" in msg and "weights_only=False" not in msg and "\n" not in msg, msg
