@@ -27,11 +27,12 @@ from fmnet.depth import DepthNet
 from fmnet.flow_motion import FlowMotionNet
 from fmnet.padding import InputPadder
 
-__all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES"]
+__all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES", "parallax_validity", "MIN_PARALLAX_DEG"]
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "fmd_default.pt"
 STAGES = ("all", "flow", "depth")
 _SCALE_EPS = 1e-6
+MIN_PARALLAX_DEG = 0.5  # fmgeo.triangulate_depth's default: below it a pixel's depth is not determined by the motion
 _MULTIPLE = 32
 
 
@@ -46,6 +47,13 @@ class FMDResult:
         t: ``(B, N, 3)`` translations (unit length where predicted, as given where known).
         flows: ``(B, N, 2, H, W)`` source -> target flow in pixels of the input.
         T_tgt_src: ``(B, N, 4, 4)`` the same poses as matrices.
+        valid: ``(B, 1, H, W)`` bool: pixels whose depth the motion determines, i.e. where
+            :func:`fmgeo.triangulate_depth` of the flow and pose to at least one (unmasked) target succeeds:
+            finite, in front of both cameras, parallax at least :data:`MIN_PARALLAX_DEG`. False everywhere for a
+            target identical to the source or a pure rotation. ``depth`` itself is the network's value at every
+            pixel; files written by ``fmd infer`` put 0 where ``valid`` is False.
+        parallax_deg: ``(B, 1, H, W)`` the largest parallax angle over the targets (degrees; 0 where the flow does
+            not triangulate): the angle between the source ray and the target ray of ``x + w(x)``.
     """
 
     depth: torch.Tensor
@@ -53,6 +61,47 @@ class FMDResult:
     t: torch.Tensor
     flows: torch.Tensor
     T_tgt_src: torch.Tensor
+    valid: torch.Tensor | None = None
+    parallax_deg: torch.Tensor | None = None
+
+
+def parallax_validity(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                      view_mask: torch.Tensor | None = None, min_parallax_deg: float = MIN_PARALLAX_DEG
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which source pixels the motion determines: :func:`fmgeo.triangulate_depth` per target, any target.
+
+    Args:
+        flows: ``(B, N, 2, H, W)`` source -> target flow in pixels of ``K``.
+        K: ``(B, 3, 3)`` intrinsics.
+        R: ``(B, N, 3, 3)``, ``t``: ``(B, N, 3)`` poses ``T_tgt_src`` (any translation length).
+        view_mask: optional ``(B, N)`` bool: targets to use (default all).
+        min_parallax_deg: the smallest parallax angle of a valid pixel.
+
+    Returns:
+        ``(valid (B, 1, H, W) bool, parallax_deg (B, 1, H, W) float)``: valid where at least one target
+        triangulates the pixel; the largest parallax over the targets that triangulate it (0 elsewhere).
+    """
+    B, N = flows.shape[:2]
+    H, W = flows.shape[-2:]
+    dt = torch.float64 if flows.dtype == torch.float64 else torch.float32
+    f = flows.reshape(B * N, 2, H, W).to(dt)
+    Kn = K.to(dt)[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3)
+    Rn, tn = R.reshape(B * N, 3, 3).to(dt), t.reshape(B * N, 3).to(dt)
+    _, ok = fmgeo.triangulate_depth(f, Kn, Rn, tn, min_parallax_deg=min_parallax_deg)
+    # parallax = angle between the source ray and the target ray, both in the source frame
+    grid = fmgeo.pixel_grid(H, W, device=f.device, dtype=dt)
+    ones = torch.ones(B * N, 1, H, W, device=f.device, dtype=dt)
+    Kinv = torch.linalg.inv(Kn)
+    src = (Kinv @ torch.cat([grid.expand(B * N, 2, H, W), ones], 1).flatten(2))
+    tgt = Rn.transpose(-2, -1) @ Kinv @ torch.cat([grid + f, ones], 1).flatten(2)
+    cos = torch.nn.functional.cosine_similarity(src, tgt, dim=1).clamp(-1.0, 1.0)
+    par = torch.rad2deg(torch.acos(cos)).reshape(B * N, 1, H, W)
+    par = torch.where(ok & torch.isfinite(par), par, torch.zeros_like(par)).reshape(B, N, 1, H, W)
+    ok = ok.reshape(B, N, 1, H, W)
+    if view_mask is not None:
+        m = view_mask.to(ok.device)[:, :, None, None, None]
+        ok, par = ok & m, torch.where(m, par, torch.zeros_like(par))
+    return ok.any(dim=1), par.amax(dim=1).float()
 
 
 def _check_bool(x: object, name: str, B: int, N: int) -> torch.Tensor:
@@ -121,6 +170,22 @@ def _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, multiple
             bad = (~view_mask.any(dim=1)).nonzero().flatten().tolist()
             raise ValueError(f"view_mask has no valid target for batch elements {bad}")
     return pose_known, view_mask
+
+
+def _check_predict_inputs(source, targets, T_tgt_src, pose_known) -> None:
+    """Checks of :meth:`FMD.predict` beyond :func:`_check_inputs` (training batches may be augmented past [0, 1])."""
+    for name, x in (("source", source), ("targets", targets)):
+        lo, hi = float(x.min()), float(x.max())
+        if lo < -1e-3 or hi > 1.0 + 1e-3:
+            hint = " (8-bit values? divide by 255)" if hi > 1.5 else ""
+            raise ValueError(f"{name} must hold values in [0, 1], got [{lo:.4g}, {hi:.4g}]{hint}")
+    if T_tgt_src is not None and pose_known is not None and bool(pose_known.any()):
+        norms = T_tgt_src[..., :3, 3].double().norm(dim=-1)
+        zero = pose_known & (norms < 1e-9)
+        if bool(zero.any()):
+            b, n = (int(i) for i in zero.nonzero()[0])
+            raise ValueError(f"T_tgt_src[{b}, {n}] is a known pose with zero translation: with no baseline the depth "
+                             "is undetermined (pass pose_known False there to let the network estimate it)")
 
 
 class FMD(nn.Module):
@@ -214,9 +279,15 @@ class FMD(nn.Module):
             view_mask: ``(B, N)`` bool (default: all targets valid).
 
         Returns:
-            :class:`FMDResult` at the input resolution.
+            :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
+            determines the depth (see :class:`FMDResult`).
+
+        Raises:
+            ValueError: bad shapes or intrinsics, images with values outside ``[0, 1]`` (e.g. 0..255), a known
+                pose whose translation is zero (depth undetermined).
         """
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
+        _check_predict_inputs(source, targets, T_tgt_src, pose_known)
         H, W = source.shape[-2:]
         padder = InputPadder(H, W, _MULTIPLE)
         was_training = self.training
@@ -230,7 +301,10 @@ class FMD(nn.Module):
         flow = upsample_flow(out["flows"][-1].flatten(0, 1)).reshape(B, N, 2, *padder.padded_size)
         R, t = out["R"], out["t"]
         T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
-        return FMDResult(depth=padder.unpad(out["depth"]), R=R, t=t, flows=padder.unpad(flow), T_tgt_src=T)
+        flows = padder.unpad(flow)
+        valid, parallax = parallax_validity(flows, K, R, t, view_mask)
+        return FMDResult(depth=padder.unpad(out["depth"]), R=R, t=t, flows=flows, T_tgt_src=T, valid=valid,
+                         parallax_deg=parallax)
 
     def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:
         """Write a checkpoint (see :func:`fmnet.checkpoint.save_checkpoint`)."""
