@@ -4,13 +4,35 @@ A *method* is a callable ``method(source (3,H,W), targets (N,3,H,W), K (3,3)) ->
 "depth": (H,W), "failed": bool, "info": dict}`` (docs/architecture.md); ``info["flow"] (N,2,H,W)``, when present,
 is scored against ground-truth flow. :func:`evaluate` runs every method on the same samples and returns::
 
-    {method: {views: {metric: {"median": x, "mean": x}, "failures": n, "samples": n, "seconds_per_sample": x}}}
+    {method: {views: {metric: {"median": x, "mean": x, ...}, "failures": n, "samples": n,
+                      "seconds_per_sample": x, "completeness": {...}, "intersection": {...}, "filled": {...},
+                      "penalized": {...}, "bootstrap": {...}}}}
 
 with ``views`` a string (``"2"`` = source + 1 target) and metric keys ``rot_deg``, ``trans_deg`` (one value per
 source-target pair, degrees), ``l1_inv``, ``sc_inv``, ``l1_rel`` (one value per sample, after the protocol's
 optimal least-squares depth scale, ``fmgeo.depth_metrics``) and ``epe`` (per pair, where ground-truth flow
 exists). A failed sample (the method says ``failed``, raises, or returns non-finite values) is counted in
-``failures`` and left out of the metrics; ``seconds_per_sample`` averages over all samples.
+``failures`` and left out of these metrics; ``seconds_per_sample`` averages over all samples. The depth metrics
+here are on the method's own valid pixels (finite, > 0, with ground truth).
+
+Beside them (the fields added for fair comparisons; docs/cli.md, ``fmd eval``, describes them for users):
+
+- every figure ``{"median", "mean"}`` also has ``median_ci`` and ``mean_ci`` (``[lo, hi]``, a percentile-bootstrap
+  95% interval resampling *samples*, :func:`fmnet.stats.bootstrap_interval`, 1000 draws, seed 0; ``None`` with
+  fewer than two samples), ``n`` (values) and ``n_samples`` (samples that gave a value);
+- ``completeness``: per sample, the share of ground-truth pixels the method gives a depth for (0 for a failed
+  sample);
+- ``intersection``: ``l1_inv``, ``sc_inv``, ``l1_rel`` on the pixels that every method of the same
+  :func:`evaluate` call covers (``methods`` names them; a sample on which any of them fails has no common pixels
+  and is left out for all), ``samples`` with common pixels, and ``completeness`` (the common pixels' share of the
+  ground truth, 0 where a method failed);
+- ``filled``: ``l1_inv``, ``sc_inv``, ``l1_rel`` on all ground-truth pixels of all samples, each hole of a
+  prediction taking the depth of the nearest pixel with one (:func:`fmnet.stats.fill_nearest`); a failed sample,
+  or a map without any depth, is scored as a constant depth (after the optimal scale: the best constant);
+- ``penalized``: ``rot_deg`` and ``trans_deg`` over all pairs of all samples, each pair of a failed sample (and
+  any non-finite error) scored as ``penalty_deg`` = 180 deg, the largest error an answer can have, so refusing a
+  hard sample never scores better than answering it;
+- ``bootstrap``: ``resamples``, ``seed``, ``confidence`` of the intervals.
 
 A method whose attribute ``uses_gt_pose`` is true (e.g. ``FMDMethod(model, gt_pose=True)``, the ``fmd-gtpose``
 method of the CLI) is also given the sample's ground-truth ``T_tgt_src (N,4,4)`` as a keyword argument, like the
@@ -36,22 +58,34 @@ import torch
 from tqdm import tqdm
 
 from fmgeo import depth_metrics, flow_epe, rotation_error_deg, translation_error_deg
+from fmnet.stats import CONFIDENCE, RESAMPLES, SEED, bootstrap_interval, depth_completeness, fill_nearest, \
+    intervals_overlap
 
 __all__ = [
     "METRICS",
+    "DEPTH_METRICS",
+    "POSE_METRICS",
+    "PENALTY_DEG",
     "FMDMethod",
     "sample_metrics",
+    "coverage_metrics",
+    "intersection_metrics",
     "aggregate",
     "evaluate",
     "merge_results",
     "results_markdown",
     "comparison_markdown",
     "results_csv",
+    "overlap_statements",
 ]
 
 log = logging.getLogger(__name__)
 
 METRICS = ("rot_deg", "trans_deg", "l1_inv", "sc_inv", "l1_rel", "epe")
+POSE_METRICS = ("rot_deg", "trans_deg")
+DEPTH_METRICS = ("l1_inv", "sc_inv", "l1_rel")
+PENALTY_DEG = 180.0  # the score of a pose a method does not give: the largest angle error there is
+FILL = "nearest valid depth; a failed sample or a map without a valid pixel is a constant depth"
 _LABELS = {"rot_deg": "rot (deg)", "trans_deg": "trans (deg)", "l1_inv": "L1-inv", "sc_inv": "sc-inv",
            "l1_rel": "L1-rel", "epe": "EPE (px)"}
 
@@ -183,18 +217,141 @@ def sample_metrics(pred: Mapping[str, Any], sample: Mapping[str, Any]) -> dict[s
     return out
 
 
-def _stat(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"median": None, "mean": None}
-    a = np.asarray(values, dtype=np.float64)
-    return {"median": float(np.median(a)), "mean": float(a.mean())}
+def _gt_depth(sample: Mapping[str, Any]) -> torch.Tensor:
+    return sample["depth"].reshape(sample["depth"].shape[-2:]).double()
 
 
-def aggregate(values: Mapping[str, list[float]], failures: int, samples: int, seconds: float) -> dict:
-    """One ``{metric: {"median", "mean"}, "failures", "samples", "seconds_per_sample"}`` entry."""
-    entry: dict[str, Any] = {k: _stat(list(values.get(k, []))) for k in METRICS}
+def _scored_depth(d: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> dict[str, list[float]]:
+    m = depth_metrics(d.reshape(1, 1, *d.shape[-2:]).double(), gt.reshape(1, 1, *gt.shape[-2:]),
+                      mask=None if mask is None else mask.reshape(1, 1, *mask.shape[-2:]))
+    return {k: _finite(m[k]) for k in DEPTH_METRICS}
+
+
+def coverage_metrics(pred: Mapping[str, Any] | None, sample: Mapping[str, Any], pose: bool = True,
+                     penalty_deg: float = PENALTY_DEG) -> dict[str, list[float]]:
+    """The figures that count what a method leaves out: completeness, filled depth, penalised pose errors.
+
+    Args:
+        pred: method output, or ``None`` for a failed sample.
+        sample: dataset item (as :func:`sample_metrics`).
+        pose: score the poses (False for a method given the true poses).
+        penalty_deg: the error given to each pair of a failed sample and to any non-finite error.
+
+    Returns:
+        ``"completeness"`` (one value: share of ground-truth pixels with a predicted depth, 0 when failed),
+        ``"filled.<l1_inv|sc_inv|l1_rel>"`` (one value, all ground-truth pixels, holes filled with the nearest
+        valid depth, a constant depth when failed or empty) and ``"penalized.<rot_deg|trans_deg>"`` (one value per
+        valid pair); keys without ground truth are absent.
+    """
+    out: dict[str, list[float]] = {}
+    if pose and bool(sample["has_pose"]) and not (pred is not None and pred.get("pose_given")):
+        valid = torch.as_tensor(sample["view_valid"]).bool().reshape(-1)
+        T = sample["T_tgt_src"].double()[valid]
+        moving = T[:, :3, 3].norm(dim=-1) > 1e-9
+        if pred is None or pred.get("R") is None or pred.get("t") is None:
+            rot = torch.full((int(valid.sum()),), penalty_deg, dtype=torch.float64)
+            trans = torch.full((int(moving.sum()),), penalty_deg, dtype=torch.float64)
+        else:
+            rot = rotation_error_deg(pred["R"].double()[valid], T[:, :3, :3])
+            trans = translation_error_deg(pred["t"].double()[valid][moving], T[moving, :3, 3])
+        pen = rot.new_tensor(penalty_deg)
+        out["penalized.rot_deg"] = [float(x) for x in torch.where(torch.isfinite(rot), rot, pen)]
+        out["penalized.trans_deg"] = [float(x) for x in torch.where(torch.isfinite(trans), trans, pen)]
+    if bool(sample["has_depth"]):
+        gt = _gt_depth(sample)
+        if not bool((torch.isfinite(gt) & (gt > 0)).any()):
+            return out
+        d = None if pred is None or pred.get("depth") is None else pred["depth"].reshape(gt.shape).double()
+        out["completeness"] = [depth_completeness(d, gt)]
+        filled = None if d is None else fill_nearest(d)
+        if filled is None:
+            filled = torch.ones_like(gt)
+        for k, v in _scored_depth(filled, gt).items():
+            out[f"filled.{k}"] = v
+    return out
+
+
+def intersection_metrics(preds: Mapping[str, Mapping[str, Any] | None],
+                         sample: Mapping[str, Any]) -> dict[str, dict[str, list[float]]]:
+    """Depth metrics of every method on the pixels all of them cover (and the ground truth has).
+
+    Args:
+        preds: method name -> output, ``None`` for a method that failed on the sample (then no pixel is common).
+        sample: dataset item.
+
+    Returns:
+        name -> ``{"intersection.completeness": [share of ground-truth pixels common to all], and, when that is
+        not empty, "intersection.<l1_inv|sc_inv|l1_rel>": [value]}``; ``{}`` without depth ground truth.
+    """
+    if not bool(sample["has_depth"]) or not preds:
+        return {}
+    gt = _gt_depth(sample)
+    common = torch.isfinite(gt) & (gt > 0)
+    n_gt = int(common.sum())
+    if n_gt == 0:
+        return {}
+    depths = {}
+    for name, p in preds.items():
+        d = None if p is None else p.get("depth")
+        if d is None:
+            common = torch.zeros_like(common)
+            break
+        d = d.reshape(gt.shape).double()
+        depths[name] = d
+        common &= torch.isfinite(d) & (d > 0)
+    share = float(common.sum()) / n_gt
+    out: dict[str, dict[str, list[float]]] = {name: {"intersection.completeness": [share]} for name in preds}
+    if share > 0:
+        for name, d in depths.items():
+            for k, v in _scored_depth(d, gt, common).items():
+                out[name][f"intersection.{k}"] = v
+    return out
+
+
+def _groups(values: Any) -> list[list[float]]:
+    """Per-sample groups: a list of lists is kept, a flat list becomes one group per value."""
+    return [list(v) if isinstance(v, (list, tuple)) else [v] for v in (values or [])]
+
+
+def _stat(values: Any, resamples: int = RESAMPLES, seed: int = SEED,
+          confidence: float = CONFIDENCE) -> dict[str, Any]:
+    groups = [[float(x) for x in g if math.isfinite(float(x))] for g in _groups(values)]
+    groups = [g for g in groups if g]
+    flat = [x for g in groups for x in g]
+    if not flat:
+        return {"median": None, "mean": None, "median_ci": None, "mean_ci": None, "n": 0, "n_samples": 0}
+    a = np.asarray(flat, dtype=np.float64)
+    ci = bootstrap_interval(groups, resamples=resamples, seed=seed, confidence=confidence)
+    return {"median": float(np.median(a)), "mean": float(a.mean()), "median_ci": ci["median"],
+            "mean_ci": ci["mean"], "n": int(a.size), "n_samples": len(groups)}
+
+
+def aggregate(values: Mapping[str, Any], failures: int, samples: int, seconds: float,
+              resamples: int = RESAMPLES, seed: int = SEED, confidence: float = CONFIDENCE) -> dict:
+    """One result entry (see the module docstring) from the values of a method on a set of samples.
+
+    Args:
+        values: key -> values; a list of per-sample lists (``[[e1, e2], [e3]]``, resampled by sample) or a flat
+            list (each value its own sample). Keys: :data:`METRICS`, ``"completeness"``,
+            ``"penalized.<pose metric>"``, ``"filled.<depth metric>"``, ``"intersection.<depth metric>"``,
+            ``"intersection.completeness"`` (missing keys give empty figures).
+        failures, samples, seconds: failed samples, all samples, total seconds.
+        resamples, seed, confidence: the bootstrap of the intervals (:func:`fmnet.stats.bootstrap_interval`).
+    """
+    def stat(key: str) -> dict[str, Any]:
+        return _stat(values.get(key, []), resamples, seed, confidence)
+
+    entry: dict[str, Any] = {k: stat(k) for k in METRICS}
     entry.update(failures=int(failures), samples=int(samples),
                  seconds_per_sample=float(seconds / samples) if samples else None)
+    entry["completeness"] = stat("completeness")
+    inter = {k: stat(f"intersection.{k}") for k in DEPTH_METRICS}
+    entry["intersection"] = {"samples": max(v["n_samples"] for v in inter.values()),
+                             "completeness": stat("intersection.completeness"), **inter}
+    entry["filled"] = {"fill": FILL, **{k: stat(f"filled.{k}") for k in DEPTH_METRICS}}
+    entry["penalized"] = {"penalty_deg": PENALTY_DEG, **{k: stat(f"penalized.{k}") for k in POSE_METRICS}}
+    entry["bootstrap"] = {"resamples": int(resamples), "seed": int(seed), "confidence": float(confidence),
+                          "unit": "sample"}
     return entry
 
 
@@ -213,15 +370,19 @@ def _is_failure(pred: Any, n: int, hw: tuple[int, int]) -> str | None:
 
 
 def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]], limit: int | None = None,
-             progress: bool = True, desc: str = "eval") -> dict[str, dict[str, dict]]:
+             progress: bool = True, desc: str = "eval", resamples: int = RESAMPLES,
+             seed: int = SEED) -> dict[str, dict[str, dict]]:
     """Runs every method on the same samples of ``dataset`` and aggregates the DeMoN metrics.
 
     Args:
-        methods: name -> method callable.
+        methods: name -> method callable. All of them together define the common pixels of the
+            ``intersection`` figures.
         dataset: a dataset (``__getitem__``/``__len__``) or iterable of samples with the ``fmnet.data`` keys.
         limit: evaluate only the first ``limit`` samples.
         progress: show a tqdm bar.
         desc: bar label.
+        resamples: bootstrap draws of the 95% intervals (0: no intervals).
+        seed: seed of the bootstrap.
 
     Returns:
         ``{method: {views: {...}}}`` (see the module docstring); ``views`` is ``str(N + 1)`` for samples with
@@ -254,6 +415,7 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
         n = int(targets.shape[0])
         hw = tuple(sample["source"].shape[-2:])
         views = str(n + 1)
+        preds: dict[str, Mapping[str, Any] | None] = {}
         for name, method in methods.items():
             a = acc.setdefault((name, views), {"values": {}, "failures": 0, "samples": 0, "seconds": 0.0})
             start = time.perf_counter()
@@ -272,12 +434,22 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
             if reason is not None:
                 a["failures"] += 1
                 log.debug("%s failed on %s: %s", name, sample.get("name", "?"), reason)
-                continue
-            for k, vals in sample_metrics(pred, sample).items():
-                a["values"].setdefault(k, []).extend(vals)
+                pred = None
+            else:
+                for k, vals in sample_metrics(pred, sample).items():
+                    a["values"].setdefault(k, []).append(vals)
+            preds[name] = pred
+            scored_pose = not getattr(method, "uses_gt_pose", False)
+            for k, vals in coverage_metrics(pred, sample, pose=scored_pose).items():
+                a["values"].setdefault(k, []).append(vals)
+        for name, per in intersection_metrics(preds, sample).items():
+            for k, vals in per.items():
+                acc[(name, views)]["values"].setdefault(k, []).append(vals)
     results: dict[str, dict[str, dict]] = {}
     for (name, views), a in acc.items():
-        results.setdefault(name, {})[views] = aggregate(a["values"], a["failures"], a["samples"], a["seconds"])
+        entry = aggregate(a["values"], a["failures"], a["samples"], a["seconds"], resamples=resamples, seed=seed)
+        entry["intersection"]["methods"] = list(methods)
+        results.setdefault(name, {})[views] = entry
     return results
 
 
@@ -298,61 +470,211 @@ def _fmt(x: float | None) -> str:
     return f"{x:.3f}" if abs(x) < 100 else f"{x:.1f}"
 
 
-def _metrics_present(results: Mapping[str, Mapping[str, dict]]) -> list[str]:
-    return [k for k in METRICS if any(e[k]["median"] is not None for v in results.values() for e in v.values())]
+# The figures of the tables: (path in an entry, label in the side-by-side table, short column label).
+_ROWS: tuple[tuple[tuple[str, ...], str, str], ...] = (
+    (("rot_deg",), "rot (deg), solved samples", "rot"),
+    (("penalized", "rot_deg"), "rot (deg), failures as 180 deg", "rot fail=180"),
+    (("trans_deg",), "trans (deg), solved samples", "trans"),
+    (("penalized", "trans_deg"), "trans (deg), failures as 180 deg", "trans fail=180"),
+    (("completeness",), "depth completeness (share of GT pixels)", "complete"),
+    (("l1_inv",), "L1-inv, own valid pixels", "L1-inv"),
+    (("intersection", "l1_inv"), "L1-inv, common pixels", "L1-inv common"),
+    (("filled", "l1_inv"), "L1-inv, all GT pixels, holes filled", "L1-inv filled"),
+    (("sc_inv",), "sc-inv, own valid pixels", "sc-inv"),
+    (("intersection", "sc_inv"), "sc-inv, common pixels", "sc-inv common"),
+    (("filled", "sc_inv"), "sc-inv, all GT pixels, holes filled", "sc-inv filled"),
+    (("l1_rel",), "L1-rel, own valid pixels", "L1-rel"),
+    (("intersection", "l1_rel"), "L1-rel, common pixels", "L1-rel common"),
+    (("filled", "l1_rel"), "L1-rel, all GT pixels, holes filled", "L1-rel filled"),
+    (("epe",), "EPE (px)", "EPE"),
+)
+
+_CSV_BLOCKS = (("completeness", ("completeness",)),
+               *((f"penalized_{k}", ("penalized", k)) for k in POSE_METRICS),
+               *((f"intersection_{k}", ("intersection", k)) for k in DEPTH_METRICS),
+               ("intersection_completeness", ("intersection", "completeness")),
+               *((f"filled_{k}", ("filled", k)) for k in DEPTH_METRICS))
+
+
+def _figure(entry: Mapping[str, Any] | None, path: tuple[str, ...]) -> Mapping[str, Any] | None:
+    """The ``{"median", "mean", ...}`` figure at ``path`` of an entry (``None`` if absent, e.g. older JSON)."""
+    x: Any = entry
+    for key in path:
+        if not isinstance(x, Mapping) or key not in x:
+            return None
+        x = x[key]
+    return x if isinstance(x, Mapping) else None
+
+
+def _ci(iv: Any) -> str:
+    return f" [{_fmt(iv[0])}, {_fmt(iv[1])}]" if iv else ""
+
+
+def _cell(fig: Mapping[str, Any] | None) -> str:
+    """``median [lo, hi] / mean [lo, hi]`` (intervals where known)."""
+    if fig is None:
+        return "- / -"
+    return f"{_fmt(fig['median'])}{_ci(fig.get('median_ci'))} / {_fmt(fig['mean'])}{_ci(fig.get('mean_ci'))}"
+
+
+def _rows_present(results: Mapping[str, Mapping[str, dict]]) -> list[tuple[tuple[str, ...], str, str]]:
+    return [r for r in _ROWS if any((_figure(e, r[0]) or {}).get("median") is not None
+                                    for v in results.values() for e in v.values())]
+
+
+def _views(results: Mapping[str, Mapping[str, dict]]) -> list[str]:
+    return sorted({v for per in results.values() for v in per}, key=int)
+
+
+def overlap_statements(results: Mapping[str, Mapping[str, dict]], views: str) -> list[str]:
+    """One line per figure: which methods' 95% intervals of the median overlap, which are disjoint.
+
+    Two methods whose intervals overlap are not shown to differ by these samples; disjoint ones are written
+    ``a < b`` (lower median first). Figures with fewer than two methods with an interval are left out.
+
+    Args:
+        results: :func:`evaluate` results.
+        views: the number of views (a key of the per-method dicts).
+    """
+    lines = []
+    names = [n for n in results if views in results[n]]
+    for path, label, _ in _rows_present(results):
+        ivs = {n: (_figure(results[n][views], path) or {}) for n in names}
+        have = [n for n in names if ivs[n].get("median_ci")]
+        if len(have) < 2:
+            continue
+        same, apart = [], []
+        for i, a in enumerate(have):
+            for b in have[i + 1:]:
+                if intervals_overlap(ivs[a]["median_ci"], ivs[b]["median_ci"]):
+                    same.append(f"{a} ~ {b}")
+                else:
+                    lo, hi = (a, b) if ivs[a]["median"] < ivs[b]["median"] else (b, a)
+                    apart.append(f"{lo} < {hi}")
+        parts = []
+        if apart:
+            parts.append("disjoint: " + ", ".join(apart))
+        if same:
+            parts.append("overlap: " + ", ".join(same))
+        lines.append(f"- {label}: " + "; ".join(parts))
+    return lines
+
+
+def _overlap_block(results: Mapping[str, Mapping[str, dict]], views: str) -> str:
+    lines = overlap_statements(results, views)
+    if not lines:
+        return ""
+    head = (f"95% intervals of the medians ({views} views; bootstrap over samples): where two overlap, these "
+            "samples do not show a difference; `a < b`: disjoint, a lower.")
+    return "\n\n" + head + "\n\n" + "\n".join(lines)
+
+
+def _samples_note(results: Mapping[str, Mapping[str, dict]]) -> str:
+    e = next((e for v in results.values() for e in v.values()), {})
+    b = e.get("bootstrap") if isinstance(e, Mapping) else None
+    if not b:
+        return ""
+    return (f"Cells: median [95% interval] / mean [95% interval]; percentile bootstrap over samples, "
+            f"{b['resamples']} draws, seed {b['seed']}. Common pixels: those every method of the table covers "
+            f"(samples where a method failed have none). Holes filled: nearest valid depth, a failed sample a "
+            f"constant depth. Failures as {PENALTY_DEG:g} deg: every pair of a failed sample scores "
+            f"{PENALTY_DEG:g} deg.")
 
 
 def results_markdown(results: Mapping[str, Mapping[str, dict]]) -> str:
-    """One row per (method, views): ``median / mean`` of every metric, failures, samples, seconds per sample."""
-    keys = _metrics_present(results)
-    head = ["method", "views"] + [f"{_LABELS[k]} med / mean" for k in keys] + ["failures", "samples", "s/sample"]
+    """One row per (method, views): ``median [95%] / mean [95%]`` of every figure, failures, samples, seconds.
+
+    Then, per number of views with two or more methods, which methods' median intervals overlap
+    (:func:`overlap_statements`).
+    """
+    rows = _rows_present(results)
+    head = ["method", "views"] + [r[2] for r in rows] + ["failures", "samples", "common samples", "s/sample"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, per_views in results.items():
         for views, e in per_views.items():
-            cells = [name, views] + [f"{_fmt(e[k]['median'])} / {_fmt(e[k]['mean'])}" for k in keys]
-            cells += [str(e["failures"]), str(e["samples"]), _fmt(e["seconds_per_sample"])]
+            cells = [name, views] + [_cell(_figure(e, r[0])) for r in rows]
+            inter = e.get("intersection") or {}
+            cells += [str(e["failures"]), str(e["samples"]), str(inter.get("samples", "-")),
+                      _fmt(e["seconds_per_sample"])]
             lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines)
+    note = _samples_note(results)
+    if note:
+        text += "\n\n" + note
+    for views in _views(results):
+        text += _overlap_block(results, views)
+    return text + "\n"
 
 
 def comparison_markdown(results: Mapping[str, Mapping[str, dict]]) -> str:
-    """Side-by-side table per number of views: one row per metric, ``median / mean`` per method column."""
+    """Side-by-side table per number of views: one row per figure, ``median [95%] / mean [95%]`` per method
+    column, then the counts and which methods' median intervals overlap (:func:`overlap_statements`)."""
     names = list(results)
-    all_views = sorted({v for per in results.values() for v in per}, key=int)
-    keys = _metrics_present(results)
+    rows = _rows_present(results)
     blocks = []
-    for views in all_views:
+    note = _samples_note(results)
+    if note:
+        blocks.append(note)
+    for views in _views(results):
         lines = [f"**{views} views**", "", "| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-        for k in keys:
+        for path, label, _ in rows:
             cells = []
             for name in names:
                 e = results[name].get(views)
-                cells.append("n/a" if e is None else f"{_fmt(e[k]['median'])} / {_fmt(e[k]['mean'])}")
-            lines.append(f"| {_LABELS[k]} (median / mean) | " + " | ".join(cells) + " |")
-        for field_, label in (("failures", "failures"), ("samples", "samples"),
-                              ("seconds_per_sample", "seconds per sample")):
-            cells = []
-            for name in names:
-                e = results[name].get(views)
-                v = None if e is None else e[field_]
-                cells.append("n/a" if e is None else (_fmt(v) if field_ == "seconds_per_sample" else str(v)))
+                cells.append("n/a" if e is None else _cell(_figure(e, path)))
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
-        blocks.append("\n".join(lines))
+        counts = (("failures", lambda e: str(e["failures"])), ("samples", lambda e: str(e["samples"])),
+                  ("samples with common pixels", lambda e: str((e.get("intersection") or {}).get("samples", "-"))),
+                  ("common pixels (share of GT)", lambda e: _cell(_figure(e, ("intersection", "completeness")))),
+                  ("seconds per sample", lambda e: _fmt(e["seconds_per_sample"])))
+        for label, get in counts:
+            cells = ["n/a" if results[n].get(views) is None else get(results[n][views]) for n in names]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        blocks.append("\n".join(lines) + _overlap_block(results, views))
     return "\n\n".join(blocks) + "\n"
 
 
 def results_csv(results: Mapping[str, Mapping[str, dict]]) -> str:
-    """CSV text: one row per (method, views) with ``<metric>_median`` / ``<metric>_mean`` columns."""
+    """CSV text: one row per (method, views).
+
+    Columns: ``method, views``, ``<metric>_median`` / ``<metric>_mean`` for :data:`METRICS`, ``failures,
+    samples, seconds_per_sample`` (the original columns, in their original order), then the added ones:
+    ``<metric>_median_lo/_hi``, ``<metric>_mean_lo/_hi`` (95% intervals), the same four plus ``_median`` /
+    ``_mean`` for ``completeness``, ``penalized_<pose metric>``, ``intersection_<depth metric>``,
+    ``intersection_completeness``, ``filled_<depth metric>``, and ``intersection_samples``, ``penalty_deg``,
+    ``bootstrap_resamples``, ``bootstrap_seed``.
+    """
+    def num(x: Any) -> str:
+        return "" if x is None else f"{x:.6g}"
+
+    def bounds(fig: Mapping[str, Any] | None) -> list[str]:
+        out = []
+        for s in ("median", "mean"):
+            iv = None if fig is None else fig.get(f"{s}_ci")
+            out += ["", ""] if not iv else [num(iv[0]), num(iv[1])]
+        return out
+
     buf = io.StringIO()
+    bound_cols = ("median_lo", "median_hi", "mean_lo", "mean_hi")
     cols = ["method", "views"] + [f"{k}_{s}" for k in METRICS for s in ("median", "mean")] + \
         ["failures", "samples", "seconds_per_sample"]
+    cols += [f"{k}_{b}" for k in METRICS for b in bound_cols]
+    cols += [f"{name}_{s}" for name, _ in _CSV_BLOCKS for s in ("median", "mean") + bound_cols]
+    cols += ["intersection_samples", "penalty_deg", "bootstrap_resamples", "bootstrap_seed"]
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for name, per_views in results.items():
         for views, e in per_views.items():
-            row = [name, views] + ["" if e[k][s] is None else f"{e[k][s]:.6g}" for k in METRICS
-                                   for s in ("median", "mean")]
-            row += [e["failures"], e["samples"],
-                    "" if e["seconds_per_sample"] is None else f"{e['seconds_per_sample']:.6g}"]
+            row = [name, views] + [num(e[k][s]) for k in METRICS for s in ("median", "mean")]
+            row += [e["failures"], e["samples"], num(e["seconds_per_sample"])]
+            for k in METRICS:
+                row += bounds(e[k])
+            for _, path in _CSV_BLOCKS:
+                fig = _figure(e, path)
+                row += ["" if fig is None else num(fig["median"]), "" if fig is None else num(fig["mean"])]
+                row += bounds(fig)
+            inter, boot = e.get("intersection") or {}, e.get("bootstrap") or {}
+            row += [inter.get("samples", ""), (e.get("penalized") or {}).get("penalty_deg", ""),
+                    boot.get("resamples", ""), boot.get("seed", "")]
             w.writerow(row)
     return buf.getvalue()

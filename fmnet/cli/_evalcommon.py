@@ -22,6 +22,10 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default=None, help="dataset path (not needed for --format synthetic)")
     p.add_argument("--size", default="320x256", help="evaluation size WxH (default 320x256)")
     p.add_argument("--limit", type=int, default=None, metavar="K", help="evaluate the first K samples only")
+    p.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+                   help="bootstrap draws (resampling samples) of the 95%% interval of every figure (default 1000; "
+                        "0: no intervals)")
+    p.add_argument("--bootstrap-seed", type=int, default=0, metavar="S", help="seed of the bootstrap (default 0)")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="extra make_dataset keyword argument, TOML-typed (e.g. seed=1000 for synthetic)")
     p.add_argument("--weights", default=None, help="FMD weights: an FMD.save file, a training checkpoint or a "
@@ -109,6 +113,9 @@ def run_evaluation(args: argparse.Namespace, method_names: list[str], views: lis
             raise FileNotFoundError(f"--data: dataset not found: {args.data}")
     if args.limit is not None and args.limit < 1:
         raise ValueError(f"--limit must be >= 1, got {args.limit}")
+    resamples, boot_seed = getattr(args, "bootstrap", 1000), getattr(args, "bootstrap_seed", 0)
+    if resamples < 0:
+        raise ValueError(f"--bootstrap must be >= 0, got {resamples}")
     options = parse_options(args.option)
     methods = build_methods(method_names, args.weights, args.device)
     from fmnet.data import make_dataset
@@ -120,7 +127,8 @@ def run_evaluation(args: argparse.Namespace, method_names: list[str], views: lis
             log.warning("%s at %s has no samples with %d views; skipped", args.format, args.data, v)
             continue
         log.info("%d views: %d samples%s", v, len(dataset), f" (first {args.limit})" if args.limit else "")
-        parts.append(evaluate(methods, dataset, limit=args.limit, progress=not args.quiet, desc=f"{v} views"))
+        parts.append(evaluate(methods, dataset, limit=args.limit, progress=not args.quiet, desc=f"{v} views",
+                              resamples=resamples, seed=boot_seed))
     if not parts:
         raise ValueError(f"no samples to evaluate in {args.data or args.format} for views {views}")
     return merge_results(*parts)

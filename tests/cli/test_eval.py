@@ -33,7 +33,9 @@ class TestEvalCommand:
         for views, e in res["fmd"].items():
             assert e["samples"] == 1 and e["failures"] == 0 and e["seconds_per_sample"] > 0
             for k in METRICS:
-                assert set(e[k]) == {"median", "mean"}, f"{views} views, {k}: {e[k]}"
+                assert {"median", "mean", "median_ci", "mean_ci"} <= set(e[k]), f"{views} views, {k}: {e[k]}"
+            assert e["completeness"]["median"] == 1.0, "the network gives a depth at every pixel"
+            assert e["penalized"]["penalty_deg"] == 180.0 and e["intersection"]["methods"] == ["fmd"]
             assert 0 <= e["rot_deg"]["median"] <= 180 and e["l1_rel"]["mean"] > 0 and e["epe"]["mean"] > 0, e
         printed = capsys.readouterr().out
         assert printed == md.read_text() and "| fmd | 3 |" in printed

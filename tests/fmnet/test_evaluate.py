@@ -9,8 +9,8 @@ import pytest
 import torch
 
 import fmgeo
-from fmnet.evaluate import (METRICS, FMDMethod, comparison_markdown, evaluate, merge_results, results_csv,
-                            results_markdown, sample_metrics)
+from fmnet.evaluate import (METRICS, FMDMethod, comparison_markdown, evaluate, merge_results, overlap_statements,
+                            results_csv, results_markdown, sample_metrics)
 from tests.fmnet.train.standin import PlaneDataset
 
 
@@ -67,8 +67,11 @@ class TestEvaluate:
                        progress=False)
         assert list(res) == ["oracle", "bad", "boom"] and list(res["oracle"]) == ["2"]
         e = res["oracle"]["2"]
-        assert set(e) == set(METRICS) | {"failures", "samples", "seconds_per_sample"}
-        assert all(set(e[k]) == {"median", "mean"} for k in METRICS)
+        old_keys = set(METRICS) | {"failures", "samples", "seconds_per_sample"}
+        new_keys = {"completeness", "intersection", "filled", "penalized", "bootstrap"}
+        assert set(e) == old_keys | new_keys, "the old fields stay, the new ones sit beside them"
+        assert all({"median", "mean"} <= set(e[k]) for k in METRICS)
+        assert all(set(e[k]) - {"median", "mean"} == {"median_ci", "mean_ci", "n", "n_samples"} for k in METRICS)
         assert e["samples"] == 3 and e["failures"] == 0 and e["seconds_per_sample"] >= 0
         assert abs(e["rot_deg"]["median"] - 5.0) < 1e-3 and abs(e["rot_deg"]["mean"] - 5.0) < 1e-3
         assert e["l1_rel"]["median"] < 1e-4 and e["epe"]["mean"] < 1e-4
@@ -98,11 +101,23 @@ class TestTables:
         ds = PlaneDataset(num_views=2, length=2)
         res = evaluate({"oracle": oracle(ds, rot_offset_deg=2.0), "bad": failing}, ds, progress=False)
         md = results_markdown(res)
-        assert md.count("\n") == 4 and "| oracle | 2 |" in md and "2.000 / 2.000" in md, md
+        table = [line for line in md.splitlines() if line.startswith("|")]
+        assert len(table) == 4 and "| oracle | 2 |" in md and "2.000 [2.000, 2.000] / 2.000 [2.000, 2.000]" in md, md
+        assert "- rot (deg), failures as 180 deg: disjoint: oracle < bad" in md, md
         side = comparison_markdown(res)
         assert "| metric | oracle | bad |" in side and "| failures | 0 | 2 |" in side, side
         csv_text = results_csv(res).splitlines()
         assert csv_text[0].startswith("method,views,rot_deg_median") and len(csv_text) == 3, csv_text
+        header = csv_text[0].split(",")
+        old_cols = ["method", "views"] + [f"{k}_{s}" for k in METRICS for s in ("median", "mean")] + \
+            ["failures", "samples", "seconds_per_sample"]
+        assert header[:len(old_cols)] == old_cols, "the old columns keep their order; new ones follow"
+        for col in ("l1_rel_median_lo", "completeness_mean", "penalized_rot_deg_median", "intersection_l1_rel_median",
+                    "filled_sc_inv_mean_hi", "intersection_samples", "penalty_deg", "bootstrap_seed"):
+            assert col in header, col
+        rows = [dict(zip(header, line.split(","))) for line in csv_text[1:]]
+        assert rows[1]["penalized_rot_deg_median"] == "180" and rows[1]["completeness_median"] == "0"
+        assert "completeness" in md and "rot fail=180" in md and "95% interval" in md, md
 
 
 class TestFMDMethod:
@@ -195,3 +210,140 @@ class TestGroundTruthPoseMethods:
         assert res["posed"]["2"]["failures"] == 1, "a failed pose method must fail the sample"
         with pytest.raises(ValueError, match="not both"):
             FMDMethod(model, gt_pose=True, pose_method=gt_poses)
+
+
+def by_index(dataset):
+    """sample index and sample, looked up by the source image (the methods only see the images)."""
+    lookup = {}
+    for i in range(len(dataset)):
+        s = dataset[i]
+        lookup[s["source"].sum().item()] = (i, s)
+    return lambda source: lookup[source.sum().item()]
+
+
+def turned(T, deg):
+    return T[:, :3, :3] @ fmgeo.axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.radians(deg)]))
+
+
+class TestFairness:
+    def test_refusing_hard_samples_cannot_win_under_the_penalty(self):
+        ds = PlaneDataset(num_views=3, length=9)
+        find = by_index(ds)
+
+        def honest(source, targets, K):  # answers everything: 1 deg off on easy samples, 30 deg on hard ones
+            i, s = find(source)
+            T = s["T_tgt_src"]
+            return {"R": turned(T, 30.0 if i % 2 == 0 else 1.0), "t": T[:, :3, 3], "depth": s["depth"][0],
+                    "failed": False, "info": {}}
+
+        def refuser(source, targets, K):  # the same answers, but it refuses the hard samples
+            i, _ = find(source)
+            return failing(source, targets, K) if i % 2 == 0 else honest(source, targets, K)
+
+        res = evaluate({"honest": honest, "refuser": refuser}, ds, progress=False)
+        h, r = res["honest"]["3"], res["refuser"]["3"]
+        assert r["failures"] == 5 and h["failures"] == 0
+        assert r["rot_deg"]["median"] < h["rot_deg"]["median"], "without the penalty, refusing looks better"
+        for s in ("median", "mean"):
+            assert r["penalized"]["rot_deg"][s] >= h["penalized"]["rot_deg"][s], (s, r["penalized"], h["penalized"])
+            assert r["penalized"]["trans_deg"][s] >= h["penalized"]["trans_deg"][s], s
+        assert r["penalized"]["rot_deg"]["n"] == h["penalized"]["rot_deg"]["n"] == 18, "every pair is scored"
+        assert r["penalized"]["rot_deg"]["median"] == 180.0 and abs(h["penalized"]["rot_deg"]["median"] - 30) < 1e-3
+        assert h["penalized"]["rot_deg"]["mean"] == pytest.approx(h["rot_deg"]["mean"]), "no failure, no penalty"
+        # the refused samples are depth holes too: completeness 4/9 of the samples, constant depth when filled
+        assert r["completeness"]["mean"] == pytest.approx(4 / 9) and h["completeness"]["mean"] == 1.0
+        assert r["filled"]["l1_rel"]["mean"] > h["filled"]["l1_rel"]["mean"] == pytest.approx(0.0, abs=1e-6)
+        # 9 samples, 5 of them hard: the medians' intervals overlap (honest [1, 30], refuser [1, 180]), and say so
+        ivs = h["penalized"]["rot_deg"]["median_ci"], r["penalized"]["rot_deg"]["median_ci"]
+        assert ivs[0][1] < ivs[1][1] and ivs[0][0] <= ivs[1][1], ivs
+        assert "- rot (deg), failures as 180 deg: overlap: honest ~ refuser" in comparison_markdown(res)
+
+    def test_overlap_statements(self):
+        def entry(median, lo, hi):
+            fig = {"median": median, "mean": median, "median_ci": [lo, hi], "mean_ci": [lo, hi]}
+            return {k: dict(fig) for k in METRICS} | {"failures": 0, "samples": 5, "seconds_per_sample": 1.0}
+
+        res = {"a": {"2": entry(1.0, 0.5, 1.5)}, "b": {"2": entry(2.0, 1.4, 3.0)}, "c": {"2": entry(0.1, 0.0, 0.2)}}
+        lines = overlap_statements(res, "2")
+        assert len(lines) == len(METRICS), lines
+        assert lines[0] == "- rot (deg), solved samples: disjoint: c < a, c < b; overlap: a ~ b", lines[0]
+        md = comparison_markdown(res)  # entries without the new fields (older JSON) still make a table
+        assert "| L1-rel, own valid pixels | 1.000 [0.500, 1.500] / 1.000 [0.500, 1.500] |" in md, md
+
+    def test_common_pixels_filled_holes_and_completeness(self):
+        ds = PlaneDataset(num_views=2, length=4)
+        find = by_index(ds)
+
+        def left_half(source, targets, K):  # exact depth on the left half, nothing on the right
+            _, s = find(source)
+            d = s["depth"][0].clone()
+            d[:, d.shape[1] // 2:] = 0.0
+            return {"R": s["T_tgt_src"][:, :3, :3], "t": s["T_tgt_src"][:, :3, 3], "depth": d, "failed": False,
+                    "info": {}}
+
+        def wrong_right(source, targets, K):  # depth everywhere, wrong on the right half
+            out = left_half(source, targets, K)
+            _, s = find(source)
+            d = s["depth"][0].clone()
+            d[:, d.shape[1] // 2:] *= 1.0 + 0.5 * (torch.arange(d.shape[1] - d.shape[1] // 2) % 2)
+            return dict(out, depth=d)
+
+        res = evaluate({"left": left_half, "all": wrong_right}, ds, progress=False)
+        left, full = res["left"]["2"], res["all"]["2"]
+        assert left["completeness"]["median"] == 0.5 and full["completeness"]["median"] == 1.0
+        assert left["l1_rel"]["median"] < 1e-6 < full["l1_rel"]["median"], "own pixels favour the half map"
+        for e in (left, full):
+            assert e["intersection"]["samples"] == 4 and e["intersection"]["completeness"]["median"] == 0.5
+            assert e["intersection"]["l1_rel"]["median"] < 1e-6, "on the common (left) pixels both are exact"
+            assert e["intersection"]["methods"] == ["left", "all"]
+        # filled: the half map's right half takes the depth of its last valid column (the plane slopes along x)
+        assert 0 < left["filled"]["l1_rel"]["median"] < full["filled"]["l1_rel"]["median"]
+        assert full["filled"]["l1_rel"]["median"] == pytest.approx(full["l1_rel"]["median"]), "no hole, no fill"
+        # a method that fails everywhere leaves no pixel common to all
+        res = evaluate({"left": left_half, "all": wrong_right, "bad": failing}, ds, progress=False)
+        for name in ("left", "all", "bad"):
+            e = res[name]["2"]
+            assert e["intersection"]["samples"] == 0 and e["intersection"]["l1_rel"]["median"] is None, name
+            assert e["intersection"]["completeness"]["median"] == 0.0
+        assert res["bad"]["2"]["completeness"]["median"] == 0.0
+
+    def test_intervals_contain_the_figures(self):
+        ds = PlaneDataset(num_views=3, length=10)
+        find = by_index(ds)
+        gen = torch.Generator().manual_seed(3)
+        offsets = {i: float(torch.rand(1, generator=gen) * 10) for i in range(len(ds))}
+
+        def scattered(source, targets, K):
+            i, s = find(source)
+            d = s["depth"][0] * (1 + offsets[i] / 20 * torch.rand(s["depth"][0].shape, generator=gen))
+            d[: 5 + i] = 0.0
+            return {"R": turned(s["T_tgt_src"], offsets[i]), "t": s["T_tgt_src"][:, :3, 3] + 0.01 * offsets[i],
+                    "depth": d, "failed": False, "info": {"flow": s["flow"] + offsets[i]}}
+
+        e = evaluate({"m": scattered}, ds, progress=False)["m"]["3"]
+        figures = [e[k] for k in METRICS] + [e["completeness"], e["intersection"]["l1_rel"], e["filled"]["sc_inv"],
+                                             e["penalized"]["rot_deg"]]
+        for f in figures:
+            assert f["median_ci"][0] <= f["median"] <= f["median_ci"][1], f
+            assert f["mean_ci"][0] <= f["mean"] <= f["mean_ci"][1], f
+            assert f["median_ci"][0] < f["median_ci"][1], f"no scatter in {f}"
+        assert e["rot_deg"]["n"] == 20 and e["rot_deg"]["n_samples"] == 10
+        assert e["bootstrap"] == {"resamples": 1000, "seed": 0, "confidence": 0.95, "unit": "sample"}
+        off = evaluate({"m": scattered}, ds, progress=False, resamples=0)["m"]["3"]
+        assert off["rot_deg"]["median_ci"] is None and off["rot_deg"]["median"] == e["rot_deg"]["median"]
+
+    def test_old_figures_unchanged(self):
+        """The old median / mean are those of the pooled values, whatever the grouping by sample."""
+        ds = PlaneDataset(num_views=4, length=5)
+        find = by_index(ds)
+
+        def m(source, targets, K):
+            i, s = find(source)
+            return {"R": turned(s["T_tgt_src"], 1.0 + i), "t": s["T_tgt_src"][:, :3, 3], "depth": s["depth"][0],
+                    "failed": False, "info": {}}
+
+        e = evaluate({"m": m}, ds, progress=False)["m"]["4"]
+        pooled = torch.tensor([1.0 + i for i in range(5) for _ in range(3)])
+        assert e["rot_deg"]["median"] == pytest.approx(float(pooled.median()), abs=1e-4)
+        assert e["rot_deg"]["mean"] == pytest.approx(float(pooled.mean()), abs=1e-4)
+        assert e["rot_deg"]["n"] == 15 and e["rot_deg"]["n_samples"] == 5

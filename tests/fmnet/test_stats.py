@@ -1,0 +1,128 @@
+"""fmnet.stats: bootstrap intervals over samples, depth completeness, nearest-depth hole filling, overlaps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fmnet.stats import bootstrap_interval, depth_completeness, fill_nearest, intervals_overlap
+
+
+def brute_force(groups, resamples, seed, q=(2.5, 97.5)):
+    """The bootstrap written plainly: draw samples, concatenate their values, take the statistics."""
+    rng = np.random.default_rng(seed)
+    n = len(groups)
+    counts = rng.multinomial(n, np.full(n, 1.0 / n), size=resamples)
+    med, mean = [], []
+    for row in counts:
+        vals = np.concatenate([np.asarray(groups[i], float) for i, k in enumerate(row) for _ in range(k)])
+        med.append(np.median(vals))
+        mean.append(vals.mean())
+    return list(np.percentile(med, q)), list(np.percentile(mean, q))
+
+
+class TestBootstrap:
+    def test_matches_the_plain_bootstrap(self):
+        rng = np.random.default_rng(4)
+        groups = [list(rng.exponential(size=int(rng.integers(1, 5)))) for _ in range(13)]
+        iv = bootstrap_interval(groups, resamples=300, seed=7)
+        med, mean = brute_force(groups, 300, 7)
+        assert np.allclose(iv["median"], med) and np.allclose(iv["mean"], mean), (iv, med, mean)
+
+    @pytest.mark.parametrize("seed", range(6))
+    def test_intervals_contain_the_estimates(self, seed):
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(5, 60))
+        groups = [list(rng.lognormal(size=int(rng.integers(1, 4)))) for _ in range(n)]
+        flat = np.concatenate(groups)
+        iv = bootstrap_interval(groups, seed=seed)
+        assert iv["median"][0] <= np.median(flat) <= iv["median"][1], (iv, np.median(flat))
+        assert iv["mean"][0] <= flat.mean() <= iv["mean"][1], (iv, flat.mean())
+        assert iv["median"][0] < iv["median"][1], "scattered data must give an interval of some width"
+
+    def test_constant_data_and_too_few_samples(self):
+        assert bootstrap_interval([[2.0], [2.0, 2.0], [2.0]]) == {"median": [2.0, 2.0], "mean": [2.0, 2.0]}
+        assert bootstrap_interval([[1.0, 5.0, 9.0]]) == {"median": None, "mean": None}, "one sample: no scatter"
+        assert bootstrap_interval([[1.0], [], [float("nan")]]) == {"median": None, "mean": None}
+        assert bootstrap_interval([[1.0], [2.0]], resamples=0) == {"median": None, "mean": None}
+        with pytest.raises(ValueError, match="confidence"):
+            bootstrap_interval([[1.0], [2.0]], confidence=1.0)
+        with pytest.raises(ValueError, match="resamples"):
+            bootstrap_interval([[1.0], [2.0]], resamples=-1)
+
+    def test_reproducible_and_seeded(self):
+        groups = [[float(x)] for x in np.random.default_rng(0).normal(size=30)]
+        assert bootstrap_interval(groups, seed=3) == bootstrap_interval(groups, seed=3)
+        assert bootstrap_interval(groups, seed=3) != bootstrap_interval(groups, seed=4)
+
+    def test_width_follows_the_standard_error(self):
+        # The median of n normal values has a standard error of about 1.2533 / sqrt(n): a 95% interval about
+        # 2 * 1.96 * 1.2533 / sqrt(n) wide; the mean's 2 * 1.96 / sqrt(n).
+        rng = np.random.default_rng(1)
+        n = 1200
+        iv = bootstrap_interval([[float(x)] for x in rng.normal(size=n)])
+        w_med, w_mean = np.diff(iv["median"])[0], np.diff(iv["mean"])[0]
+        assert w_med == pytest.approx(2 * 1.96 * 1.2533 / math.sqrt(n), rel=0.25), w_med
+        assert w_mean == pytest.approx(2 * 1.96 / math.sqrt(n), rel=0.15), w_mean
+        few = bootstrap_interval([[float(x)] for x in rng.normal(size=12)])
+        assert np.diff(few["mean"])[0] > 2 * w_mean, "12 samples must give a wider interval than 1200"
+
+    def test_samples_are_resampled_whole(self):
+        # Two samples: one with nine zeros, one with a single 1. Drawing both copies of the second sample
+        # (probability 1/4) gives a mean of 1; resampling the ten values one by one almost never would.
+        iv = bootstrap_interval([[0.0] * 9, [1.0]], resamples=2000)
+        assert iv["mean"][1] == pytest.approx(1.0), iv
+        assert iv["mean"][0] == pytest.approx(0.0), iv
+
+
+class TestCompleteness:
+    def test_hand_made_mask(self):
+        gt = torch.full((4, 4), 3.0)
+        gt[0, 0] = 0.0  # no ground truth here ...
+        gt[0, 1] = math.nan
+        pred = torch.full((4, 4), 2.0)
+        pred[0, 0] = 0.0  # ... so this hole does not count
+        pred[1, 1] = 0.0
+        pred[2, 2] = -1.0
+        pred[3, 3] = math.inf
+        assert depth_completeness(pred, gt) == pytest.approx(11 / 14)
+
+    def test_edge_cases(self):
+        gt = torch.ones(3, 3)
+        assert depth_completeness(None, gt) == 0.0
+        assert depth_completeness(torch.ones(3, 3), gt) == 1.0
+        assert math.isnan(depth_completeness(torch.ones(3, 3), torch.zeros(3, 3)))
+        with pytest.raises(ValueError, match="same shape"):
+            depth_completeness(torch.ones(2, 3), gt)
+
+
+class TestFillNearest:
+    def test_holes_take_the_nearest_depth(self):
+        d = torch.zeros(5, 6)
+        d[:, 0] = 1.0
+        d[:, 5] = 4.0
+        filled = fill_nearest(d)
+        assert torch.equal(filled[:, :3], torch.ones(5, 3)) and torch.equal(filled[:, 3:], torch.full((5, 3), 4.0))
+        d2 = d.clone()
+        d2[2, 2] = math.nan
+        d2[2, 1] = 7.0
+        f2 = fill_nearest(d2)
+        assert f2[2, 2] == 7.0 and f2[2, 1] == 7.0, "a NaN is a hole; valid pixels keep their depth"
+
+    def test_full_and_empty_maps(self):
+        d = torch.rand(4, 4) + 0.5
+        assert fill_nearest(d) is d
+        assert fill_nearest(torch.zeros(4, 4)) is None
+        with pytest.raises(ValueError, match="H, W"):
+            fill_nearest(torch.ones(1, 4, 4))
+
+
+def test_intervals_overlap():
+    assert intervals_overlap([0, 1], [1, 2]) is True
+    assert intervals_overlap([0, 1], [0.2, 0.3]) is True
+    assert intervals_overlap([0, 1], [1.5, 2]) is False
+    assert intervals_overlap([2, 3], [0, 1]) is False
+    assert intervals_overlap(None, [0, 1]) is None
