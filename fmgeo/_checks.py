@@ -80,6 +80,7 @@ def check_batch(names: Dict[str, int], *, allow_one: bool = True) -> int:
     Raises:
         ValueError: naming the arguments whose batch sizes differ.
     """
+    names = {k: int(v) for k, v in names.items()}  # sizes of traced shapes (ONNX export) are 0-d tensors
     big = sorted({v for v in names.values() if not (allow_one and v == 1)})
     if len(big) > 1 or (not allow_one and len(set(names.values())) > 1):
         desc = ", ".join(f"{k}: {v}" for k, v in names.items())
@@ -112,6 +113,8 @@ def check_same_size(a: torch.Tensor, a_name: str, b: torch.Tensor, b_name: str) 
 
 def check_positive_int(value: object, name: str, *, allow_zero: bool = True) -> int:
     """Check that ``value`` is a non-negative (or positive) int."""
+    if torch.jit.is_tracing() and isinstance(value, torch.Tensor) and value.dim() == 0:
+        value = int(value)  # a size read from a traced tensor's shape (ONNX export): baked in as a constant
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"{name} must be an int, got {type(value).__name__}")
     if value < 0 or (value == 0 and not allow_zero):

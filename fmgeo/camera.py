@@ -38,6 +38,8 @@ def pixel_grid(H: int, W: int, device: Optional[Union[str, torch.device]] = None
         >>> pixel_grid(2, 3)[0, :, 1, 2]
         tensor([2., 1.])
     """
+    if torch.jit.is_tracing():  # sizes read from traced tensors' shapes arrive as 0-d tensors; bake them in
+        H, W = int(H), int(W)
     if isinstance(H, bool) or not isinstance(H, int) or H <= 0:
         raise ValueError(f"H must be a positive int, got {H!r}")
     if isinstance(W, bool) or not isinstance(W, int) or W <= 0:
