@@ -30,3 +30,31 @@ def test_compare_writes_table_csv_json(tmp_path, capsys):
     with open(out / "compare.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["method"] for r in rows] == ["fmd", "classic"] and rows[0]["views"] == "2"
+    common = 1 - res["classic"]["2"]["failures"]  # the classic pipeline may fail on this small image
+    for row in ("| depth completeness (share of GT pixels) |", "| L1-rel, all GT pixels, holes filled |",
+                f"| samples with common pixels | {common} | {common} |"):
+        assert row in printed, row
+    assert rows[0]["completeness_median"] == "1", "the network gives a depth at every pixel"
+    assert res["fmd"]["2"]["intersection"]["methods"] == ["fmd", "classic"]
+    assert res["fmd"]["2"]["rot_deg"]["median_ci"] is None, "one sample gives no interval"
+
+
+def test_compare_bootstrap_options(tmp_path, capsys, monkeypatch):
+    """--bootstrap / --bootstrap-seed reach the evaluation (a stand-in dataset and method keep it fast)."""
+    import fmnet.cli._evalcommon as common
+    from tests.fmnet.test_evaluate import oracle
+    from tests.fmnet.train.standin import PlaneDataset
+
+    ds = PlaneDataset(num_views=2, length=6)
+    monkeypatch.setattr(common, "build_methods", lambda names, weights, device: {"oracle": oracle(ds, 3.0)})
+    monkeypatch.setattr("fmnet.data.make_dataset", lambda *a, **k: ds)
+    seen = []
+    for extra in ([], ["--bootstrap", "0"], ["--bootstrap", "200", "--bootstrap-seed", "5"]):
+        out = tmp_path / f"cmp{len(seen)}"
+        assert main(["compare", "--format", "synthetic", "--methods", "fmd", "--out", str(out), "--quiet",
+                     *extra]) == 0
+        seen.append(json.loads((out / "compare.json").read_text())["oracle"]["2"])
+    capsys.readouterr()
+    assert seen[0]["bootstrap"]["resamples"] == 1000 and seen[0]["l1_inv"]["median_ci"] is not None
+    assert seen[1]["l1_inv"]["median_ci"] is None and seen[1]["bootstrap"]["resamples"] == 0
+    assert seen[2]["bootstrap"] == {"resamples": 200, "seed": 5, "confidence": 0.95, "unit": "sample"}

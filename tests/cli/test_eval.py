@@ -46,6 +46,7 @@ class TestEvalCommand:
         (["--format", "synthetic", "--views", "1"], "--views"),
         (["--format", "synthetic", "--method", "deepmvs"], "unknown"),
         (["--format", "synthetic", "--size", "64"], "--size"),
+        (["--format", "synthetic", "--bootstrap", "-1"], "--bootstrap must be >= 0"),
     ])
     def test_errors(self, weights, caplog, args, message):
         assert main(["eval", "--weights", str(weights), "--quiet", *args]) == 2
