@@ -11,6 +11,7 @@ from typing import Tuple
 
 import torch
 
+from ._amp import autocast_geometry
 from ._checks import check_batch, check_positive_int, check_same_dtype, check_tensor
 from .camera import pixel_grid
 from .fundamental import _lines
@@ -35,6 +36,7 @@ def _check_flow_F(flow: torch.Tensor, F: torch.Tensor) -> Tuple[int, int, int]:
     return B, sf["H"], sf["W"]
 
 
+@autocast_geometry
 def regularize_flow(flow: torch.Tensor, F: torch.Tensor, eps: float = _DEGENERATE_EPS) -> torch.Tensor:
     """Move every target point ``x + w`` onto its epipolar line by orthogonal projection.
 
@@ -60,6 +62,7 @@ def regularize_flow(flow: torch.Tensor, F: torch.Tensor, eps: float = _DEGENERAT
     return flow - k * lines[:, :2]
 
 
+@autocast_geometry
 def epipolar_directions(F: torch.Tensor, H: int, W: int,
                         eps: float = _DEGENERATE_EPS) -> Tuple[torch.Tensor, torch.Tensor]:
     """Unit directions along and across the epipolar line of every source pixel.
@@ -85,6 +88,7 @@ def epipolar_directions(F: torch.Tensor, H: int, W: int,
     return d_par, d_perp
 
 
+@autocast_geometry
 def epipolar_grid(flow: torch.Tensor, F: torch.Tensor, h_max: int, v_max: int,
                   eps: float = _DEGENERATE_EPS) -> torch.Tensor:
     """Target pixel positions on an epipolar-aligned grid around the regularised flow.

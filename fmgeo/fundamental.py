@@ -9,12 +9,14 @@ from __future__ import annotations
 import torch
 from kornia.geometry.epipolar import cross_product_matrix, fundamental_from_essential
 
+from ._amp import autocast_geometry
 from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 from .camera import _homogeneous_grid
 
 __all__ = ["fundamental_from_pose", "epipolar_lines"]
 
 
+@autocast_geometry
 def fundamental_from_pose(K_src: torch.Tensor, K_tgt: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Fundamental matrix of a source/target camera pair.
 
@@ -54,6 +56,7 @@ def _lines(F: torch.Tensor, H: int, W: int) -> torch.Tensor:
     return (F @ hom).reshape(F.shape[0], 3, H, W)
 
 
+@autocast_geometry
 def epipolar_lines(F: torch.Tensor, H: int, W: int, normalize: bool = True) -> torch.Tensor:
     """Epipolar line in the target image of every source pixel.
 

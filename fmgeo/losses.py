@@ -12,6 +12,7 @@ from typing import Optional, Sequence, Tuple, Union
 import torch
 import torch.nn.functional as nnf
 
+from ._amp import autocast_geometry
 from ._checks import check_tensor
 
 __all__ = [
@@ -40,6 +41,7 @@ def _valid_like(valid: Optional[torch.Tensor], ref: torch.Tensor, name: str) -> 
     return (v != 0).to(ref.dtype)
 
 
+@autocast_geometry
 def resample_flow(flow: torch.Tensor, valid: Optional[torch.Tensor], size: Tuple[int, int]
                   ) -> Tuple[torch.Tensor, torch.Tensor]:
     """Resample a flow field to ``size = (h, w)``, in the new resolution's pixels.
@@ -68,6 +70,7 @@ def resample_flow(flow: torch.Tensor, valid: Optional[torch.Tensor], size: Tuple
     return out * scale * ok, ok.to(flow.dtype)
 
 
+@autocast_geometry
 def resample_depth(depth: torch.Tensor, valid: Optional[torch.Tensor], size: Tuple[int, int]
                    ) -> Tuple[torch.Tensor, torch.Tensor]:
     """Log depth of a depth map at ``size = (h, w)`` by masked area averaging of ``log depth``.
@@ -98,6 +101,7 @@ def _as_list(x: Tensors, name: str) -> list:
     raise ValueError(f"{name} must be a tensor or a non-empty list of tensors, got {type(x).__name__}")
 
 
+@autocast_geometry
 def flow_loss(pred_flows: Tensors, gt_flow: Tensors, valid: Optional[torch.Tensor] = None,
               weights: Optional[Sequence[float]] = None) -> torch.Tensor:
     """Multi-level L2 flow loss ``sum_l weight_l mean_x ||w^l - w_gt^l||_2`` (the paper's, per-pixel mean).
@@ -144,6 +148,7 @@ def flow_loss(pred_flows: Tensors, gt_flow: Tensors, valid: Optional[torch.Tenso
     return total
 
 
+@autocast_geometry
 def motion_loss(r_pred: Tensors, t_pred: Tensors, r_gt: torch.Tensor, t_gt: torch.Tensor,
                 mask: Optional[torch.Tensor] = None, normalize_gt: bool = True) -> torch.Tensor:
     """Motion loss ``sum_l mean ||r^l - r_gt||_2 + ||t^l - t_gt||_2`` (the paper's, levels 3, 2, 1).
@@ -208,6 +213,7 @@ def _log_error(log_depth_pred: torch.Tensor, depth_gt: torch.Tensor, mask: Optio
     return (p + alpha - log_g) * v, v
 
 
+@autocast_geometry
 def scale_invariant_depth_loss(log_depth_pred: Tensors, depth_gt: torch.Tensor,
                                mask: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Scale-invariant berHu loss on log depth (the paper's ``L_d``).
@@ -232,6 +238,7 @@ def scale_invariant_depth_loss(log_depth_pred: Tensors, depth_gt: torch.Tensor,
     return total
 
 
+@autocast_geometry
 def depth_gradient_loss(log_depth_pred: Tensors, depth_gt: torch.Tensor,
                         mask: Optional[torch.Tensor] = None) -> torch.Tensor:
     """L1 loss on the x and y finite differences of the scale-invariant log error (the paper's ``L_g``).

@@ -10,6 +10,7 @@ from typing import Dict, Optional
 
 import torch
 
+from ._amp import autocast_geometry
 from ._checks import check_tensor
 
 __all__ = ["depth_metrics", "flow_epe"]
@@ -34,6 +35,7 @@ def _reduce(values: torch.Tensor, reduction: str) -> torch.Tensor:
     return values[ok].mean()
 
 
+@autocast_geometry
 def depth_metrics(pred: torch.Tensor, gt: torch.Tensor, mask: Optional[torch.Tensor] = None,
                   reduction: str = "none", scale: str = "depth") -> Dict[str, torch.Tensor]:
     """DeMoN's depth metrics after optimal scaling of the prediction.
@@ -113,6 +115,7 @@ def depth_metrics(pred: torch.Tensor, gt: torch.Tensor, mask: Optional[torch.Ten
     return out
 
 
+@autocast_geometry
 def flow_epe(pred: torch.Tensor, gt: torch.Tensor, mask: Optional[torch.Tensor] = None,
              reduction: str = "none") -> torch.Tensor:
     """Average end-point error ``mean ||pred - gt||_2`` over valid pixels.

@@ -10,6 +10,7 @@ from typing import Tuple, Union
 
 import torch
 
+from ._amp import autocast_geometry
 from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 from .camera import _homogeneous_grid, pixel_grid
 
@@ -37,6 +38,7 @@ def _rotated_rays_and_kt(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, H: i
     return a, b
 
 
+@autocast_geometry
 def triangulation_layer(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """The paper's triangulation layer: ``[x + w (2), K R K^-1 [x, 1] (3), K t (3)]`` per pixel.
 
@@ -58,8 +60,9 @@ def triangulation_layer(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t:
     return torch.cat([x + flow, a, b.expand(B, 3, H, W)], dim=1)
 
 
+@autocast_geometry
 def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
-                      min_parallax_deg: float = 0.5) -> Tuple[torch.Tensor, torch.Tensor]:
+                      min_parallax_deg: float = 0.5, return_parallax: bool = False):
     """Direct per-pixel triangulation of source z-depth from flow and relative pose.
 
     Solves ``(x + w) (a_3 d + b_3) = a_{1,2} d + b_{1,2}`` (``a = K R K^-1 [x, 1]``, ``b = K t``) for ``d`` in the
@@ -74,9 +77,10 @@ def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: t
         R: ``(B, 3, 3)`` rotation of ``T_tgt_src``.
         t: ``(B, 3)`` translation of ``T_tgt_src``.
         min_parallax_deg: minimum parallax angle (degrees) for a valid pixel.
+        return_parallax: also return the ``(B, 1, H, W)`` parallax angle in degrees (0 where not finite).
 
     Returns:
-        ``depth (B, 1, H, W)`` and ``valid (B, 1, H, W)`` bool.
+        ``depth (B, 1, H, W)`` and ``valid (B, 1, H, W)`` bool (and ``parallax`` when ``return_parallax``).
     """
     B, H, W = _check_motion(flow, "flow", 2, K, R, t)
     if not isinstance(min_parallax_deg, (int, float)) or not 0 <= min_parallax_deg < 90:
@@ -101,9 +105,12 @@ def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: t
     if min_parallax_deg == 0:
         valid = valid & (parallax > 0)
     depth = torch.where(valid, d, torch.zeros_like(d))
+    if return_parallax:
+        return depth, valid, torch.where(torch.isfinite(parallax), parallax, torch.zeros_like(parallax))
     return depth, valid
 
 
+@autocast_geometry
 def rigid_flow(depth: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
                return_valid: bool = False) -> Union[torch.Tensor, Tuple[torch.Tensor, torch.Tensor]]:
     """Flow induced by a static scene with source depth ``depth`` and camera motion ``T_tgt_src``.

@@ -6,7 +6,16 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["conv", "DenseStack", "upsample_flow", "resize_to"]
+__all__ = ["conv", "DenseStack", "upsample_flow", "resize_to", "compute_dtype"]
+
+
+def compute_dtype(x: torch.Tensor) -> torch.dtype:
+    """The dtype the convolutions run in: the autocast dtype when autocast is on for ``x``'s device, else
+    ``x.dtype``."""
+    dev = x.device.type
+    if torch.is_autocast_enabled(dev):
+        return torch.get_autocast_dtype(dev)
+    return x.dtype
 
 
 def conv(in_ch: int, out_ch: int, kernel: int = 3, stride: int = 1, slope: float | None = 0.1) -> nn.Sequential:

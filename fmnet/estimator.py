@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from fmnet.blocks import DenseStack, conv
+from fmnet.blocks import DenseStack, compute_dtype, conv
 
 __all__ = ["FlowEstimator"]
 
@@ -47,7 +47,10 @@ class FlowEstimator(nn.Module):
         parts = [self.cost_act(cost), feat, flow_init]
         if upfeat is not None:
             parts.append(upfeat)
-        x = self.dense(torch.cat(parts, dim=1))
+        # Under autocast the float32 flow (from fmgeo's geometry) would promote the whole dense stack's
+        # concatenations to float32 and every conv would cast them back: concatenate in the compute dtype.
+        dt = compute_dtype(cost)
+        x = self.dense(torch.cat([p.to(dt) for p in parts], dim=1))
         flow = flow_init + self.predict(x)
         up = self.upfeat(x) if self.upfeat is not None else None
         return flow, x, up
