@@ -16,6 +16,7 @@ import argparse
 import json
 import logging
 import math
+import tempfile
 from collections import OrderedDict
 from pathlib import Path
 
@@ -23,10 +24,11 @@ import numpy as np
 import torch
 
 from fmnet.io import (IMAGE_EXTENSIONS, default_size, intrinsics_from_colmap, list_images, parse_size, read_image,
-                      read_intrinsics, read_poses_txt, resize_image, tensor_from_image, write_prediction)
+                      read_intrinsics, read_poses_txt, resize_image, tensor_from_image, upsample_prediction,
+                      write_prediction)
 
 __all__ = ["add_parser", "run", "make_jobs", "predict_views", "translation_scales", "resolve_device",
-           "network_size_for", "load_model"]
+           "network_size_for", "load_model", "check_camera_plausible", "estimate_memory", "MIN_IMAGE_SIDE"]
 
 log = logging.getLogger("fmd.infer")
 
@@ -173,23 +175,32 @@ def make_jobs(images: list[str], source: str | None = None, sequence: bool = Fal
 # ----------------------------------------------------------------------------------------------------------------
 # images and camera
 
+MIN_IMAGE_SIDE = 32  # smaller images (on disk, or --size) carry too little for the network's 1/32 level
+_BYTES_PER_NET_PIXEL = (600, 900)  # predict's peak memory per network pixel: (fixed, per target), small preset x1.7
+_BYTES_PER_OUT_PIXEL = (40, 40)  # the full-resolution outputs: (fixed, per target)
+
+
 class _Frames:
-    """Reads images once (small LRU cache), checks their sizes and resizes them to the network size."""
+    """Reads images (small LRU cache), checks their sizes and resizes them to the network size.
+
+    ``get`` returns the network-size image, ``original`` the image as read (for the full-resolution outputs).
+    """
 
     def __init__(self, size: tuple[int, int] | None, pixels: int, capacity: int = 16) -> None:
         self.size_arg = size
         self.pixels = pixels
         self.capacity = capacity
-        self.cache: OrderedDict[Path, np.ndarray] = OrderedDict()
+        self.cache: OrderedDict[Path, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self.first: tuple[Path, tuple[int, int]] | None = None
         self.net_size: tuple[int, int] | None = None
+        self.sizes: dict[Path, tuple[int, int]] = {}
 
-    def get(self, path: Path) -> np.ndarray:
-        if path in self.cache:
-            self.cache.move_to_end(path)
-            return self.cache[path]
-        img = read_image(path)
+    def _check(self, path: Path, img: np.ndarray) -> None:
         wh = (img.shape[1], img.shape[0])
+        self.sizes[path] = wh
+        if min(wh) < MIN_IMAGE_SIDE:
+            raise ValueError(f"image {path.name} is {wh[0]}x{wh[1]}: too small (both sides must be at least "
+                             f"{MIN_IMAGE_SIDE} pixels)")
         if self.first is None:
             self.first = (path, wh)
             self.net_size = self.size_arg or default_size(*wh, pixels=self.pixels)
@@ -202,30 +213,132 @@ class _Frames:
             if max(w / h, w0 / h0) / min(w / h, w0 / h0) > 1.01:
                 raise ValueError(f"images have different sizes and aspect ratios ({listing}); resizing would "
                                  "distort them differently, so they cannot share one camera")
-        out = resize_image(img, self.net_size)
-        self.cache[path] = out
+
+    def check(self, path: Path) -> None:
+        """Decode ``path`` and check it (size, readability) without keeping it."""
+        if path not in self.sizes:
+            self._check(path, read_image(path))
+
+    def _load(self, path: Path) -> tuple[np.ndarray, np.ndarray]:
+        if path in self.cache:
+            self.cache.move_to_end(path)
+            return self.cache[path]
+        img = read_image(path)
+        self._check(path, img)
+        entry = (resize_image(img, self.net_size), img)
+        self.cache[path] = entry
         if len(self.cache) > self.capacity:
             self.cache.popitem(last=False)
-        return out
+        return entry
+
+    def get(self, path: Path) -> np.ndarray:
+        return self._load(path)[0]
+
+    def original(self, path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
+        img = self._load(path)[1]
+        return img if size is None else resize_image(img, size)
+
+
+def _read_camera(args, source: Path, image_size: tuple[int, int]) -> np.ndarray:
+    """K of the first image's pixels (as on disk), from --intrinsics or --colmap, checked for plausibility."""
+    if args.intrinsics is not None:
+        K, cam_size = read_intrinsics(args.intrinsics, image_name=source.name)
+    else:
+        K, cam_size = intrinsics_from_colmap(args.colmap, image_name=source.name)
+    if cam_size is not None and tuple(cam_size) != tuple(image_size):
+        raise ValueError(f"the COLMAP camera is {cam_size[0]}x{cam_size[1]} but {source.name} is "
+                         f"{image_size[0]}x{image_size[1]}: the model describes images of another size (resized or "
+                         "cropped), so its intrinsics do not apply to these files")
+    check_camera_plausible(K, image_size, where=args.intrinsics or args.colmap)
+    return K
+
+
+def check_camera_plausible(K: np.ndarray, size: tuple[int, int], where: str = "intrinsics") -> list[str]:
+    """Refuse intrinsics no real camera has for an image of ``size = (W, H)``; warn on unusual ones.
+
+    Refused: a principal point more than one image size outside the image, or a field of view above 175 or
+    below 0.1 degrees. Warned (and returned): a principal point outside the image, a field of view above 150 or
+    below 2 degrees, ``fx / fy`` outside ``[1/1.5, 1.5]``.
+
+    Raises:
+        ValueError: implausible intrinsics, naming the values.
+    """
+    W, H = size
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    fov_x = math.degrees(2 * math.atan2(W / 2, fx))
+    fov_y = math.degrees(2 * math.atan2(H / 2, fy))
+    what = f"intrinsics from {where} (fx={fx:.6g}, fy={fy:.6g}, cx={cx:.6g}, cy={cy:.6g}) for a {W}x{H} image"
+    if not (-W <= cx <= 2 * W and -H <= cy <= 2 * H):
+        raise ValueError(f"{what}: the principal point lies far outside the image; check the values and their "
+                         "order (fx,fy,cx,cy, in pixels of the images on disk)")
+    if max(fov_x, fov_y) > 175 or min(fov_x, fov_y) < 0.1:
+        raise ValueError(f"{what}: field of view {fov_x:.3g} x {fov_y:.3g} degrees is not a camera's; are the "
+                         "focal lengths in pixels of these images?")
+    warnings = []
+    if not (-0.5 <= cx <= W - 0.5 and -0.5 <= cy <= H - 0.5):
+        warnings.append("the principal point is outside the image")
+    if max(fov_x, fov_y) > 150 or min(fov_x, fov_y) < 2:
+        warnings.append(f"unusual field of view {fov_x:.3g} x {fov_y:.3g} degrees")
+    if not 1 / 1.5 <= fx / fy <= 1.5:
+        warnings.append(f"fx / fy = {fx / fy:.3g} (non-square pixels?)")
+    for w in warnings:
+        log.warning("%s: %s", what, w)
+    return warnings
 
 
 def _camera(args, source: Path, image_size: tuple[int, int], net_size: tuple[int, int]) -> torch.Tensor:
     """K of the network-size pixels, from --intrinsics or --colmap, as ``(3, 3)`` float64."""
     from fmgeo import scale_intrinsics
 
-    if args.intrinsics is not None:
-        K, cam_size = read_intrinsics(args.intrinsics, image_name=source.name)
-    else:
-        K, cam_size = intrinsics_from_colmap(args.colmap, image_name=source.name)
-    ref = cam_size or image_size
-    if cam_size is not None and cam_size != image_size:
-        a_cam, a_img = cam_size[0] / cam_size[1], image_size[0] / image_size[1]
-        if max(a_cam, a_img) / min(a_cam, a_img) > 1.01:
-            raise ValueError(f"the COLMAP camera is {cam_size[0]}x{cam_size[1]} but {source.name} is "
-                             f"{image_size[0]}x{image_size[1]} (another aspect ratio): wrong camera or cropped images")
-        log.info("COLMAP camera is %dx%d, images %dx%d: K rescaled", *cam_size, *image_size)
-    sx, sy = net_size[0] / ref[0], net_size[1] / ref[1]
+    K = _read_camera(args, source, image_size)
+    sx, sy = net_size[0] / image_size[0], net_size[1] / image_size[1]
     return scale_intrinsics(torch.as_tensor(K, dtype=torch.float64), float(sx), float(sy))
+
+
+def _memory_available(device: torch.device) -> int | None:
+    """Bytes free for the computation: CUDA's free memory, or MemAvailable of /proc/meminfo."""
+    if device.type == "cuda":
+        try:
+            return int(torch.cuda.mem_get_info(device)[0])
+        except Exception:  # noqa: BLE001 - no estimate then
+            return None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def estimate_memory(net_size: tuple[int, int], image_size: tuple[int, int], targets: int) -> int:
+    """Rough peak bytes of one source: the network at ``net_size`` (measured for the small preset, with margin)
+    plus the full-resolution outputs at ``image_size``."""
+    net = net_size[0] * net_size[1] * (_BYTES_PER_NET_PIXEL[0] + _BYTES_PER_NET_PIXEL[1] * targets)
+    out = image_size[0] * image_size[1] * (_BYTES_PER_OUT_PIXEL[0] + _BYTES_PER_OUT_PIXEL[1] * targets)
+    return int(net + out)
+
+
+def _check_memory(net_size, image_size, targets, device) -> None:
+    need = estimate_memory(net_size, image_size, targets)
+    free = _memory_available(device)
+    if free is not None and need > free:
+        raise ValueError(f"--size {net_size[0]}x{net_size[1]} with {targets} target(s) needs about "
+                         f"{need / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB free on {device.type}; "
+                         "use a smaller --size (the default is about the training resolution)")
+
+
+def _check_out(out: Path) -> None:
+    """``--out`` must be a folder this process can create files in; refused (one line) otherwise."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = Path(tempfile.mkdtemp(prefix=".fmd-write-test-", dir=out))
+        probe.rmdir()
+    except OSError as exc:
+        raise ValueError(f"--out {str(out)!r} is not a writable folder ({exc.strerror or exc})") from None
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -296,9 +409,11 @@ def network_size_for(weights: str | Path | None) -> tuple[int, int] | None:
             return size
     if not path.is_file():
         return None
+    from fmnet.checkpoint import torch_load_file
+
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # not a checkpoint: the model loader reports it properly
+        ckpt = torch_load_file(path, "weights")
+    except ValueError:  # not a checkpoint: the model loader reports it properly
         return None
     if not isinstance(ckpt, dict):
         return None
@@ -439,8 +554,15 @@ def _folder_names(jobs: list[tuple[Path, list[Path]]]) -> list[str]:
     return names
 
 
-def _pose_source(args: argparse.Namespace, jobs) -> tuple[torch.Tensor | None, object | None]:
-    """``--poses``: the poses read from a file (checked against the job) or the classic pipeline (or neither)."""
+def _is_colmap_path(spec: str) -> bool:
+    p = Path(spec)
+    return p.is_dir()
+
+
+def _pose_source(args: argparse.Namespace, jobs, sizes: dict[Path, tuple[int, int]] | None = None
+                 ) -> tuple[object | None, object | None]:
+    """``--poses``: ``(poses, classic)``; ``poses`` is ``(N, 4, 4)`` (a file, one source) or a list with one
+    ``(N, 4, 4)`` per job (a COLMAP model), all checked here, before the model loads."""
     if args.poses is None:
         return None, None
     if args.poses == "classic":
@@ -448,9 +570,22 @@ def _pose_source(args: argparse.Namespace, jobs) -> tuple[torch.Tensor | None, o
 
         logging.getLogger("baselines").setLevel(logging.WARNING)
         return None, ClassicMethod(ClassicConfig(depth=False))
+    if _is_colmap_path(args.poses):
+        from fmnet.io import colmap_relative_poses, read_colmap_model
+
+        rec = read_colmap_model(args.poses)
+        per_job = []
+        for src, tgts in jobs:
+            named = {p.name: sizes[p] for p in [src, *tgts]} if sizes else None
+            T = colmap_relative_poses(args.poses, src.name, [p.name for p in tgts], image_sizes=named, rec=rec)
+            if np.linalg.norm(T[0, :3, 3]) < 1e-9:
+                raise ValueError(f"--poses {args.poses}: {src.name} and {tgts[0].name} are at the same position "
+                                 "in the COLMAP model, so depth has no scale")
+            per_job.append(torch.from_numpy(T))
+        return per_job, None
     if args.sequence or len(jobs) != 1:
         raise ValueError("--poses FILE needs exactly one source with its targets (not --sequence); use "
-                         "--poses classic for several sources")
+                         "--poses classic or a COLMAP model folder for several sources")
     _, T = read_poses_txt(args.poses)
     n = len(jobs[0][1])
     if T.shape[0] != n:
@@ -480,20 +615,74 @@ def _known_poses(args, pose_file, classic, source_t, targets_t, K):
     return T, known, None
 
 
+MIN_VALID_FRACTION = 0.05  # below this share of pixels with usable parallax, the depth is flagged as unusable
+
+
+IDENTICAL_MEAN_ABS = 0.5 / 255  # a target whose mean absolute difference to the source is below this is a copy
+
+
+def _validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names: list[str], source: str,
+              source_t: torch.Tensor | None = None, targets_t: torch.Tensor | None = None):
+    """Per-pixel validity (network size) and the summary entries and warnings about the parallax.
+
+    A pixel is valid where the flow and pose to at least one usable target triangulate it
+    (:func:`fmnet.model.parallax_validity`). A target that is a copy of the source (mean absolute difference below
+    half a grey level) is not usable whatever flow the network returns for it: its baseline is zero.
+    """
+    from fmnet.model import MIN_PARALLAX_DEG, parallax_validity
+
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    f = flows[None].double()
+    n = flows.shape[0]
+    usable = torch.ones(n, dtype=torch.bool)
+    per_target, warnings = [], []
+    for i, name in enumerate(names):
+        v_i, p_i = parallax_validity(f[:, i:i + 1], K[None].double(), R[None, i:i + 1], t[None, i:i + 1])
+        frac = float(v_i.float().mean())
+        med = float(p_i[v_i].median()) if bool(v_i.any()) else 0.0
+        same = (source_t is not None and targets_t is not None
+                and float((source_t - targets_t[i]).abs().mean()) < IDENTICAL_MEAN_ABS)
+        if same:
+            usable[i] = False
+            frac = 0.0
+            warnings.append(f"{source} -> {name}: the target is a copy of the source (zero baseline): it gives no "
+                            "parallax and is left out of the depth's validity")
+        elif frac < MIN_VALID_FRACTION:
+            warnings.append(f"{source} -> {name}: no usable parallax ({frac:.1%} of pixels reach "
+                            f"{MIN_PARALLAX_DEG} deg): a copy of the source, a pure rotation or too short a baseline")
+        per_target.append({"name": name, "valid_fraction": frac, "median_parallax_deg": med,
+                           "identical_to_source": bool(same)})
+    valid, parallax = parallax_validity(f, K[None].double(), R[None], t[None], view_mask=usable[None])
+    frac = float(valid.float().mean())
+    if frac < MIN_VALID_FRACTION:
+        warnings.append(f"{source}: the motion gives no usable parallax ({frac:.1%} of pixels): its depth is "
+                        "marked invalid (0) nearly everywhere; use targets taken from other positions")
+    for w in warnings:
+        log.warning("%s", w)
+    info = {"valid_fraction_network": frac, "usable_parallax": frac >= MIN_VALID_FRACTION,
+            "min_parallax_deg": MIN_PARALLAX_DEG,
+            "median_parallax_deg": float(parallax[valid].median()) if bool(valid.any()) else 0.0,
+            "per_target": per_target}
+    return valid[0], info, warnings
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``fmd infer`` with parsed arguments; returns the exit code."""
     from tqdm import tqdm
 
-    from fmgeo import rotation_error_deg
+    from fmgeo import rotation_error_deg, scale_intrinsics
 
     if args.baseline is not None and not (math.isfinite(args.baseline) and args.baseline > 0):
         raise ValueError(f"--baseline must be a positive length, got {args.baseline}")
     if args.neighbours is not None and not args.sequence:
         raise ValueError("--neighbours only applies with --sequence")
+    if args.size is not None and min(args.size) < MIN_IMAGE_SIDE:
+        raise ValueError(f"--size {args.size[0]}x{args.size[1]}: both sides must be at least {MIN_IMAGE_SIDE}")
     neighbours = 2 if args.neighbours is None else args.neighbours
     jobs = make_jobs(args.images, source=args.source, sequence=args.sequence, neighbours=neighbours,
                      pattern=args.glob)
-    if args.intrinsics is not None:  # fail early on a bad camera, before loading the model
+    # every input is checked before the model loads: the camera, every image, the poses, the output folder
+    if args.intrinsics is not None:
         read_intrinsics(args.intrinsics, image_name=jobs[0][0].name)
     else:
         intrinsics_from_colmap(args.colmap, image_name=jobs[0][0].name)
@@ -501,44 +690,69 @@ def run(args: argparse.Namespace) -> int:
     train_size = network_size_for(args.weights)
     pixels = train_size[0] * train_size[1] if train_size else DEFAULT_PIXELS
     frames = _Frames(args.size, pixels, capacity=2 * neighbours + 4)
-    for path in [jobs[0][0], *jobs[0][1]]:  # unreadable or mismatched images fail before the model loads
-        frames.get(path)
-    pose_file, classic = _pose_source(args, jobs)
+    for path in dict.fromkeys(p for src, tgts in jobs for p in (src, *tgts)):
+        frames.check(path)
+    K_disk = _read_camera(args, jobs[0][0], frames.first[1])
+    pose_file, classic = _pose_source(args, jobs, frames.sizes)
+    max_targets = max(len(t) for _, t in jobs)
+    biggest = max(frames.sizes.values(), key=lambda s: s[0] * s[1])
+    _check_memory(frames.net_size, biggest, max_targets, device)
+    out_root = Path(args.out)
+    _check_out(out_root)
     from fmnet.train.export import load_any_model
 
     model = load_any_model(args.weights, device=device)
-    out_root = Path(args.out)
     metric = args.baseline is not None or pose_file is not None
     unit = "metre" if metric else "unit-length translation"
-    depth_unit = ("metres" if args.baseline is not None else "units of the --poses file's translations"
+    poses_from = ("network" if args.poses is None else "classic" if classic is not None else
+                  "colmap" if isinstance(pose_file, list) else "file")
+    depth_unit = ("metres" if args.baseline is not None else "units of the --poses translations"
                   if pose_file is not None else "units of the first target's translation")
-    rows = []
-    for (src, tgts), folder in tqdm(list(zip(jobs, _folder_names(jobs))), desc="fmd infer", unit="source",
-                                    disable=args.quiet):
+    net_w, net_h = frames.net_size
+    W0, H0 = frames.first[1]
+    K_net = scale_intrinsics(torch.as_tensor(K_disk, dtype=torch.float64), net_w / W0, net_h / H0)
+    rows, all_warnings = [], 0
+    for k, ((src, tgts), folder) in enumerate(tqdm(list(zip(jobs, _folder_names(jobs))), desc="fmd infer",
+                                                   unit="source", disable=args.quiet)):
         src_img = frames.get(src)
         tgt_imgs = [frames.get(p) for p in tgts]
-        K = _camera(args, src, frames.first[1], frames.net_size)
         source_t, targets_t = tensor_from_image(src_img), tensor_from_image(np.stack(tgt_imgs))
-        T_known, known, scale = _known_poses(args, pose_file, classic, source_t, targets_t, K)
-        depth, flows, T = predict_views(model, source_t, targets_t, K, baseline=args.baseline or scale,
+        job_poses = pose_file[k] if isinstance(pose_file, list) else pose_file
+        T_known, known, scale = _known_poses(args, job_poses, classic, source_t, targets_t, K_net)
+        depth, flows, T = predict_views(model, source_t, targets_t, K_net, baseline=args.baseline or scale,
                                         T_known=T_known, known=known)
+        names = [p.name for p in tgts]
+        valid, info, warnings = _validity(flows, K_net, T, names, src.name, source_t, targets_t)
+        all_warnings += len(warnings)
+        # full resolution: the source's own size, its K, the targets resized to it where they differ
+        W, H = frames.sizes[src]
+        K_full = scale_intrinsics(torch.as_tensor(K_disk, dtype=torch.float64), W / W0, H / H0)
+        depth_full, flows_full, valid_full = upsample_prediction(depth, flows, valid, (W, H))
+        src_full = tensor_from_image(frames.original(src))
+        tgt_full = tensor_from_image(np.stack([frames.original(p, (W, H)) for p in tgts]))
         R = T[:, :3, :3]
-        write_prediction(out_root / folder, source_t, K, depth, flows, T, targets=targets_t,
-                         source_name=src.name, target_names=[p.name for p in tgts], unit=unit)
-        d = depth[depth > 0]
         angles = rotation_error_deg(R, torch.eye(3, dtype=R.dtype).expand_as(R))
+        for entry, a, M in zip(info["per_target"], angles, T):
+            entry.update(rotation_deg=float(a), translation=M[:3, 3].tolist())
+        summary = {"image_size": [W, H], "network_size": [net_w, net_h], "poses_from": poses_from,
+                   "depth_unit": depth_unit, "warnings": warnings, **info}
+        write_prediction(out_root / folder, src_full, K_full, depth_full, flows_full, T, targets=tgt_full,
+                         source_name=src.name, target_names=names, unit=unit, valid=valid_full, summary=summary)
+        d = depth_full[valid_full]
         rows.append((src.name, len(tgts), float(d.median()) if d.numel() else float("nan"),
-                     " ".join(f"{float(a):.1f}" for a in angles), str(out_root / folder)))
+                     f"{float(valid_full.float().mean()):.0%}", " ".join(f"{float(a):.1f}" for a in angles),
+                     str(out_root / folder)))
     if not args.quiet:
-        _print_table(rows, depth_unit, frames.net_size)
+        _print_table(rows, depth_unit, frames.net_size, frames.first[1])
     return 0
 
 
-def _print_table(rows, unit: str, size: tuple[int, int]) -> None:
-    print(f"fmd infer: {len(rows)} source(s) at {size[0]}x{size[1]}; depth in {unit}")
-    header = ("source", "targets", "median depth", "rotation to each target (deg)", "written to")
-    widths = [max(len(header[k]), *(len(str(r[k]) if k != 2 else f"{r[k]:.3g}") for r in rows)) for k in range(5)]
+def _print_table(rows, unit: str, size: tuple[int, int], image_size: tuple[int, int] | None = None) -> None:
+    at = f" (outputs at the images' {image_size[0]}x{image_size[1]})" if image_size else ""
+    print(f"fmd infer: {len(rows)} source(s), network at {size[0]}x{size[1]}{at}; depth in {unit}")
+    header = ("source", "targets", "median depth", "valid", "rotation to each target (deg)", "written to")
+    cells = [[r[0], str(r[1]), f"{r[2]:.3g}", r[3], r[4], r[5]] for r in rows]
+    widths = [max(len(header[k]), *(len(c[k]) for c in cells)) for k in range(len(header))]
     print("  ".join(h.ljust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        cells = [r[0], str(r[1]), f"{r[2]:.3g}", r[3], r[4]]
-        print("  ".join(c.ljust(w) for c, w in zip(cells, widths)))
+    for c in cells:
+        print("  ".join(x.ljust(w) for x, w in zip(c, widths)))

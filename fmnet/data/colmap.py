@@ -4,7 +4,8 @@ COLMAP's image poses are ``cam_from_world`` (world -> camera); they are inverted
 pixel centres at half-integers (the top-left corner is (0, 0)), so ``cx = cx_colmap - 0.5`` here. Only
 undistorted pinhole models are exact; for models with distortion the distortion is ignored (logged once), so
 undistort first (``colmap image_undistorter``) for accurate geometry. COLMAP's scale is arbitrary: translations
-are in the reconstruction's units.
+are in the reconstruction's units. Every image's camera must have the size of its file (a model of resized or
+cropped images is refused, since its intrinsics would be silently wrong).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import numpy as np
 
 from fmnet.data.posed_frames import Frame, PosedFramesDataset
 from fmnet.data.readers import read_rgb
+from fmnet.io.images import read_image_size
+from fmnet.io.poses import check_colmap_camera_size
 
 __all__ = ["ColmapDataset", "frames_from_colmap"]
 
@@ -69,6 +72,9 @@ def frames_from_colmap(model: Union[str, Path], image_dir: Union[str, Path]) -> 
         w2c[:3, :4] = np.asarray(cfw.matrix(), np.float64)
         c2w = np.linalg.inv(w2c)
         path = image_dir / im.name
+        if not path.is_file():
+            raise FileNotFoundError(f"{model}: image {im.name} of the reconstruction is not in {image_dir}")
+        check_colmap_camera_size(cam, read_image_size(path), im.name, str(model))
         frames.append(Frame(Path(im.name).stem, functools.partial(read_rgb, str(path)), K, c2w))
     if not frames:
         raise ValueError(f"{model}: the reconstruction has no registered images")

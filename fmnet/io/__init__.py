@@ -8,11 +8,12 @@ from fmnet.io.depth import (depth_png16_divisor, read_depth_png16, read_pfm, wri
                             write_pfm)
 from fmnet.io.flow import color_from_flow, read_flo, write_flo, write_flow_png
 from fmnet.io.images import (IMAGE_EXTENSIONS, default_size, image_from_tensor, list_images, parse_size, read_image,
-                             read_images, resize_image, tensor_from_image, write_image)
+                             read_image_size, read_images, resize_image, tensor_from_image, write_image)
 from fmnet.io.intrinsics import intrinsics_from_colmap, intrinsics_from_text, intrinsics_from_values, read_intrinsics
-from fmnet.io.outputs import target_tag, write_prediction
+from fmnet.io.outputs import atomic_folder, target_tag, upsample_prediction, write_prediction
 from fmnet.io.pointcloud import points_from_depth, read_ply, write_ply
-from fmnet.io.poses import read_poses_txt, read_tum, write_colmap_model, write_poses_txt, write_tum
+from fmnet.io.poses import (check_colmap_camera_size, colmap_relative_poses, read_colmap_model, read_poses_txt,
+                            read_tum, write_colmap_model, write_poses_txt, write_tum)
 from fmnet.io.visualize import color_from_inverse_depth, inverse_depth_range, summary_image, write_summary
 
 __all__ = [
@@ -20,6 +21,7 @@ __all__ = [
     "IMAGE_EXTENSIONS",
     "list_images",
     "read_image",
+    "read_image_size",
     "read_images",
     "resize_image",
     "default_size",
@@ -50,6 +52,9 @@ __all__ = [
     "write_tum",
     "read_tum",
     "write_colmap_model",
+    "read_colmap_model",
+    "colmap_relative_poses",
+    "check_colmap_camera_size",
     # point clouds
     "points_from_depth",
     "write_ply",
@@ -61,5 +66,7 @@ __all__ = [
     "write_summary",
     # everything for one source
     "write_prediction",
+    "upsample_prediction",
+    "atomic_folder",
     "target_tag",
 ]

@@ -24,6 +24,7 @@ __all__ = [
     "IMAGE_EXTENSIONS",
     "list_images",
     "read_image",
+    "read_image_size",
     "read_images",
     "resize_image",
     "default_size",
@@ -117,6 +118,26 @@ def read_image(path: str | Path) -> np.ndarray:
     elif channels != 3:
         raise ValueError(f"image {str(path)!r} has {channels} channels; expected 1 (gray), 3 (RGB) or 4 (RGBA)")
     return np.ascontiguousarray(out[..., ::-1])  # OpenCV decodes BGR
+
+
+def read_image_size(path: str | Path) -> tuple[int, int]:
+    """``(W, H)`` of an image file from its header (PIL; falls back to decoding with OpenCV).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: not a readable image.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"image {str(path)!r} does not exist")
+    try:
+        with Image.open(path) as im:
+            return int(im.size[0]), int(im.size[1])
+    except (UnidentifiedImageError, OSError, ValueError):
+        img = read_image(path)
+        return img.shape[1], img.shape[0]
 
 
 def parse_size(text: str) -> tuple[int, int]:

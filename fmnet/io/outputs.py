@@ -1,30 +1,43 @@
-"""Everything ``fmd infer`` writes for one source image, in one folder.
+"""Everything ``fmd infer`` writes for one source image, in one folder, written atomically.
 
 Layout of ``write_prediction(folder, ...)`` (``<t>`` = a target's index and file stem, e.g. ``1_frame0002``)::
 
-    source.png            the source as the network saw it (resized); every map below has its size
-    target_<t>.png        the targets as the network saw them (when given)
+    source.png            the source image; every map below has its size
+    target_<t>.png        the targets (when given), at the source's size
     intrinsics.txt        K of those pixels (3x3, pixel centres at integer coordinates)
-    depth.npy             (H, W) float32 z-depth, 0 = invalid
+    depth.npy             (H, W) float32 z-depth, 0 = invalid (no usable parallax, see FMDResult.valid)
     depth.pfm             the same as PFM
     depth_div<D>.png      16-bit PNG, depth = value / D (D also in the PNG text chunk 'depth_divisor')
-    depth_color.png       inverse depth, colour-coded (near = bright)
+    depth_color.png       inverse depth, colour-coded (near = bright, invalid = black)
     flow_<t>.flo          source -> target flow (Middlebury .flo), pixels of source.png
     flow_<t>.png          the flow, colour wheel
     poses.txt             T_tgt_src per target, 4x4 text
     poses_tum.txt         camera-to-world of every view (world = source camera), TUM lines
-    colmap/               COLMAP text model (cameras, images, rigs, frames) of the views
+    colmap/               COLMAP text model: the camera of these images, the views' poses, coloured 3-D points
     points.ply            coloured binary PLY of the valid depth pixels (source camera frame)
     summary.png           source | flows | inverse depth [| ground truth]
+    summary.json          written last: what the folder holds (a folder without it is not a complete result)
+
+With ``atomic=True`` (the default) the files are written into a hidden temporary folder beside ``folder``, which
+replaces ``folder`` (an earlier result) only once everything, ``summary.json`` last, is written: an interrupted or
+failed write (a full disk, Ctrl-C) leaves the earlier result, or nothing, never a mixture.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import logging
+import os
 import re
-from collections.abc import Sequence
+import shutil
+import tempfile
+import uuid
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from fmnet.io.depth import depth_png16_divisor, squeeze_leading, write_depth_npy, write_depth_png16, write_pfm
 from fmnet.io.flow import write_flo, write_flow_png
@@ -33,7 +46,12 @@ from fmnet.io.pointcloud import points_from_depth, write_ply
 from fmnet.io.poses import write_colmap_model, write_poses_txt, write_tum
 from fmnet.io.visualize import color_from_inverse_depth, write_summary
 
-__all__ = ["write_prediction", "target_tag"]
+__all__ = ["write_prediction", "upsample_prediction", "atomic_folder", "target_tag", "SUMMARY_NAME"]
+
+log = logging.getLogger(__name__)
+
+SUMMARY_NAME = "summary.json"
+_RESULT_MARKERS = (SUMMARY_NAME, "depth.npy", "poses.txt")
 
 
 def _np(x) -> np.ndarray:
@@ -46,14 +64,115 @@ def target_tag(index: int, name: str) -> str:
     return f"{index}_{stem}"
 
 
-def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, targets=None,
-                     source_name: str = "source.png", target_names: Sequence[str] | None = None,
-                     unit: str = "unit-length translation", depth_gt=None) -> dict[str, Path | list[Path]]:
-    """Write the depth, flows, poses, point cloud and pictures of one source.
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_folder(dest: str | Path) -> Iterator[Path]:
+    """A temporary folder beside ``dest`` that replaces ``dest`` when the ``with`` block completes.
+
+    On an exception (including KeyboardInterrupt) the temporary folder is removed and ``dest`` is left as it was.
+    An existing ``dest`` is replaced only when it is empty or holds an earlier result (``summary.json``,
+    ``depth.npy`` or ``poses.txt``); anything else is refused rather than deleted.
+
+    Raises:
+        ValueError: ``dest`` is a file, or a folder that is not an earlier result.
+    """
+    dest = Path(dest)
+    if dest.exists() and not dest.is_dir():
+        raise ValueError(f"output {str(dest)!r} exists and is not a folder")
+    if dest.is_dir() and any(dest.iterdir()) and not any((dest / m).exists() for m in _RESULT_MARKERS):
+        raise ValueError(f"output folder {str(dest)!r} exists and is not an fmd result (no {SUMMARY_NAME}); not "
+                         "replacing it: choose another --out")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=dest.parent))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())
+        old = None
+        if dest.exists():
+            old = dest.parent / f".{dest.name}.old-{uuid.uuid4().hex[:8]}"
+            os.rename(dest, old)
+        os.rename(tmp, dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def upsample_prediction(depth: torch.Tensor, flows: torch.Tensor, valid: torch.Tensor | None,
+                        size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Bring a prediction from the network's resolution to ``size = (W, H)`` (the images' own).
+
+    Pixel centres follow docs/conventions.md (``u' = s (u + 0.5) - 0.5``, i.e. ``align_corners=False``): depth is
+    interpolated bilinearly over valid pixels only (a pixel is valid when more than half of its interpolation
+    weight lies on valid pixels), flow bilinearly with its vectors scaled by ``W / w`` and ``H / h``.
 
     Args:
-        folder: output folder (created).
-        source: ``(3, H, W)`` tensor in ``[0, 1]`` (or ``(H, W, 3)`` uint8 array): the network's input.
+        depth: ``(1, h, w)`` or ``(h, w)`` depth.
+        flows: ``(N, 2, h, w)`` flows in pixels of ``(h, w)``.
+        valid: ``(1, h, w)`` / ``(h, w)`` bool, or None (depth > 0).
+        size: ``(W, H)``.
+
+    Returns:
+        ``(depth (1, H, W) float32 with 0 where invalid, flows (N, 2, H, W) float32, valid (1, H, W) bool)``.
+    """
+    import torch.nn.functional as F
+
+    W, H = int(size[0]), int(size[1])
+    d = torch.as_tensor(depth).float().reshape(1, 1, *depth.shape[-2:])
+    v = (d > 0) & torch.isfinite(d) if valid is None else torch.as_tensor(valid).bool().reshape(d.shape)
+    v = v & torch.isfinite(d) & (d > 0)
+    fl = torch.as_tensor(flows).float()
+    h, w = d.shape[-2:]
+    if (h, w) == (H, W):
+        return torch.where(v, d, torch.zeros_like(d))[0], fl, v[0]
+    vf = v.float()
+    num = F.interpolate(torch.where(v, d, torch.zeros_like(d)), size=(H, W), mode="bilinear", align_corners=False)
+    den = F.interpolate(vf, size=(H, W), mode="bilinear", align_corners=False)
+    v_up = den > 0.5
+    d_up = torch.where(v_up, num / den.clamp_min(1e-6), torch.zeros_like(num))
+    f_up = F.interpolate(fl, size=(H, W), mode="bilinear", align_corners=False)
+    f_up = f_up * torch.tensor([W / w, H / h], dtype=f_up.dtype).view(1, 2, 1, 1)
+    return d_up[0], f_up, v_up[0]
+
+
+def _colmap_points(d: np.ndarray, valid: np.ndarray, K: np.ndarray, src: np.ndarray, flows: np.ndarray,
+                   max_points: int):
+    """Subsampled (regular grid) valid depth pixels as 3-D points, their colours and per-view observations."""
+    H, W = d.shape
+    n_valid = int(valid.sum())
+    if max_points <= 0 or n_valid == 0:
+        return None, None, None
+    stride = max(1, int(np.ceil(np.sqrt(n_valid / max_points))))
+    grid = np.zeros_like(valid)
+    grid[stride // 2::stride, stride // 2::stride] = True
+    sel = valid & grid
+    v, u = np.nonzero(sel)
+    z = d[v, u].astype(np.float64)
+    rays = np.linalg.inv(K) @ np.stack([u, v, np.ones_like(u)]).astype(np.float64)
+    points = (rays * z).T
+    colors = src[v, u]
+    obs = [np.stack([u, v], 1).astype(np.float64)]
+    for f in flows:  # where the flow says each point is in each target
+        obs.append(np.stack([u + f[0, v, u], v + f[1, v, u]], 1).astype(np.float64))
+    return points, colors, obs
+
+
+def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, targets=None,
+                     source_name: str = "source.png", target_names: Sequence[str] | None = None,
+                     unit: str = "unit-length translation", depth_gt=None, valid=None,
+                     summary: dict | None = None, atomic: bool = True, colmap_points: int = 20000,
+                     extra: Callable[[Path], None] | None = None) -> dict[str, Path | list[Path]]:
+    """Write the depth, flows, poses, point cloud and pictures of one source, then ``summary.json``.
+
+    Args:
+        folder: output folder (created, or replaced when it holds an earlier result; see :func:`atomic_folder`).
+        source: ``(3, H, W)`` tensor in ``[0, 1]`` (or ``(H, W, 3)`` uint8 array); every map has its size.
         K: ``(3, 3)`` intrinsics of ``source``'s pixels.
         depth: ``(H, W)`` or ``(1, H, W)`` depth.
         flows: ``(N, 2, H, W)`` source -> target flows.
@@ -63,19 +182,31 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
         target_names: the ``N`` target file names.
         unit: what a depth / translation of 1 means (``"metre"`` with a known baseline).
         depth_gt: optional ``(H, W)`` ground truth shown in the summary.
+        valid: optional ``(H, W)`` bool: depth is written as 0 (invalid) elsewhere (default: depth > 0).
+        summary: more entries for ``summary.json`` (validity statistics, warnings, the command...).
+        atomic: write into a temporary folder that replaces ``folder`` when complete.
+        colmap_points: at most this many 3-D points (a regular subsample of the valid pixels) in ``colmap/``,
+            each observed in the source and, where the flow lands inside it, in each target; 0 = none.
+        extra: called with the (temporary) folder before ``summary.json`` is written, to add more files.
 
     Returns:
         Dict from the kinds above (``"depth_npy"``, ``"depth_pfm"``, ``"depth_png16"``, ``"depth_color"``,
         ``"flo"`` and ``"flow_png"`` (lists), ``"poses"``, ``"tum"``, ``"colmap"``, ``"ply"``, ``"summary"``,
-        ``"source"``, ``"targets"``, ``"intrinsics"``) to paths.
+        ``"summary_json"``, ``"source"``, ``"targets"``, ``"intrinsics"``) to paths (in ``folder``).
     """
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     src = image_from_tensor(source) if hasattr(source, "detach") else np.asarray(source)
     H, W = src.shape[:2]
     d = squeeze_leading(_np(depth)).astype(np.float32)
     if d.shape != (H, W):
         raise ValueError(f"depth is {d.shape[-1]}x{d.shape[0]} but source is {W}x{H}")
+    ok = np.isfinite(d) & (d > 0)
+    if valid is not None:
+        v = squeeze_leading(_np(valid)).astype(bool)
+        if v.shape != (H, W):
+            raise ValueError(f"valid is {v.shape[-1]}x{v.shape[0]} but source is {W}x{H}")
+        ok &= v
+    d = np.where(ok, d, np.float32(0.0))
     fl = _np(flows).astype(np.float32)
     T = _np(T_tgt_src).astype(np.float64)
     Kn = _np(K).astype(np.float64)
@@ -88,26 +219,61 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
         raise ValueError(f"target_names has {len(names)} entries for {fl.shape[0]} flows")
     tags = [target_tag(i + 1, n) for i, n in enumerate(names)]
 
-    out: dict[str, Path | list[Path]] = {}
-    out["source"] = write_image(folder / "source.png", src)
-    if targets is not None:
-        out["targets"] = [write_image(folder / f"target_{tag}.png", image_from_tensor(img))
-                          for tag, img in zip(tags, targets)]
-    np.savetxt(folder / "intrinsics.txt", Kn, fmt="%.9g",
-               header=f"K (3x3) of the {W}x{H} images in this folder; pixel centres at integer coordinates")
-    out["intrinsics"] = folder / "intrinsics.txt"
-    out["depth_npy"] = write_depth_npy(folder / "depth.npy", d)
-    out["depth_pfm"] = write_pfm(folder / "depth.pfm", np.where(np.isfinite(d) & (d > 0), d, 0.0))
-    divisor = depth_png16_divisor(d)
-    out["depth_png16"], _ = write_depth_png16(folder / f"depth_div{divisor}.png", d, divisor, unit=unit)
-    out["depth_color"] = write_image(folder / "depth_color.png", color_from_inverse_depth(d))
-    out["flo"] = [write_flo(folder / f"flow_{tag}.flo", f) for tag, f in zip(tags, fl)]
-    max_mag = float(np.hypot(fl[:, 0], fl[:, 1]).max()) if fl.size else 1.0
-    out["flow_png"] = [write_flow_png(folder / f"flow_{tag}.png", f, max_mag) for tag, f in zip(tags, fl)]
-    out["poses"] = write_poses_txt(folder / "poses.txt", T, names, source_name, unit)
-    out["tum"] = write_tum(folder / "poses_tum.txt", T, names, source_name)
-    out["colmap"] = write_colmap_model(folder / "colmap", Kn, (W, H), T, names, source_name)
-    points, colors = points_from_depth(d, Kn, src)
-    out["ply"] = write_ply(folder / "points.ply", points, colors)
-    out["summary"] = write_summary(folder / "summary.png", src, list(fl), d, depth_gt, names)
-    return out
+    def write_all(tmp: Path) -> dict[str, Path | list[Path]]:
+        out: dict[str, Path | list[Path]] = {}
+        out["source"] = write_image(tmp / "source.png", src)
+        if targets is not None:
+            out["targets"] = [write_image(tmp / f"target_{tag}.png", image_from_tensor(img))
+                              for tag, img in zip(tags, targets)]
+        np.savetxt(tmp / "intrinsics.txt", Kn, fmt="%.9g",
+                   header=f"K (3x3) of the {W}x{H} images in this folder; pixel centres at integer coordinates")
+        out["intrinsics"] = tmp / "intrinsics.txt"
+        out["depth_npy"] = write_depth_npy(tmp / "depth.npy", d)
+        out["depth_pfm"] = write_pfm(tmp / "depth.pfm", d)
+        divisor = depth_png16_divisor(d)
+        out["depth_png16"], _ = write_depth_png16(tmp / f"depth_div{divisor}.png", d, divisor, unit=unit)
+        out["depth_color"] = write_image(tmp / "depth_color.png", color_from_inverse_depth(d))
+        out["flo"] = [write_flo(tmp / f"flow_{tag}.flo", f) for tag, f in zip(tags, fl)]
+        max_mag = float(np.hypot(fl[:, 0], fl[:, 1]).max()) if fl.size else 1.0
+        out["flow_png"] = [write_flow_png(tmp / f"flow_{tag}.png", f, max_mag) for tag, f in zip(tags, fl)]
+        out["poses"] = write_poses_txt(tmp / "poses.txt", T, names, source_name, unit)
+        out["tum"] = write_tum(tmp / "poses_tum.txt", T, names, source_name)
+        pts, cols, obs = _colmap_points(d, ok, Kn, src, fl, colmap_points)
+        out["colmap"] = write_colmap_model(tmp / "colmap", Kn, (W, H), T, names, source_name, points=pts,
+                                           colors=cols, observations=obs)
+        points, colors = points_from_depth(d, Kn, src)
+        out["ply"] = write_ply(tmp / "points.ply", points, colors)
+        out["summary"] = write_summary(tmp / "summary.png", src, list(fl), d, depth_gt, names)
+        if extra is not None:
+            extra(tmp)
+        record = {"format": "fmd-infer", "version": 1, "complete": True, "source": source_name,
+                  "targets": names, "size": [W, H], "unit": unit, "valid_fraction": float(ok.mean()),
+                  "colmap_points": 0 if pts is None else int(pts.shape[0]), **(summary or {})}
+        record["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
+        with open(tmp / SUMMARY_NAME, "w") as fh:
+            fh.write(json.dumps(record, indent=2, default=_json_default) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        out["summary_json"] = tmp / SUMMARY_NAME
+        return out
+
+    if not atomic:
+        folder.mkdir(parents=True, exist_ok=True)
+        return write_all(folder)
+    with atomic_folder(folder) as tmp:
+        out = write_all(tmp)
+
+    def moved(p):
+        return [moved(x) for x in p] if isinstance(p, list) else folder / Path(p).relative_to(tmp)
+
+    return {k: moved(v) for k, v in out.items()}
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

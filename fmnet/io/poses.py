@@ -7,9 +7,12 @@ All writers take the relative poses of the targets to one source, ``T_tgt_src (N
 - TUM (``timestamp tx ty tz qx qy qz qw``): the camera-to-world pose of every view, ``cam2world = inv(T_tgt_src)``,
   the source first with the identity; quaternions in TUM's x, y, z, w order. The timestamp is the image name when
   it is a number (TUM's own ``1305031102.175304.png``), else the view index.
-- COLMAP (through pycolmap): one shared ``PINHOLE`` camera, one image per view with ``cam_from_world = T_tgt_src``
-  (the source's is the identity), trivial rigs and frames as COLMAP 3.12+/pycolmap 4 require, no 3-D points.
-  COLMAP puts pixel centres at half-integers, so ``cx_colmap = cx + 0.5``.
+- COLMAP (through pycolmap): one shared ``PINHOLE`` camera of the images' size, one image per view with
+  ``cam_from_world = T_tgt_src`` (the source's is the identity), trivial rigs and frames as COLMAP 3.12+/pycolmap 4
+  require, and optionally 3-D points with colours and their 2-D observations. COLMAP puts pixel centres at
+  half-integers, so ``cx_colmap = cx + 0.5`` (and every observation ``u_colmap = u + 0.5``).
+  :func:`colmap_relative_poses` reads the poses back as ``T_tgt_src = cam_from_world_tgt @ inv(cam_from_world_src)``
+  after checking that each named image's camera has the size of the image file.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ __all__ = [
     "write_tum",
     "read_tum",
     "write_colmap_model",
+    "read_colmap_model",
+    "colmap_relative_poses",
+    "check_colmap_camera_size",
 ]
 
 
@@ -203,17 +209,22 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def write_colmap_model(folder: str | Path, K, size: tuple[int, int], T_tgt_src,
                        target_names: Sequence[str] | None = None, source_name: str | None = None,
-                       binary: bool = False) -> Path:
-    """Write the views as a COLMAP sparse model (cameras, images, rigs, frames; no points) through pycolmap.
+                       binary: bool = False, points=None, colors=None, observations=None) -> Path:
+    """Write the views as a COLMAP sparse model (cameras, images, rigs, frames, points) through pycolmap.
 
     Args:
         folder: output folder (created); ``cameras.txt`` etc. are written into it.
         K: ``(3, 3)`` intrinsics in this project's convention, in pixels of images of ``size``.
-        size: ``(W, H)`` of the images the model describes.
+        size: ``(W, H)`` of the images the model describes (the files it names: a reader refuses a mismatch).
         T_tgt_src: ``(N, 4, 4)`` relative poses; the source gets the identity.
         target_names: ``N`` image names (COLMAP identifies images by name).
         source_name: the source image's name.
         binary: write ``.bin`` files instead of ``.txt``.
+        points: optional ``(M, 3)`` 3-D points in the source camera frame (the model's world frame).
+        colors: optional ``(M, 3)`` uint8 RGB of the points (default grey).
+        observations: optional ``N + 1`` arrays ``(M, 2)``, the pixel (this project's convention) at which each
+            view sees each point, NaN where it does not (source first). Default: the source sees every point
+            where it projects, the targets see none.
 
     Returns:
         ``folder``; ``pycolmap.Reconstruction(folder)`` reads it back.
@@ -232,10 +243,119 @@ def write_colmap_model(folder: str | Path, K, size: tuple[int, int], T_tgt_src,
     params = [float(Kn[0, 0]), float(Kn[1, 1]), float(Kn[0, 2]) + 0.5, float(Kn[1, 2]) + 0.5]
     rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=w, height=h, params=params, camera_id=1))
     poses = np.concatenate([np.eye(4)[None], T])
+    obs = None
+    if points is not None:
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if not np.isfinite(pts).all():
+            raise ValueError("points hold non-finite values")
+        cols = (np.full(pts.shape, 200, np.uint8) if colors is None else np.asarray(colors, np.uint8).reshape(-1, 3))
+        if cols.shape != pts.shape:
+            raise ValueError(f"colors must be {pts.shape} like points, got {cols.shape}")
+        if observations is None:
+            uvw = pts @ Kn.T
+            src_obs = np.where(uvw[:, 2:] > 0, uvw[:, :2] / np.where(uvw[:, 2:] > 0, uvw[:, 2:], 1.0), np.nan)
+            observations = [src_obs] + [np.full((pts.shape[0], 2), np.nan)] * T.shape[0]
+        obs = [np.asarray(o, dtype=np.float64).reshape(-1, 2) for o in observations]
+        if len(obs) != len(names) or any(o.shape[0] != pts.shape[0] for o in obs):
+            raise ValueError(f"observations must be {len(names)} arrays of ({pts.shape[0]}, 2)")
+        inside = [np.isfinite(o).all(1) & (o[:, 0] >= -0.5) & (o[:, 0] <= w - 0.5) & (o[:, 1] >= -0.5)
+                  & (o[:, 1] <= h - 0.5) for o in obs]
+        seen = np.stack(inside).any(0)
     for i, (name, M) in enumerate(zip(names, poses), 1):
         image = pycolmap.Image(name=name, camera_id=1, image_id=i)
+        if obs is not None:
+            sel = np.flatnonzero(inside[i - 1] & seen)
+            image.points2D = pycolmap.Point2DList([pycolmap.Point2D(obs[i - 1][j] + 0.5) for j in sel])
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(M[:3, :4]))
+    if obs is not None:
+        index = [np.cumsum(m) - 1 for m in (inside[v] & seen for v in range(len(names)))]
+        for j in np.flatnonzero(seen):
+            track = pycolmap.Track([pycolmap.TrackElement(v + 1, int(index[v][j])) for v in range(len(names))
+                                    if inside[v][j]])
+            rec.add_point3D(pts[j], track, cols[j])
+        rec.update_point_3d_errors()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     (rec.write_binary if binary else rec.write_text)(str(folder))
     return folder
+
+
+def _find_colmap_model(path: Path) -> Path:
+    for cand in (path, path / "sparse", path / "sparse" / "0", path / "0", path / "colmap"):
+        if all(any((cand / f"{n}.{e}").is_file() for e in ("bin", "txt")) for n in ("cameras", "images")):
+            return cand
+    raise FileNotFoundError(f"no COLMAP model (cameras and images .bin/.txt) in {str(path)!r} or its sparse/, "
+                            "sparse/0/ or colmap/ subfolders")
+
+
+def read_colmap_model(path: str | Path):
+    """A ``pycolmap.Reconstruction`` from a model folder (or a folder holding ``sparse/0`` or ``colmap/``).
+
+    Raises:
+        FileNotFoundError: no model there.
+        ValueError: pycolmap cannot read it.
+    """
+    import pycolmap
+
+    folder = _find_colmap_model(Path(path))
+    try:
+        return pycolmap.Reconstruction(str(folder))
+    except Exception as exc:  # pycolmap raises its own error types
+        raise ValueError(f"COLMAP model {str(folder)!r} could not be read: {' '.join(str(exc).split())}") from None
+
+
+def check_colmap_camera_size(camera, image_size: tuple[int, int], image: str, model: str) -> None:
+    """Refuse a COLMAP camera whose size is not the image file's (the model describes other, e.g. resized or
+    cropped, images: its intrinsics would be silently wrong).
+
+    Raises:
+        ValueError: naming the image, both sizes and the model.
+    """
+    cam = (int(camera.width), int(camera.height))
+    if cam != tuple(int(v) for v in image_size):
+        raise ValueError(f"COLMAP model {model!r}: camera {camera.camera_id} of {image} is {cam[0]}x{cam[1]} but the "
+                         f"image is {image_size[0]}x{image_size[1]}; the model describes images of another size "
+                         "(resized or cropped), so its intrinsics do not apply to these files")
+
+
+def colmap_relative_poses(path: str | Path, source_name: str, target_names: Sequence[str],
+                          image_sizes: dict[str, tuple[int, int]] | None = None, rec=None) -> np.ndarray:
+    """``T_tgt_src (N, 4, 4)`` of named images of a COLMAP model (``cam_from_world_t @ inv(cam_from_world_s)``).
+
+    Images are looked up by file name (the model's name, or its last path component). Translations are in the
+    model's units.
+
+    Args:
+        path: the model folder (for messages, and read unless ``rec`` is given).
+        source_name: the source image's file name.
+        target_names: the targets' file names.
+        image_sizes: optional ``name -> (W, H)`` of the image files: each image's camera must have that size.
+        rec: an already read ``pycolmap.Reconstruction``.
+
+    Raises:
+        ValueError: an image missing from the model (or without a pose), a camera size mismatch.
+    """
+    rec = read_colmap_model(path) if rec is None else rec
+    by_name = {}
+    for im in rec.images.values():
+        by_name.setdefault(im.name, im)
+        by_name.setdefault(Path(im.name).name, im)
+    names = [source_name, *target_names]
+    missing = [n for n in names if Path(n).name not in by_name and n not in by_name]
+    if missing:
+        have = sorted(Path(im.name).name for im in rec.images.values())
+        raise ValueError(f"--poses COLMAP model {str(path)!r} has no image named {', '.join(missing)} (it has "
+                         f"{', '.join(have[:6])}{' ...' if len(have) > 6 else ''})")
+    mats = []
+    for n in names:
+        im = by_name.get(n) or by_name[Path(n).name]
+        if hasattr(im, "has_pose") and not im.has_pose:
+            raise ValueError(f"--poses COLMAP model {str(path)!r}: image {n} is not registered (no pose)")
+        if image_sizes is not None and n in image_sizes:
+            check_colmap_camera_size(rec.cameras[im.camera_id], image_sizes[n], n, str(path))
+        cfw = im.cam_from_world() if callable(im.cam_from_world) else im.cam_from_world
+        M = np.eye(4)
+        M[:3, :4] = np.asarray(cfw.matrix(), dtype=np.float64)
+        mats.append(M)
+    src = mats[0]
+    return np.stack([M @ _invert(src) for M in mats[1:]]) if len(mats) > 1 else np.zeros((0, 4, 4))
