@@ -18,8 +18,8 @@ here are on the method's own valid pixels (finite, > 0, with ground truth).
 Beside them (the fields added for fair comparisons; docs/cli.md, ``fmd eval``, describes them for users):
 
 - every figure ``{"median", "mean"}`` also has ``median_ci`` and ``mean_ci`` (``[lo, hi]``, a percentile-bootstrap
-  95% interval resampling *samples*, :func:`fmnet.stats.bootstrap_interval`, 1000 draws, seed 0; ``None`` with
-  fewer than two samples), ``n`` (values) and ``n_samples`` (samples that gave a value);
+  95% interval resampling *samples*, :func:`fmnet.stats.bootstrap_interval`, 1000 draws, seed 0; ``None`` from
+  fewer than 5 samples), ``n`` (values) and ``n_samples`` (samples that gave a value);
 - ``completeness``: per sample, the share of ground-truth pixels the method gives a depth for (0 for a failed
   sample);
 - ``intersection``: ``l1_inv``, ``sc_inv``, ``l1_rel`` on the pixels that every method of the same
@@ -32,7 +32,7 @@ Beside them (the fields added for fair comparisons; docs/cli.md, ``fmd eval``, d
 - ``penalized``: ``rot_deg`` and ``trans_deg`` over all pairs of all samples, each pair of a failed sample (and
   any non-finite error) scored as ``penalty_deg`` = 180 deg, the largest error an answer can have, so refusing a
   hard sample never scores better than answering it;
-- ``bootstrap``: ``resamples``, ``seed``, ``confidence`` of the intervals.
+- ``bootstrap``: ``resamples``, ``seed``, ``confidence``, ``unit`` ("sample") and ``min_samples`` of the intervals.
 
 A method whose attribute ``uses_gt_pose`` is true (e.g. ``FMDMethod(model, gt_pose=True)``, the ``fmd-gtpose``
 method of the CLI) is also given the sample's ground-truth ``T_tgt_src (N,4,4)`` as a keyword argument, like the
@@ -58,7 +58,7 @@ import torch
 from tqdm import tqdm
 
 from fmgeo import depth_metrics, flow_epe, rotation_error_deg, translation_error_deg
-from fmnet.stats import CONFIDENCE, RESAMPLES, SEED, bootstrap_interval, depth_completeness, fill_nearest, \
+from fmnet.stats import CONFIDENCE, MIN_SAMPLES, RESAMPLES, SEED, bootstrap_interval, depth_completeness, fill_nearest, \
     intervals_overlap
 
 __all__ = [
@@ -351,7 +351,7 @@ def aggregate(values: Mapping[str, Any], failures: int, samples: int, seconds: f
     entry["filled"] = {"fill": FILL, **{k: stat(f"filled.{k}") for k in DEPTH_METRICS}}
     entry["penalized"] = {"penalty_deg": PENALTY_DEG, **{k: stat(f"penalized.{k}") for k in POSE_METRICS}}
     entry["bootstrap"] = {"resamples": int(resamples), "seed": int(seed), "confidence": float(confidence),
-                          "unit": "sample"}
+                          "unit": "sample", "min_samples": MIN_SAMPLES}
     return entry
 
 
@@ -575,7 +575,8 @@ def _samples_note(results: Mapping[str, Mapping[str, dict]]) -> str:
     if not b:
         return ""
     return (f"Cells: median [95% interval] / mean [95% interval]; percentile bootstrap over samples, "
-            f"{b['resamples']} draws, seed {b['seed']}. Common pixels: those every method of the table covers "
+            f"{b['resamples']} draws, seed {b['seed']}; no interval from fewer than "
+            f"{b.get('min_samples', MIN_SAMPLES)} samples. Common pixels: those every method of the table covers "
             f"(samples where a method failed have none). Holes filled: nearest valid depth, a failed sample a "
             f"constant depth. Failures as {PENALTY_DEG:g} deg: every pair of a failed sample scores "
             f"{PENALTY_DEG:g} deg.")

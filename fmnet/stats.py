@@ -6,6 +6,8 @@ Used by :mod:`fmnet.evaluate`; the protocol is written out in docs/cli.md (``fmd
   group per dataset sample (a sample's pose errors, one per target, stay together). Each of ``resamples`` draws
   takes as many groups as there are, with replacement, and recomputes the median and the mean of the values of the
   drawn groups; the interval is the central ``confidence`` share of these (2.5th and 97.5th percentiles for 95%).
+  Figures from fewer than :data:`MIN_SAMPLES` samples get no interval: a bootstrap of two to four samples cannot
+  leave their range and understates the scatter (two samples give [min, max] as a "95%" interval).
   The generator is ``numpy.random.default_rng(seed)``, so a figure's interval is reproducible, and two methods
   scored on the same number of samples are resampled with the same draws (paired resamples).
 - :func:`depth_completeness`: the share of the ground-truth pixels (finite, > 0) at which a prediction gives a
@@ -28,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-__all__ = ["RESAMPLES", "SEED", "CONFIDENCE", "bootstrap_interval", "depth_completeness", "fill_nearest",
+__all__ = ["RESAMPLES", "SEED", "CONFIDENCE", "MIN_SAMPLES", "bootstrap_interval", "depth_completeness", "fill_nearest",
            "intervals_overlap"]
 
 log = logging.getLogger(__name__)
@@ -36,10 +38,11 @@ log = logging.getLogger(__name__)
 RESAMPLES = 1000
 SEED = 0
 CONFIDENCE = 0.95
+MIN_SAMPLES = 5
 
 
 def bootstrap_interval(groups: Sequence[Sequence[float]], resamples: int = RESAMPLES, seed: int = SEED,
-                       confidence: float = CONFIDENCE) -> dict[str, list[float] | None]:
+                       confidence: float = CONFIDENCE, min_samples: int = MIN_SAMPLES) -> dict[str, list[float] | None]:
     """Percentile-bootstrap intervals of the median and the mean, resampling whole groups (samples).
 
     Args:
@@ -48,10 +51,11 @@ def bootstrap_interval(groups: Sequence[Sequence[float]], resamples: int = RESAM
         resamples: number of bootstrap draws (0 turns the intervals off).
         seed: seed of ``numpy.random.default_rng``.
         confidence: central share of the bootstrap distribution, in (0, 1).
+        min_samples: fewest non-empty groups that get an interval (at least 2).
 
     Returns:
-        ``{"median": [lo, hi], "mean": [lo, hi]}``; both ``None`` with fewer than two non-empty groups or
-        ``resamples == 0`` (one sample gives no scatter to resample).
+        ``{"median": [lo, hi], "mean": [lo, hi]}``; both ``None`` with fewer than ``min_samples`` non-empty
+        groups or ``resamples == 0``.
 
     Raises:
         ValueError: ``resamples`` < 0 or ``confidence`` outside (0, 1).
@@ -63,7 +67,7 @@ def bootstrap_interval(groups: Sequence[Sequence[float]], resamples: int = RESAM
     clean = [np.asarray([v for v in g if math.isfinite(v)], dtype=np.float64) for g in groups]
     clean = [g for g in clean if g.size]
     none: dict[str, list[float] | None] = {"median": None, "mean": None}
-    if resamples == 0 or len(clean) < 2:
+    if resamples == 0 or len(clean) < max(2, min_samples):
         return none
     n = len(clean)
     values = np.concatenate(clean)

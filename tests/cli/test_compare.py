@@ -57,4 +57,5 @@ def test_compare_bootstrap_options(tmp_path, capsys, monkeypatch):
     capsys.readouterr()
     assert seen[0]["bootstrap"]["resamples"] == 1000 and seen[0]["l1_inv"]["median_ci"] is not None
     assert seen[1]["l1_inv"]["median_ci"] is None and seen[1]["bootstrap"]["resamples"] == 0
-    assert seen[2]["bootstrap"] == {"resamples": 200, "seed": 5, "confidence": 0.95, "unit": "sample"}
+    assert seen[2]["bootstrap"] == {"resamples": 200, "seed": 5, "confidence": 0.95, "unit": "sample",
+                              "min_samples": 5}

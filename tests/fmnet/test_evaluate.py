@@ -98,14 +98,14 @@ class TestEvaluate:
 
 class TestTables:
     def test_markdown_and_csv(self):
-        ds = PlaneDataset(num_views=2, length=2)
+        ds = PlaneDataset(num_views=2, length=5)
         res = evaluate({"oracle": oracle(ds, rot_offset_deg=2.0), "bad": failing}, ds, progress=False)
         md = results_markdown(res)
         table = [line for line in md.splitlines() if line.startswith("|")]
         assert len(table) == 4 and "| oracle | 2 |" in md and "2.000 [2.000, 2.000] / 2.000 [2.000, 2.000]" in md, md
         assert "- rot (deg), failures as 180 deg: disjoint: oracle < bad" in md, md
         side = comparison_markdown(res)
-        assert "| metric | oracle | bad |" in side and "| failures | 0 | 2 |" in side, side
+        assert "| metric | oracle | bad |" in side and "| failures | 0 | 5 |" in side, side
         csv_text = results_csv(res).splitlines()
         assert csv_text[0].startswith("method,views,rot_deg_median") and len(csv_text) == 3, csv_text
         header = csv_text[0].split(",")
@@ -118,6 +118,8 @@ class TestTables:
         rows = [dict(zip(header, line.split(","))) for line in csv_text[1:]]
         assert rows[1]["penalized_rot_deg_median"] == "180" and rows[1]["completeness_median"] == "0"
         assert "completeness" in md and "rot fail=180" in md and "95% interval" in md, md
+        few = results_markdown(evaluate({"oracle": oracle(ds, rot_offset_deg=2.0)}, ds, limit=4, progress=False))
+        assert "| 2.000 / 2.000 |" in few and "fewer than 5 samples" in few, "4 samples: no intervals"
 
 
 class TestFMDMethod:
@@ -328,7 +330,8 @@ class TestFairness:
             assert f["mean_ci"][0] <= f["mean"] <= f["mean_ci"][1], f
             assert f["median_ci"][0] < f["median_ci"][1], f"no scatter in {f}"
         assert e["rot_deg"]["n"] == 20 and e["rot_deg"]["n_samples"] == 10
-        assert e["bootstrap"] == {"resamples": 1000, "seed": 0, "confidence": 0.95, "unit": "sample"}
+        assert e["bootstrap"] == {"resamples": 1000, "seed": 0, "confidence": 0.95, "unit": "sample",
+                                     "min_samples": 5}
         off = evaluate({"m": scattered}, ds, progress=False, resamples=0)["m"]["3"]
         assert off["rot_deg"]["median_ci"] is None and off["rot_deg"]["median"] == e["rot_deg"]["median"]
 

@@ -44,10 +44,14 @@ class TestBootstrap:
         assert iv["median"][0] < iv["median"][1], "scattered data must give an interval of some width"
 
     def test_constant_data_and_too_few_samples(self):
-        assert bootstrap_interval([[2.0], [2.0, 2.0], [2.0]]) == {"median": [2.0, 2.0], "mean": [2.0, 2.0]}
-        assert bootstrap_interval([[1.0, 5.0, 9.0]]) == {"median": None, "mean": None}, "one sample: no scatter"
-        assert bootstrap_interval([[1.0], [], [float("nan")]]) == {"median": None, "mean": None}
-        assert bootstrap_interval([[1.0], [2.0]], resamples=0) == {"median": None, "mean": None}
+        assert bootstrap_interval([[2.0], [2.0, 2.0], [2.0], [2.0], [2.0]]) == {"median": [2.0, 2.0], "mean": [2.0, 2.0]}
+        assert bootstrap_interval([[1.0, 5.0, 9.0]], min_samples=1) == {"median": None, "mean": None}, "one sample"
+        assert bootstrap_interval([[1.0], [], [float("nan")]], min_samples=2) == {"median": None, "mean": None}
+        assert bootstrap_interval([[1.0], [2.0]], resamples=0, min_samples=2) == {"median": None, "mean": None}
+        four = [[1.0], [2.0], [3.0], [4.0]]
+        assert bootstrap_interval(four) == {"median": None, "mean": None}, "fewer than MIN_SAMPLES = 5 samples"
+        assert bootstrap_interval(four + [[5.0]])["median"] is not None
+        assert bootstrap_interval(four, min_samples=2)["median"] is not None
         with pytest.raises(ValueError, match="confidence"):
             bootstrap_interval([[1.0], [2.0]], confidence=1.0)
         with pytest.raises(ValueError, match="resamples"):
@@ -73,7 +77,7 @@ class TestBootstrap:
     def test_samples_are_resampled_whole(self):
         # Two samples: one with nine zeros, one with a single 1. Drawing both copies of the second sample
         # (probability 1/4) gives a mean of 1; resampling the ten values one by one almost never would.
-        iv = bootstrap_interval([[0.0] * 9, [1.0]], resamples=2000)
+        iv = bootstrap_interval([[0.0] * 9, [1.0]], resamples=2000, min_samples=2)
         assert iv["mean"][1] == pytest.approx(1.0), iv
         assert iv["mean"][0] == pytest.approx(0.0), iv
 
