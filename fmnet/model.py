@@ -26,6 +26,8 @@ from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
 from fmnet.flow_motion import FlowMotionNet
 from fmnet.padding import InputPadder
+from fmnet.precision import autocast as precision_autocast
+from fmnet.precision import resolve_precision
 
 __all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES", "parallax_validity", "MIN_PARALLAX_DEG"]
 
@@ -206,6 +208,9 @@ class FMD(nn.Module):
         self.config = config or FMDConfig()
         self.flow_motion = FlowMotionNet(self.config)
         self.depth_net = DepthNet(self.config, self.flow_motion.feature_channels)
+        #: precision of :meth:`predict` when its ``precision`` is None ("fp32", "bf16" or "auto"; see
+        #: fmnet/precision.py); the CLI sets it from ``--precision``.
+        self.default_precision = "fp32"
 
     def forward(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
@@ -267,7 +272,7 @@ class FMD(nn.Module):
     @torch.no_grad()
     def predict(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
-                view_mask: torch.Tensor | None = None) -> FMDResult:
+                view_mask: torch.Tensor | None = None, precision: str | None = None) -> FMDResult:
         """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
 
         Args:
@@ -277,6 +282,10 @@ class FMD(nn.Module):
             T_tgt_src: ``(B, N, 4, 4)`` known poses (optional, see :meth:`forward`).
             pose_known: ``(B, N)`` bool (default: all given poses are known).
             view_mask: ``(B, N)`` bool (default: all targets valid).
+            precision: ``"fp32"``, ``"bf16"`` (the networks under ``torch.autocast`` in bfloat16, the geometry in
+                float32) or ``"auto"`` (bf16 where the CPU has AMX or the GPU has bf16, else fp32, logged; see
+                fmnet/precision.py); None = :attr:`default_precision` (``"fp32"`` unless set). The outputs are
+                float32 (float64 for a float64 model) in every precision.
 
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
@@ -292,11 +301,18 @@ class FMD(nn.Module):
         padder = InputPadder(H, W, _MULTIPLE)
         was_training = self.training
         self.eval()
+        device = next(self.parameters()).device
+        mode = resolve_precision(self.default_precision if precision is None else precision, device)
         try:
-            out = self._forward(padder.pad(source), padder.pad(targets), K, T_tgt_src, pose_known, view_mask,
-                                "all")
+            with precision_autocast(mode, device):
+                out = self._forward(padder.pad(source), padder.pad(targets), K, T_tgt_src, pose_known, view_mask,
+                                    "all")
         finally:
             self.train(was_training)
+        if mode != "fp32":  # documented output dtype: the model's (float32), whatever the compute dtype
+            dt = next(self.parameters()).dtype
+            out = {k: (v.to(dt) if isinstance(v, torch.Tensor) and v.is_floating_point() else
+                       [x.to(dt) for x in v] if isinstance(v, list) else v) for k, v in out.items()}
         B, N = targets.shape[:2]
         flow = upsample_flow(out["flows"][-1].flatten(0, 1)).reshape(B, N, 2, *padder.padded_size)
         R, t = out["R"], out["t"]

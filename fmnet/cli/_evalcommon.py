@@ -31,6 +31,9 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=None, help="FMD weights: an FMD.save file, a training checkpoint or a "
                    "run folder (default: the shipped fmnet/weights/fmd_default.pt)")
     p.add_argument("--device", default="cpu", help="device of the network (cpu, cuda, cuda:K)")
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
+                   help="precision of the network: fp32 (default: the published tables), bf16 (autocast, geometry "
+                        "in float32) or auto (bf16 where the CPU has AMX / the GPU has bf16, else fp32)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
 
 
@@ -61,7 +64,8 @@ def parse_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def build_methods(names: list[str], weights: str | None, device: str) -> dict[str, Callable]:
+def build_methods(names: list[str], weights: str | None, device: str,
+                  precision: str = "fp32") -> dict[str, Callable]:
     """Method callables by name: ``fmd`` (``FMDMethod``), ``fmd-gtpose`` (``FMDMethod`` given the ground-truth
     poses), ``fmd-classic`` (``FMDMethod`` given the classic pipeline's poses), ``classic``, ``colmap`` (imported
     lazily)."""
@@ -76,8 +80,9 @@ def build_methods(names: list[str], weights: str | None, device: str) -> dict[st
                 from baselines.classic import ClassicConfig, ClassicMethod
 
                 pose_method = ClassicMethod(ClassicConfig(depth=False))
-            methods[name] = FMDMethod(load_any_model(weights, device=device), device=device,
-                                      gt_pose=name == "fmd-gtpose", pose_method=pose_method)
+            model = load_any_model(weights, device=device)
+            model.default_precision = precision  # FMD.predict's precision (fmnet/precision.py)
+            methods[name] = FMDMethod(model, device=device, gt_pose=name == "fmd-gtpose", pose_method=pose_method)
         elif name == "classic":
             from baselines.classic import ClassicMethod
 
@@ -117,7 +122,7 @@ def run_evaluation(args: argparse.Namespace, method_names: list[str], views: lis
     if resamples < 0:
         raise ValueError(f"--bootstrap must be >= 0, got {resamples}")
     options = parse_options(args.option)
-    methods = build_methods(method_names, args.weights, args.device)
+    methods = build_methods(method_names, args.weights, args.device, getattr(args, "precision", "fp32"))
     from fmnet.data import make_dataset
 
     parts = []

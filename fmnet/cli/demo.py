@@ -55,6 +55,9 @@ def add_parser(subparsers, name: str = "demo", help: str | None = None) -> argpa
     p.add_argument("--size", type=parse_size, metavar="WxH",
                    help="image size (default: 320x256, the evaluation size of docs/results.md)")
     p.add_argument("--device", default=None, metavar="cpu|cuda", help="default: cuda when available, else cpu")
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="auto",
+                   help="network precision: auto (default: bf16 where the CPU has AMX bf16 or the GPU has bf16, "
+                        "else fp32, logged), fp32, or bf16 (autocast; the geometry stays float32)")
     p.add_argument("--no-classic", action="store_true", help="skip the classic baseline")
     p.add_argument("--quiet", action="store_true", help="no progress bar; the table is still printed")
     p.set_defaults(func=run)
@@ -133,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     try:
         model, _ = load_model(args.weights, device)
+        model.default_precision = args.precision  # FMD.predict's precision (fmnet/precision.py)
     except FileNotFoundError as exc:
         if args.weights is not None:
             raise

@@ -87,6 +87,9 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
     p.add_argument("--size", metavar="WxH", type=parse_size,
                    help="network input size (default: about the training resolution, multiples of 32, same aspect)")
     p.add_argument("--device", default=None, metavar="cpu|cuda", help="default: cuda when available, else cpu")
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="auto",
+                   help="network precision: auto (default: bf16 where the CPU has AMX bf16 or the GPU has bf16, "
+                        "else fp32, logged), fp32, or bf16 (autocast; the geometry stays float32)")
     p.add_argument("--baseline", type=float, metavar="METRES",
                    help="length of the first target's translation: makes depth and poses metric")
     p.add_argument("--poses", metavar="classic|FILE",
@@ -702,6 +705,7 @@ def run(args: argparse.Namespace) -> int:
     from fmnet.train.export import load_any_model
 
     model = load_any_model(args.weights, device=device)
+    model.default_precision = args.precision  # FMD.predict's precision (fmnet/precision.py)
     metric = args.baseline is not None or pose_file is not None
     unit = "metre" if metric else "unit-length translation"
     poses_from = ("network" if args.poses is None else "classic" if classic is not None else

@@ -156,7 +156,11 @@ class OptimSection:
         betas: Adam betas.
         weight_decay: Adam weight decay.
         grad_clip: clip the gradient norm to this value (0 = off).
-        amp: ``"none"``, ``"bf16"`` or ``"fp16"`` autocast; used on CUDA only (ignored on CPU).
+        amp: ``"none"``, ``"bf16"`` or ``"fp16"``: the training forward under ``torch.autocast``. ``"bf16"``
+            applies on the CPU (fast where it has AMX units: a training step in about 0.6-0.75x the fp32 time,
+            docs/performance.md; emulated and slower elsewhere, with a warning) and on CUDA; ``"fp16"`` on CUDA
+            only, with the GradScaler (on a CPU it trains in fp32, with a warning). The geometry stays float32
+            (fmgeo/_amp.py) and the losses are computed in float32; validation runs in fp32.
         known_pose_prob: share of targets whose ground-truth pose (plus noise) is given to the network.
         pose_noise_rot_deg: std of the rotation noise (degrees) added to known poses.
         pose_noise_trans_deg: std of the translation direction noise (degrees) added to known poses.

@@ -161,10 +161,34 @@ def _forward_stage(stage: str) -> str:
 
 
 def _autocast(cfg: TrainConfig, device: torch.device) -> contextlib.AbstractContextManager:
-    if device.type != "cuda" or cfg.optim.amp == "none":
+    """Autocast of the training forward for ``optim.amp``: bf16 on CPU and CUDA, fp16 on CUDA (with the
+    GradScaler); fp16 on a CPU trains in fp32 (warned once by :func:`_check_amp`)."""
+    amp = cfg.optim.amp
+    if amp == "none" or (amp == "fp16" and device.type != "cuda"):
         return contextlib.nullcontext()
-    dtype = torch.bfloat16 if cfg.optim.amp == "bf16" else torch.float16
-    return torch.autocast(device_type="cuda", dtype=dtype)
+    dtype = torch.bfloat16 if amp == "bf16" else torch.float16
+    return torch.autocast(device_type=device.type, dtype=dtype)
+
+
+def _check_amp(cfg: TrainConfig, device: torch.device) -> None:
+    """Log what ``optim.amp`` does on this device (and warn where it cannot apply)."""
+    amp = cfg.optim.amp
+    if amp == "none":
+        return
+    if amp == "fp16" and device.type != "cuda":
+        log.warning("optim.amp = 'fp16' applies on CUDA only; training on %s in fp32 (use 'bf16' on a CPU)",
+                    device.type)
+        return
+    if amp == "bf16":
+        from fmnet.precision import bf16_native
+
+        ok, why = bf16_native(device)
+        if not ok:
+            log.warning("optim.amp = 'bf16' on %s: %s; bf16 runs emulated and may be slower than 'none'",
+                        device.type, why)
+            return
+    log.info("optim.amp = %r: training forward under torch.autocast on %s%s", amp, device.type,
+             " with the GradScaler" if amp == "fp16" else "")
 
 
 def _validate(model: FMD, val_set: Any, device: torch.device) -> dict[str, Any]:
@@ -312,6 +336,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
         stage = cfg.stages[stage_i]
         if stage_i != state["stage_index"]:
             state.update(stage_index=stage_i, stage_step=0)
+    _check_amp(cfg, dev)
         if state["stage_step"] >= stage.steps:
             continue
         params = _set_stage_trainable(bare, stage.name)

@@ -1,0 +1,130 @@
+"""Numerical precision of inference and training: ``fp32``, ``bf16`` (autocast) or ``auto``, and CPU detection.
+
+``bf16`` runs the networks under ``torch.autocast`` in bfloat16 (the convolutions through oneDNN, which uses the
+AMX units of CPUs that have them, or the tensor cores of a GPU), while fmgeo keeps the geometry in float32 (see
+fmgeo/_amp.py). ``auto`` chooses bf16 only where the hardware runs it natively and falls back to fp32 otherwise,
+saying so in a log line:
+
+- CPU: bf16 when oneDNN reports bf16 support (``torch.ops.mkldnn._is_mkldnn_bf16_supported()``) *and* the CPU has
+  AMX tiles for bf16 (``amx_bf16`` in ``/proc/cpuinfo``); without AMX, AVX-512-BF16 alone made the small network
+  no faster than fp32 in our measurements, and CPUs without either emulate bf16 slowly;
+- CUDA: bf16 when ``torch.cuda.is_bf16_supported()`` (Ampere and later), else fp32.
+
+The choice of the defaults is measured in docs/performance.md (bench/precision.py): on an AMX CPU bf16 keeps the
+depth within 0.3% (median |log ratio|) of fp32 and is faster; the Python API defaults to ``fp32`` (bit-for-bit
+reproducible results), ``fmd infer`` and ``fmd demo`` to ``auto``, ``fmd eval`` and ``fmd compare`` to ``fp32``
+(the published tables).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import logging
+import platform
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["PRECISIONS", "cpu_capabilities", "bf16_native", "resolve_precision", "autocast", "amp_dtype"]
+
+log = logging.getLogger(__name__)
+
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return set(line.split(":", 1)[1].split())
+    return set()
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _mkldnn_bf16() -> bool:
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_capabilities() -> dict[str, Any]:
+    """What this CPU offers for low precision: model name, ``avx512f``, ``avx512_bf16``, ``amx_bf16``,
+    ``amx_fp16`` (from ``/proc/cpuinfo``; False where it cannot be read), oneDNN's bf16 support, torch threads."""
+    flags = _cpu_flags()
+    return {
+        "cpu": _cpu_model(),
+        "avx512f": "avx512f" in flags,
+        "avx512_bf16": "avx512_bf16" in flags,
+        "amx_bf16": "amx_bf16" in flags,
+        "amx_fp16": "amx_fp16" in flags,
+        "mkldnn_bf16": _mkldnn_bf16(),
+        "threads": torch.get_num_threads(),
+    }
+
+
+def bf16_native(device: str | torch.device = "cpu") -> tuple[bool, str]:
+    """Whether ``device`` runs bf16 natively, and why (for the log line)."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        ok = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+        return ok, ("CUDA bf16 supported" if ok else "this GPU has no native bf16")
+    if dev.type != "cpu":
+        return False, f"no bf16 policy for device type {dev.type!r}"
+    caps = cpu_capabilities()
+    if not caps["mkldnn_bf16"]:
+        return False, "oneDNN reports no bf16 support on this CPU"
+    if not caps["amx_bf16"]:
+        return False, "this CPU has no AMX bf16 units (amx_bf16 missing from /proc/cpuinfo)"
+    return True, "AMX bf16 available"
+
+
+def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str:
+    """``"fp32"`` or ``"bf16"`` for ``precision`` in :data:`PRECISIONS` on ``device``.
+
+    ``auto`` gives bf16 where :func:`bf16_native` and fp32 otherwise (logged at INFO). An explicit ``bf16`` is
+    honoured everywhere (autocast emulates it where the hardware lacks it), with a warning where that is slow.
+
+    Raises:
+        ValueError: an unknown precision.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "fp32":
+        return "fp32"
+    ok, why = bf16_native(device)
+    if precision == "bf16":
+        if not ok:
+            log.warning("precision bf16 on %s: %s; it runs emulated and may be slower than fp32", device, why)
+        return "bf16"
+    choice = "bf16" if ok else "fp32"
+    log.info("precision auto on %s: %s (%s)", torch.device(device).type, choice, why)
+    return choice
+
+
+def amp_dtype(precision: str) -> torch.dtype | None:
+    """The autocast dtype of a resolved precision (``None`` for fp32); ``"fp16"`` (CUDA training) too."""
+    return {"fp32": None, "none": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
+
+
+def autocast(precision: str, device: str | torch.device) -> contextlib.AbstractContextManager:
+    """``torch.autocast`` for a resolved precision (``fp32``/``none``: a null context)."""
+    dtype = amp_dtype(precision)
+    if dtype is None:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=dtype)

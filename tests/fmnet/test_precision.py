@@ -1,0 +1,111 @@
+"""Mixed precision of the whole FMD: forward + backward under CPU bf16 autocast against float32, predict's
+``precision`` argument, ``auto`` detection and its fp32 fallback, and ``optim.amp`` in the training loop."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+
+import fmgeo
+import fmnet.precision as precision
+from fmnet.model import FMD
+from tests.fmnet._pair import render_pair, tiny_config
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return render_pair(64, 96, num_targets=2)
+
+
+def _loss(out, p):
+    N = p.targets.shape[1]
+    R_gt, t_gt = p.T_tgt_src[..., :3, :3], p.T_tgt_src[..., :3, 3]
+    r_gt = fmgeo.matrix_to_axis_angle(R_gt.reshape(-1, 3, 3)).reshape(1, N, 3)
+    out = {k: (v.float() if isinstance(v, torch.Tensor) else [x.float() for x in v]) for k, v in out.items()}
+    return (fmgeo.flow_loss(out["flows"], p.flow, p.flow_valid)
+            + fmgeo.motion_loss(out["rotations"], out["translations"], r_gt, t_gt)
+            + fmgeo.scale_invariant_depth_loss(out["log_depths"], p.depth)
+            + fmgeo.depth_gradient_loss(out["log_depths"], p.depth))
+
+
+def _run(model, p, amp: bool, known: bool):
+    model.zero_grad(set_to_none=True)
+    T = p.T_tgt_src if known else None
+    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if amp else torch.autocast("cpu", enabled=False)
+    with ctx:
+        out = model(p.source, p.targets, p.K, T_tgt_src=T)
+    loss = _loss(out, p)
+    loss.backward()
+    grads = torch.cat([q.grad.flatten() for q in model.parameters() if q.grad is not None])
+    return out, loss.detach(), grads
+
+
+@pytest.mark.parametrize("known", [False, True])
+def test_fmd_forward_backward_bf16_autocast_matches_float32(pair, known):
+    torch.manual_seed(0)
+    model = FMD(tiny_config()).train()
+    out32, loss32, g32 = _run(model, pair, amp=False, known=known)
+    out16, loss16, g16 = _run(model, pair, amp=True, known=known)
+    # dtypes: the geometry outputs are float32
+    assert out16["R"].dtype == torch.float32
+    assert out16["flows"][-1].dtype == torch.float32  # regularised epipolar flow + residual
+    # values: bf16 has 8 significant bits; the tiny random network amplifies little of it
+    f32, f16 = out32["flows"][-1], out16["flows"][-1].float()
+    assert (f16 - f32).abs().max() < 0.05 * f32.abs().max() + 0.05
+    logr = (out16["depth"].detach().float().log() - out32["depth"].detach().log()).abs()
+    assert float(logr.median()) < 0.03, f"median |log ratio| {float(logr.median()):.4f}"
+    assert abs(float(loss16) - float(loss32)) < 0.03 * abs(float(loss32))
+    # gradients: finite, every parameter reached, and pointing the same way as in float32
+    assert g16.numel() == g32.numel() and bool(torch.isfinite(g16).all())
+    cos = torch.nn.functional.cosine_similarity(g16, g32, dim=0)
+    assert float(cos) > 0.95, f"cosine of bf16 and fp32 gradients {float(cos):.3f}"
+
+
+def test_predict_precision_argument(pair):
+    torch.manual_seed(0)
+    model = FMD(tiny_config()).eval()
+    a = model.predict(pair.source, pair.targets, pair.K, precision="fp32")
+    b = model.predict(pair.source, pair.targets, pair.K, precision="bf16")
+    for name in ("depth", "R", "t", "flows", "T_tgt_src"):
+        assert getattr(b, name).dtype == torch.float32, name
+    assert float((b.depth.log() - a.depth.log()).abs().median()) < 0.03
+    c = model.predict(pair.source, pair.targets, pair.K)  # default_precision = fp32: bit-identical
+    assert torch.equal(c.depth, a.depth)
+    with pytest.raises(ValueError, match="precision must be one of"):
+        model.predict(pair.source, pair.targets, pair.K, precision="fp16")
+
+
+def test_auto_falls_back_without_amx(monkeypatch, caplog):
+    caps = dict(precision.cpu_capabilities())
+    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": False})
+    with caplog.at_level(logging.INFO, logger="fmnet.precision"):
+        assert precision.resolve_precision("auto", "cpu") == "fp32"
+    assert "no AMX bf16" in caplog.text
+    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": True, "mkldnn_bf16": True})
+    assert precision.resolve_precision("auto", "cpu") == "bf16"
+    assert precision.resolve_precision("fp32", "cpu") == "fp32"
+    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "mkldnn_bf16": False})
+    with caplog.at_level(logging.WARNING, logger="fmnet.precision"):
+        assert precision.resolve_precision("bf16", "cpu") == "bf16"  # honoured, with a warning
+    assert "emulated" in caplog.text
+
+
+def test_cpu_capabilities_keys():
+    caps = precision.cpu_capabilities()
+    assert {"cpu", "avx512f", "avx512_bf16", "amx_bf16", "mkldnn_bf16", "threads"} <= set(caps)
+
+
+def test_training_loop_autocast_on_cpu():
+    from fmnet.train.config import TrainConfig
+    from fmnet.train.loop import _autocast
+
+    cfg = TrainConfig()
+    cpu = torch.device("cpu")
+    for amp, enabled in (("none", False), ("bf16", True), ("fp16", False)):
+        c = cfg.__class__(**{**cfg.__dict__, "optim": cfg.optim.__class__(**{**cfg.optim.__dict__, "amp": amp})})
+        with _autocast(c, cpu):
+            assert torch.is_autocast_enabled("cpu") is enabled, amp
+            if enabled:
+                assert torch.get_autocast_dtype("cpu") == torch.bfloat16
