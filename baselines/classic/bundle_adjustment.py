@@ -4,13 +4,21 @@ Unknowns: the rotation (axis-angle update on the left, 3 dof), the unit translat
 point per match in inverse-depth form ``X = (a, b, 1) / rho`` in the source frame (3 dof). The camera block is
 solved by the Schur complement of the block-diagonal point block, so a step costs O(N). Jacobians come from
 closed-form derivatives of the pinhole projection. A Huber loss limits the pull of residual outliers.
+
+:func:`refine_relative_pose_colmap` is the C++ alternative for the motion alone: pycolmap's (Ceres)
+``refine_relative_pose``, which minimises the tangent Sampson error over the 5 motion dof without points. The
+classic pipeline uses it for the inlier re-selection rounds and this module's bundle adjustment once at the end,
+for the structure and the final polish (see docs/performance.md, "Classic pipeline").
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from kornia.geometry.epipolar import cross_product_matrix
+
 from fmgeo import axis_angle_to_matrix
 
 from baselines.classic.triangulation import normalized_from_pixels, triangulate_matches
@@ -56,15 +64,6 @@ class BundleAdjustmentResult:
     iterations: int
 
 
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    z = torch.zeros_like(v[..., 0])
-    return torch.stack([
-        torch.stack([z, -v[..., 2], v[..., 1]], -1),
-        torch.stack([v[..., 2], z, -v[..., 0]], -1),
-        torch.stack([-v[..., 1], v[..., 0], z], -1),
-    ], -2)
-
-
 def _tangent_basis(t: torch.Tensor) -> torch.Tensor:
     """``(3, 2)`` orthonormal basis of the plane orthogonal to unit ``t``."""
     a = torch.zeros(3, dtype=t.dtype)
@@ -101,7 +100,7 @@ def _residuals_and_jacobians(pts: torch.Tensor, R: torch.Tensor, t: torch.Tensor
         torch.stack([fx / z, s / z, -(fx * h[:, 0] + s * h[:, 1]) / z**2], dim=1),
         torch.stack([zero, fy / z, -fy * h[:, 1] / z**2], dim=1),
     ], dim=1)  # (N, 2, 3)
-    dh_dw = -_skew(Rx)  # (N, 3, 3)
+    dh_dw = -cross_product_matrix(Rx)  # (N, 3, 3)
     dh_dtau = pts[:, 2, None, None] * B[None]  # (N, 3, 2)
     dh_dp = torch.stack([R[:, 0].expand(n, 3), R[:, 1].expand(n, 3), t.expand(n, 3)], dim=2)  # (N, 3, 3)
     Jc = torch.zeros(n, 4, 5, dtype=pts.dtype)
@@ -125,6 +124,30 @@ def _robust_cost_and_weights(r: torch.Tensor, delta: float) -> tuple[torch.Tenso
 
 def _mean_error(r: torch.Tensor) -> float:
     return float(torch.cat([r[:, :2].norm(dim=1), r[:, 2:].norm(dim=1)]).mean())
+
+
+def _initial_points(R: torch.Tensor, t: torch.Tensor, obs_src: torch.Tensor, obs_tgt: torch.Tensor,
+                    K: torch.Tensor) -> torch.Tensor:
+    """Triangulated (DLT) points in inverse-depth form ``(a, b, rho)`` (``rho = 1e-6`` where not in front)."""
+    X, _ = triangulate_matches(obs_src, obs_tgt, K, R, t)
+    z = X[:, 2]
+    good = z > 1e-6
+    ray_obs = normalized_from_pixels(obs_src, K)
+    ab = torch.where(good[:, None], X[:, :2] / torch.where(good, z, torch.ones_like(z))[:, None], ray_obs)
+    rho = torch.where(good, 1.0 / torch.where(good, z, torch.ones_like(z)), torch.full_like(z, 1e-6))
+    return torch.cat([ab, rho[:, None]], dim=1)
+
+
+def reprojection_error(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts_tgt: torch.Tensor,
+                       K: torch.Tensor) -> float:
+    """Mean reprojection error (pixels, both views) of the matches triangulated with the motion (what
+    :func:`refine_two_view` reports as ``error_before``)."""
+    dt = torch.float64
+    R, t, K, obs_src, obs_tgt = R.to(dt), t.to(dt), K.to(dt), pts_src.to(dt), pts_tgt.to(dt)
+    t = t / t.norm().clamp(min=1e-12)
+    pts = _initial_points(R, t, obs_src, obs_tgt, K)
+    r, _, _ = _residuals_and_jacobians(pts, R, t, _tangent_basis(t), K, obs_src, obs_tgt, jacobians=False)
+    return _mean_error(r)
 
 
 def refine_two_view(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts_tgt: torch.Tensor,
@@ -158,13 +181,7 @@ def refine_two_view(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts
     R, t, K = R.to(dt), t.to(dt), K.to(dt)
     obs_src, obs_tgt = pts_src.to(dt), pts_tgt.to(dt)
     t = t / t.norm().clamp(min=1e-12)
-    X, _ = triangulate_matches(obs_src, obs_tgt, K, R, t)
-    z = X[:, 2]
-    good = z > 1e-6
-    ray_obs = normalized_from_pixels(obs_src, K)
-    ab = torch.where(good[:, None], X[:, :2] / torch.where(good, z, torch.ones_like(z))[:, None], ray_obs)
-    rho = torch.where(good, 1.0 / torch.where(good, z, torch.ones_like(z)), torch.full_like(z, 1e-6))
-    pts = torch.cat([ab, rho[:, None]], dim=1)
+    pts = _initial_points(R, t, obs_src, obs_tgt, K)
     B = _tangent_basis(t)
     r, _, _ = _residuals_and_jacobians(pts, R, t, B, K, obs_src, obs_tgt, jacobians=False)
     error_before = _mean_error(r)
@@ -217,3 +234,38 @@ def refine_two_view(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts
     points = torch.cat([pts[:, :2], torch.ones_like(rho[:, None])], dim=1) / rho[:, None]
     return BundleAdjustmentResult(R=R, t=t, points=points, inv_depth=rho, error_before=error_before,
                                   error_after=_mean_error(r), iterations=it)
+
+
+def refine_relative_pose_colmap(R: torch.Tensor, t: torch.Tensor, pts_src: torch.Tensor, pts_tgt: torch.Tensor,
+                                K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Refine a two-view motion by pycolmap's ``refine_relative_pose`` (Ceres, tangent Sampson error, no points).
+
+    Args:
+        R: ``(3, 3)`` rotation of ``T_tgt_src``.
+        t: ``(3,)`` translation (any norm).
+        pts_src: ``(N, 2)`` inlier source pixels (fmd's integer pixel centres).
+        pts_tgt: ``(N, 2)`` inlier target pixels.
+        K: ``(3, 3)`` shared intrinsics, zero skew (Ceres' defaults: at most 50 iterations).
+
+    Returns:
+        ``(R (3, 3), t (3,))`` float64, unit ``t``; the input motion when pycolmap returns nothing.
+    """
+    import pycolmap
+
+    Kd = K.detach().to(torch.float64).cpu().numpy()
+    # COLMAP puts pixel centres at half-integers: the principal point and the observations both move by 0.5
+    cam = pycolmap.Camera(model="PINHOLE", width=int(2 * Kd[0, 2] + 2), height=int(2 * Kd[1, 2] + 2),
+                          params=[Kd[0, 0], Kd[1, 1], Kd[0, 2] + 0.5, Kd[1, 2] + 0.5])
+    R64 = R.detach().to(torch.float64).cpu()
+    U, _, Vh = torch.linalg.svd(R64)
+    T0 = pycolmap.Rigid3d(pycolmap.Rotation3d(np.ascontiguousarray((U @ Vh).numpy())),
+                          t.detach().to(torch.float64).cpu().numpy())
+    ps = np.ascontiguousarray(pts_src.detach().to(torch.float64).cpu().numpy() + 0.5)
+    pt = np.ascontiguousarray(pts_tgt.detach().to(torch.float64).cpu().numpy() + 0.5)
+    out = pycolmap.refine_relative_pose(T0, cam, ps, cam, pt, np.ones((len(ps), 1), bool))
+    if not out:
+        return R64, t.detach().to(torch.float64).cpu() / t.norm().clamp(min=1e-12)
+    T = out["cam2_from_cam1"]
+    R_new = torch.from_numpy(np.asarray(T.rotation.matrix(), dtype=np.float64))
+    t_new = torch.from_numpy(np.asarray(T.translation, dtype=np.float64).reshape(3))
+    return R_new, t_new / t_new.norm().clamp(min=1e-12)

@@ -9,7 +9,8 @@ import numpy as np
 import torch
 
 from baselines.classic._inputs import check_intrinsics_3x3, image_to_gray_tensor
-from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, refine_two_view
+from baselines.classic.bundle_adjustment import (BundleAdjustmentConfig, refine_relative_pose_colmap, refine_two_view,
+                                                 reprojection_error)
 from baselines.classic.errors import ClassicFailure
 from baselines.classic.essential import essential_from_fundamental_k, pose_from_essential
 from baselines.classic.features import SiftConfig, SiftFeatures, match_descriptors, sift_features
@@ -27,10 +28,12 @@ class PoseConfig:
     Attributes:
         sift: feature detection and matching options.
         ransac: fundamental-matrix RANSAC options.
-        bundle_adjustment: two-view refinement options.
-        refine: run the two-view bundle adjustment (otherwise the RANSAC pose is returned).
-        reselect_rounds: after bundle adjustment, re-select the inliers among all matches with the refined motion
-            (Sampson distance below the RANSAC threshold) and adjust again, this many times.
+        bundle_adjustment: two-view bundle adjustment options.
+        refine: refine the RANSAC pose (otherwise it is returned as it is).
+        pose_refiner: ``"colmap"``: pycolmap's C++ ``refine_relative_pose`` (tangent Sampson error) in the
+            re-selection rounds, then one two-view bundle adjustment; ``"ba"``: the bundle adjustment in every round.
+        reselect_rounds: after refinement, re-select the inliers among all matches with the refined motion
+            (Sampson distance below the RANSAC threshold) and refine again, this many times.
         min_matches: fail with fewer putative matches than this.
         min_inliers: fail with fewer RANSAC inliers than this.
         min_front_ratio: fail when fewer than this fraction of inliers triangulate in front of both cameras.
@@ -40,6 +43,7 @@ class PoseConfig:
     ransac: RansacConfig = field(default_factory=RansacConfig)
     bundle_adjustment: BundleAdjustmentConfig = field(default_factory=BundleAdjustmentConfig)
     refine: bool = True
+    pose_refiner: str = "colmap"
     reselect_rounds: int = 2
     min_matches: int = 30
     min_inliers: int = 20
@@ -102,7 +106,8 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         raise ClassicFailure(f"too few matches: {len(idx)} < {max(8, config.min_matches)}", "matches", info)
     p_src = torch.from_numpy(f_src.keypoints[idx[:, 0]])
     p_tgt = torch.from_numpy(f_tgt.keypoints[idx[:, 1]])
-    rs = fundamental_ransac(p_src, p_tgt, config.ransac, K=Kd)
+    # the refinement below continues in the calibrated model, so the RANSAC's own calibrated LO is skipped
+    rs = fundamental_ransac(p_src, p_tgt, config.ransac, K=Kd, calibrated_lo=not config.refine)
     inl = rs.inliers
     info.update(num_inliers=int(inl.sum()), ransac_iterations=rs.iterations)
     if info["num_inliers"] < max(8, config.min_inliers):
@@ -116,14 +121,16 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         raise ClassicFailure(f"no motion puts enough inliers in front of both cameras: {n_front} of {len(s_in)}",
                              "cheirality", info)
     if config.refine:
+        error_before = reprojection_error(R, t, s_in, t_in, Kd)
         thr_sq = float(config.ransac.threshold) ** 2
-        error_before = None
         for round_ in range(config.reselect_rounds + 1):
-            ba = refine_two_view(R, t, s_in, t_in, Kd, config.bundle_adjustment)
-            if not (torch.isfinite(ba.R).all() and torch.isfinite(ba.t).all()):
-                raise ClassicFailure("bundle adjustment diverged", "refinement", info)
-            error_before = ba.error_before if error_before is None else error_before
-            R, t = ba.R, ba.t
+            if config.pose_refiner == "colmap":
+                R, t = refine_relative_pose_colmap(R, t, s_in, t_in, Kd)
+            else:
+                ba = refine_two_view(R, t, s_in, t_in, Kd, config.bundle_adjustment)
+                R, t = ba.R, ba.t
+            if not (torch.isfinite(R).all() and torch.isfinite(t).all()):
+                raise ClassicFailure("pose refinement diverged", "refinement", info)
             if round_ == config.reselect_rounds:
                 break
             new_inl = sampson_error_sq(p_src, p_tgt, fundamental_from_motion(R, t, Kd)[None])[0] < thr_sq
@@ -131,6 +138,10 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
                 break
             inl = new_inl
             s_in, t_in = p_src[inl], p_tgt[inl]
+        ba = refine_two_view(R, t, s_in, t_in, Kd, config.bundle_adjustment)  # structure and final polish
+        if not (torch.isfinite(ba.R).all() and torch.isfinite(ba.t).all()):
+            raise ClassicFailure("bundle adjustment diverged", "refinement", info)
+        R, t = ba.R, ba.t
         info["num_inliers"] = int(inl.sum())
         depth = torch.where(ba.inv_depth > 1e-6, 1.0 / ba.inv_depth, torch.zeros_like(ba.inv_depth))
         info.update(reproj_error_before=error_before, reproj_error_after=ba.error_after,

@@ -1,12 +1,23 @@
-"""RANSAC for the fundamental matrix with vectorised 8-point hypotheses, MSAC scoring and local optimisation."""
+"""Robust fundamental / essential estimation: OpenCV's C++ USAC (MAGSAC++) generates and scores the hypotheses,
+the normalised 8-point algorithm (kornia) fits the model to the consensus set, refined by local optimisation.
+
+The hypothesis loop (minimal samples, scoring every match, adaptive stopping) is the expensive part of RANSAC and
+gains nothing from being differentiable, so it runs in C++: ``cv2.findEssentialMat(USAC_MAGSAC)`` (5-point
+hypotheses) when the intrinsics are known, ``cv2.findFundamentalMat(USAC_MAGSAC)`` (7-point) otherwise. The model
+the classic baseline reports is then fitted to OpenCV's inliers by the method itself: iteratively reweighted
+normalised 8-point refits (kornia's ``find_fundamental``) approximating Sampson minimisation, and, with ``K``, the
+calibrated local optimisation (``E = K^T F K``, cheirality, two-view bundle adjustment, re-selected inliers).
+"""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+import cv2
+import numpy as np
 import torch
 
+import fmgeo
 from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, refine_two_view
 from baselines.classic.eight_point import fundamental_from_matches, sampson_error_sq, sampson_gradient_norm_sq
 from baselines.classic.essential import essential_from_fundamental_k, pose_from_essential
@@ -14,23 +25,22 @@ from baselines.classic.essential import essential_from_fundamental_k, pose_from_
 
 @dataclass(frozen=True)
 class RansacConfig:
-    """Options of the fundamental-matrix RANSAC.
+    """Options of the robust fundamental-matrix estimate.
 
     Attributes:
-        threshold: inlier threshold on the Sampson distance, pixels.
-        confidence: stop when the probability of having drawn an all-inlier sample reaches this.
+        threshold: inlier threshold on the Sampson distance, pixels (the consensus set of the final model).
+        hypothesis_threshold: threshold passed to OpenCV's USAC for its hypothesis scoring, pixels (MAGSAC++
+            marginalises over noise scales up to it).
+        confidence: stop drawing hypotheses when the probability of having drawn an all-inlier sample reaches this.
         max_iterations: hypotheses at most.
-        min_iterations: hypotheses at least.
-        batch_size: hypotheses solved together per 8-point call.
-        lo_iterations: iteratively reweighted 8-point refits (LO-RANSAC) run on every new best hypothesis.
-        seed: seed of the sampler, so results are reproducible.
+        lo_iterations: iteratively reweighted 8-point refits of the consensus set.
+        seed: state of OpenCV's sampler, so results are reproducible.
     """
 
     threshold: float = 3.0
+    hypothesis_threshold: float = 1.0
     confidence: float = 0.9999
-    max_iterations: int = 20000
-    min_iterations: int = 10000
-    batch_size: int = 256
+    max_iterations: int = 10000
     lo_iterations: int = 8
     seed: int = 0
 
@@ -42,7 +52,7 @@ class RansacResult:
     Attributes:
         F: ``(3, 3)`` float64 fundamental matrix, ``[x_t, 1]^T F [x_s, 1] = 0``.
         inliers: ``(N,)`` bool mask of the correspondences within the threshold.
-        iterations: hypotheses drawn.
+        iterations: 8-point refits of the local optimisation (the USAC hypotheses are OpenCV's).
         score: MSAC cost (sum of truncated squared Sampson distances) of ``F``.
     """
 
@@ -57,12 +67,18 @@ def _msac_score(err_sq: torch.Tensor, thr_sq: float) -> torch.Tensor:
 
 
 def _local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, F: torch.Tensor, thr_sq: float,
-                        iterations: int) -> tuple[torch.Tensor, float]:
-    """Refit F to its inliers by iteratively reweighted 8-point steps that approximate Sampson minimisation."""
+                        iterations: int) -> tuple[torch.Tensor, float, int]:
+    """Refit F to its inliers by iteratively reweighted 8-point steps that approximate Sampson minimisation.
+
+    Returns:
+        ``(F, MSAC score, refits run)``.
+    """
     best_F = F
     best_score = float(_msac_score(sampson_error_sq(pts_src, pts_tgt, F[None]), thr_sq))
     cur = F
+    refits = 0
     for _ in range(iterations):
+        refits += 1
         err = sampson_error_sq(pts_src, pts_tgt, cur[None])[0]
         inl = err < thr_sq
         if int(inl.sum()) < 8:
@@ -81,16 +97,14 @@ def _local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, F: torch.T
             cur = cand
         else:
             break
-    return best_F, best_score
+    return best_F, best_score, refits
 
 
 def fundamental_from_motion(R: torch.Tensor, t: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """``F = K^-T [t]_x R K^-1`` of a calibrated motion ``T_tgt_src`` (shared ``K``)."""
-    Kinv = torch.linalg.inv(K)
-    tx = torch.zeros(3, 3, dtype=R.dtype)
-    tx[0, 1], tx[0, 2], tx[1, 2] = -t[2], t[1], -t[0]
-    tx = tx - tx.T
-    return Kinv.T @ tx @ R @ Kinv
+    """``F = K^-T [t]_x R K^-1`` of a calibrated motion ``T_tgt_src`` (shared ``(3, 3)`` K; unbatched
+    :func:`fmgeo.fundamental_from_pose`)."""
+    dt = R.dtype
+    return fmgeo.fundamental_from_pose(K.to(dt)[None], K.to(dt)[None], R[None], t.to(dt)[None])[0]
 
 
 def calibrated_local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, F: torch.Tensor, K: torch.Tensor,
@@ -121,26 +135,52 @@ def calibrated_local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, 
     return best_F, best_score
 
 
+def _usac_inliers(pts_src: np.ndarray, pts_tgt: np.ndarray, K: np.ndarray | None,
+                  config: RansacConfig) -> np.ndarray | None:
+    """OpenCV's USAC MAGSAC++ consensus set ``(N,)`` bool, or None when it finds no model."""
+    params = cv2.UsacParams()
+    params.confidence = float(config.confidence)
+    params.maxIterations = int(config.max_iterations)
+    params.threshold = float(config.hypothesis_threshold)
+    params.randomGeneratorState = int(config.seed)
+    params.sampler = cv2.SAMPLING_UNIFORM
+    params.score = cv2.SCORE_METHOD_MAGSAC
+    params.loMethod = cv2.LOCAL_OPTIM_SIGMA
+    params.loIterations = 10
+    params.loSampleSize = 50
+    if K is not None:
+        Kc = np.ascontiguousarray(K, dtype=np.float64)  # USAC silently returns None for non-contiguous K
+        dist = np.zeros((1, 5))
+        model, mask = cv2.findEssentialMat(pts_src, pts_tgt, Kc, Kc, dist, dist, params=params)
+    else:
+        model, mask = cv2.findFundamentalMat(pts_src, pts_tgt, params=params)
+    if model is None or mask is None:
+        return None
+    return mask.reshape(-1).astype(bool)
+
+
 def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor, config: RansacConfig | None = None,
-                       K: torch.Tensor | None = None) -> RansacResult:
+                       K: torch.Tensor | None = None, calibrated_lo: bool = True) -> RansacResult:
     """Robustly estimate the fundamental matrix of two views from putative matches.
 
-    Minimal samples of 8 correspondences are drawn in batches and solved together by the normalised 8-point
-    algorithm; each hypothesis is scored by MSAC on the Sampson distance of all matches; every improvement of
-    the best hypothesis is locally optimised by reweighted 8-point refits on its inliers (LO-RANSAC). The number of
-    hypotheses adapts to the inlier ratio of the best model. With the intrinsics ``K`` known, the local optimisation
-    continues in the calibrated model (:func:`calibrated_local_optimisation`: ``E = K^T F K``, cheirality, two-view
-    bundle adjustment, re-selected inliers), so the winner and its inliers obey the 5-dof essential constraint
-    rather than only the 7-dof fundamental one.
+    OpenCV's USAC (MAGSAC++ scoring, uniform sampler, seeded) draws and scores the hypotheses in C++: 5-point
+    essential matrices when ``K`` is given, 7-point fundamental matrices otherwise. Its consensus set is then
+    fitted by the normalised 8-point algorithm (kornia) and locally optimised by reweighted 8-point refits that
+    approximate Sampson minimisation; with ``K``, the local optimisation continues in the calibrated model
+    (:func:`calibrated_local_optimisation`: ``E = K^T F K``, cheirality, two-view bundle adjustment, re-selected
+    inliers), so the winner and its inliers obey the 5-dof essential constraint. The inliers are the matches
+    within ``config.threshold`` (Sampson, pixels) of the final model.
 
     Args:
         pts_src: ``(N, 2)`` source pixels, ``N >= 8``.
         pts_tgt: ``(N, 2)`` target pixels.
-        config: RANSAC options.
-        K: optional ``(3, 3)`` intrinsics shared by both views (calibrated local optimisation).
+        config: options.
+        K: optional ``(3, 3)`` intrinsics shared by both views (calibrated hypotheses and local optimisation).
+        calibrated_lo: with ``K``, run :func:`calibrated_local_optimisation` (a caller that refines the motion
+            itself, as :func:`~baselines.classic.pose.estimate_two_view` does, skips it).
 
     Returns:
-        The best fundamental matrix, its inlier mask, the iterations used and the score.
+        The fundamental matrix, its inlier mask, the local-optimisation refits and the MSAC score.
 
     Raises:
         ValueError: fewer than 8 correspondences, or shapes that differ.
@@ -156,33 +196,17 @@ def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor, config: Ran
     pts_tgt = pts_tgt.to(torch.float64)
     K = None if K is None else K.to(torch.float64)
     thr_sq = float(config.threshold) ** 2
-    gen = torch.Generator().manual_seed(int(config.seed))
-    best_F = torch.eye(3, dtype=torch.float64)
-    best_score = float("inf")
-    needed = float(config.max_iterations)
-    drawn = 0
-    log_fail = math.log(max(1e-12, 1.0 - config.confidence))
-    while drawn < min(max(needed, config.min_iterations), config.max_iterations):
-        b = int(min(config.batch_size, config.max_iterations - drawn))
-        idx = torch.rand(b, n, generator=gen).topk(8, dim=1).indices
-        F = fundamental_from_matches(pts_src[idx], pts_tgt[idx])
-        ok = torch.isfinite(F).flatten(1).all(dim=1)
-        F = torch.where(ok[:, None, None], F, torch.zeros_like(F))
-        scores = _msac_score(sampson_error_sq(pts_src, pts_tgt, F), thr_sq)
-        scores = torch.where(ok, scores, torch.full_like(scores, float("inf")))
-        drawn += b
-        k = int(scores.argmin())
-        if float(scores[k]) < best_score:
-            F_lo, s_lo = _local_optimisation(pts_src, pts_tgt, F[k], thr_sq, config.lo_iterations)
-            if K is not None:
-                F_lo, s_lo = calibrated_local_optimisation(pts_src, pts_tgt, F_lo, K, thr_sq)
-            if s_lo < best_score:
-                best_F, best_score = F_lo, s_lo
-            n_in = int((sampson_error_sq(pts_src, pts_tgt, best_F[None])[0] < thr_sq).sum())
-            w8 = (n_in / n) ** 8
-            if w8 >= 1.0:
-                needed = 0.0
-            elif w8 > 0.0:
-                needed = log_fail / math.log(1.0 - w8)
-    inliers = sampson_error_sq(pts_src, pts_tgt, best_F[None])[0] < thr_sq
-    return RansacResult(F=best_F, inliers=inliers, iterations=drawn, score=best_score)
+    seed_inl = _usac_inliers(pts_src.numpy(), pts_tgt.numpy(), None if K is None else K.numpy(), config)
+    if seed_inl is None or int(seed_inl.sum()) < 8:
+        empty = torch.zeros(n, dtype=torch.bool)
+        return RansacResult(F=torch.zeros(3, 3, dtype=torch.float64), inliers=empty, iterations=0,
+                            score=float("inf"))
+    inl = torch.from_numpy(seed_inl)
+    F = fundamental_from_matches(pts_src[inl][None], pts_tgt[inl][None])[0]
+    if not torch.isfinite(F).all():
+        F = torch.zeros(3, 3, dtype=torch.float64)
+    F, score, refits = _local_optimisation(pts_src, pts_tgt, F, thr_sq, config.lo_iterations)
+    if K is not None and calibrated_lo:
+        F, score = calibrated_local_optimisation(pts_src, pts_tgt, F, K, thr_sq)
+    inliers = sampson_error_sq(pts_src, pts_tgt, F[None])[0] < thr_sq
+    return RansacResult(F=F, inliers=inliers, iterations=refits, score=score)

@@ -42,10 +42,19 @@ class TestFundamentalRansac:
         b = fundamental_ransac(ps, pt, RansacConfig(seed=5))
         assert torch.equal(a.inliers, b.inliers) and torch.allclose(a.F, b.F)
 
-    def test_adaptive_iterations(self):
+    def test_opencv_consensus_refit_by_eight_point(self):
+        """OpenCV's USAC finds the consensus; the reported F is the kornia 8-point refit (rank 2, refits > 0)."""
         ps, pt, *_ = make_matches(100, noise=0.1)
-        res = fundamental_ransac(ps, pt, RansacConfig(min_iterations=64, batch_size=64))
-        assert res.iterations == 64, f"{res.iterations} hypotheses for outlier-free data"
+        res = fundamental_ransac(ps, pt)
+        assert res.inliers.all() and res.iterations >= 1
+        assert torch.linalg.matrix_rank(res.F).item() == 2
+
+    def test_no_model(self):
+        """Points without epipolar structure: USAC's consensus (if any) is small, never the whole set."""
+        g = torch.Generator().manual_seed(0)
+        ps, pt = torch.rand(60, 2, generator=g) * 300, torch.rand(60, 2, generator=g) * 300
+        res = fundamental_ransac(ps, pt, RansacConfig(threshold=0.5))
+        assert res.inliers.sum() < 40
 
     @pytest.mark.parametrize("shape_src,shape_tgt", [((7, 2), (7, 2)), ((10, 3), (10, 3)), ((10, 2), (9, 2))])
     def test_bad_input(self, shape_src, shape_tgt):
