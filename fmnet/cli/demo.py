@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from fmnet.cli.infer import load_model, predict_views, resolve_device
+from fmnet.cli.infer import _check_out, _validity, load_model, predict_views, resolve_device
 from fmnet.io import parse_size, write_depth_npy, write_image, write_prediction
 from fmnet.io.visualize import color_from_inverse_depth, inverse_depth_range
 from fmnet.model import DEFAULT_WEIGHTS
@@ -163,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
         classic = ClassicMethod()
         logging.getLogger("baselines").setLevel(logging.WARNING)  # its per-target INFO lines would break the bar
     out_root = Path(args.out)
+    _check_out(out_root)
     rows = []
     for views in VIEWS:
         n = views - 1
@@ -176,9 +177,8 @@ def run(args: argparse.Namespace) -> int:
                                    flows_gt=sample["flow"][:n], flows_valid=sample["flow_valid"][:n])
         rows.append(dict(views=views, method="fmd", time=elapsed, **err))
         names = [f"target{i + 1}.png" for i in range(n)]
-        write_prediction(folder, source, K, depth, flows, T, targets=targets, source_name="source.png",
-                         target_names=names, depth_gt=depth_gt)
-        write_depth_npy(folder / "gt_depth.npy", depth_gt)
+        valid, info, warnings = _validity(flows, K, T, names, "source.png", source, targets)
+        extras = {"gt_depth.npy": lambda path: write_depth_npy(path, depth_gt)}
         bar.update()
         if classic is not None:
             bar.set_postfix_str(f"classic, {views} views")
@@ -206,8 +206,17 @@ def run(args: argparse.Namespace) -> int:
             d = res["depth"].double()
             ok = (d > 0) & (depth_gt > 0)
             ratio = float((depth_gt[ok] / d[ok]).median()) if ok.any() else 1.0
-            write_image(folder / "classic_depth_color.png", color_from_inverse_depth(d * ratio, rng))
+            classic_png = color_from_inverse_depth(d * ratio, rng)
+            extras["classic_depth_color.png"] = lambda path, img=classic_png: write_image(path, img)
             bar.update()
+
+        def write_extras(tmp: Path, extras=extras) -> None:
+            for name, write in extras.items():
+                write(tmp / name)
+
+        write_prediction(folder, source, K, depth, flows, T, targets=targets, source_name="source.png",
+                         target_names=names, depth_gt=depth_gt, valid=valid, extra=write_extras,
+                         summary={"warnings": warnings, **info})
     bar.close()
     weights = args.weights or "the shipped weights (fmnet/weights/fmd_default.pt)"
     _print_table(rows, f"fmd demo: synthetic scene seed {args.seed}, {size[0]}x{size[1]}, {weights}, "
