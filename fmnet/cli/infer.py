@@ -1,8 +1,10 @@
 """``fmd infer``: depth, flow and relative poses for the user's own images.
 
-Reads the images and the camera, resizes to the network's input size (``--size`` or about the training
-resolution, sides multiples of 32, same aspect), runs :meth:`fmnet.FMD.predict` once per source and writes the
-files of :func:`fmnet.io.write_prediction` into ``OUT/<source stem>/``.
+Checks every input first (images, camera, poses, ``--out``, memory), then loads the model, resizes to the
+network's input size (``--size`` or about the training resolution, sides multiples of 32, same aspect), runs
+:meth:`fmnet.FMD.predict` once per source, brings depth, validity and flow back to the images' resolution and
+writes the files of :func:`fmnet.io.write_prediction` into ``OUT/<source stem>/`` (atomically, ``summary.json``
+last).
 
 Scale: depth and translations are in units of the first target's translation (whose length is 1) or, with
 ``--baseline B``, in the units of ``B`` (metres). The network predicts every target's translation with unit length;
@@ -57,12 +59,15 @@ examples:
   # come out in the units of the file's translations
   fmd infer src.png t1.png --intrinsics K.txt --poses my_poses.txt --out out/
 
-  # camera from a COLMAP model (sparse/0 or a cameras.txt / cameras.bin)
+  # camera from a COLMAP model (sparse/0 or a cameras.txt / cameras.bin); its poses too
   fmd infer images/a.jpg images/b.jpg --colmap sparse/0 --out out/ --size 448x320
+  fmd infer images/ --sequence --colmap sparse/0 --poses sparse/0 --out out/
 
-output per source (OUT/<source stem>/): depth.npy (float32), depth.pfm, depth_div<D>.png (16-bit, depth = v/D),
-depth_color.png, flow_<i>_<target>.flo/.png, poses.txt (4x4 T_tgt_src: X_tgt = R X_src + t), poses_tum.txt,
-colmap/, points.ply, summary.png, plus source.png / target_*.png / intrinsics.txt at the network's resolution.
+output per source (OUT/<source stem>/, at the images' own resolution, written completely or not at all):
+depth.npy (float32, 0 = no usable parallax), depth.pfm, depth_div<D>.png (16-bit, depth = v/D), depth_color.png,
+flow_<i>_<target>.flo/.png, poses.txt (4x4 T_tgt_src: X_tgt = R X_src + t), poses_tum.txt, colmap/ (camera,
+poses, coloured points), points.ply, summary.png, source.png / target_*.png / intrinsics.txt, and summary.json
+(written last: validity, parallax, warnings, files).
 """
 
 DEFAULT_PIXELS = 320 * 256
@@ -92,10 +97,11 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
                         "else fp32, logged), fp32, or bf16 (autocast; the geometry stays float32)")
     p.add_argument("--baseline", type=float, metavar="METRES",
                    help="length of the first target's translation: makes depth and poses metric")
-    p.add_argument("--poses", metavar="classic|FILE",
+    p.add_argument("--poses", metavar="classic|FILE|DIR",
                    help="poses that replace the network's: 'classic' (the SIFT + 8-point pipeline, per source; "
-                        "targets it fails on keep the network's pose) or a file of 4x4 T_tgt_src matrices, one per "
-                        "target in order (the poses.txt format); metric translations give metric depth")
+                        "targets it fails on keep the network's pose), a file of 4x4 T_tgt_src matrices, one per "
+                        "target in order (the poses.txt format), or a COLMAP model folder (images found by name); "
+                        "metric translations give metric depth")
     p.add_argument("--source", metavar="NAME", help="with a folder: the file name of the source (default: first)")
     p.add_argument("--glob", metavar="PATTERN", help="with a folder: only the images whose name matches, e.g. "
                    "'*.color.jpg'")
