@@ -1,11 +1,17 @@
 """Classic pose (ours) vs OpenCV's SIFT + findEssentialMat(USAC_MAGSAC) + recoverPose on real indoor pairs.
 
 Both solvers get the same images and the same SIFT matches (ratio test + mutual check, RootSIFT); only the
-geometry differs: ours = normalised 8-point LO-RANSAC + E = K^T F K + cheirality + two-view bundle adjustment.
+geometry differs: ours = OpenCV USAC (MAGSAC++, 5-point) consensus + normalised 8-point LO refits (kornia) +
+E = K^T F K + cheirality + pycolmap relative-pose refinement with inlier re-selection + two-view bundle adjustment.
+
+Timing (--timing-repeats R, default 5): each TUM pair's whole pipeline, SIFT of both images and matching
+included, is run R times by both methods, interleaved (ours, OpenCV, ours, ...), on one thread; the medians are
+reported side by side with their ratio.
 Pairs: 7-Scenes redkitchen frames 10-40 apart whose ground-truth baseline is 0.1-0.4 m, the two TUM fr1 pairs and
 the ScanNet demo frames (reported per dataset). Prints a markdown table of rotation / translation-direction errors.
 
-    .venv/bin/python bench/classic_vs_opencv.py [--data ../shared/data/real] [--max-pairs 40] [--quiet]
+    .venv/bin/python bench/classic_vs_opencv.py [--data ../shared/data/real] [--max-pairs 40] [--timing-repeats 5]
+                                                [--quiet]
 """
 
 from __future__ import annotations
@@ -34,13 +40,6 @@ def _rgb(path: Path) -> np.ndarray:
     return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
 
 
-def _quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def seven_scenes_pairs(root: Path, gaps=(10, 20, 30, 40), b_min=0.1, b_max=0.4):
     """Yield (name, img_src, img_tgt, K, T_tgt_src) for 7-Scenes pairs with a 0.1-0.4 m baseline."""
     K = np.loadtxt(root / "camera-intrinsics.txt")
@@ -63,7 +62,7 @@ def tum_pairs(root: Path):
         def c2w(name):
             v = np.loadtxt(case / name).reshape(-1)
             T = np.eye(4)
-            T[:3, :3] = _quat_xyzw_to_matrix(v[3:7])
+            T[:3, :3] = fmgeo.quaternion_to_matrix(torch.from_numpy(v[[6, 3, 4, 5]])).numpy()  # xyzw -> wxyz
             T[:3, 3] = v[:3]
             return T
         T = np.linalg.inv(c2w("pose_curr.txt")) @ c2w("pose_prev.txt")
@@ -84,6 +83,7 @@ def scannet_pairs(root: Path):
 
 def opencv_pose(p_src: np.ndarray, p_tgt: np.ndarray, K: np.ndarray, threshold: float = 1.0):
     """OpenCV's essential matrix with USAC_MAGSAC and recoverPose: (R, t) of T_tgt_src or None."""
+    K = np.ascontiguousarray(K, dtype=np.float64)  # USAC silently returns None for a non-contiguous K
     E, mask = cv2.findEssentialMat(p_src, p_tgt, K, method=cv2.USAC_MAGSAC, prob=0.9999, threshold=threshold)
     if E is None or E.shape[0] < 3 or E.shape[0] % 3 or E.shape[1] != 3:
         return None
@@ -134,6 +134,32 @@ def run(data: Path, max_pairs: int, quiet: bool, cv_threshold: float) -> list[di
     return rows
 
 
+def opencv_whole(a: np.ndarray, b: np.ndarray, K: np.ndarray, config: PoseConfig, threshold: float = 1.0):
+    """OpenCV's whole pipeline on two images: SIFT of both, the same matching, findEssentialMat + recoverPose."""
+    fa, fb = sift_features(a, config.sift), sift_features(b, config.sift)
+    idx = match_descriptors(fa.descriptors, fb.descriptors, config.sift.ratio, config.sift.mutual)
+    return opencv_pose(fa.keypoints[idx[:, 0]], fb.keypoints[idx[:, 1]], K, threshold)
+
+
+def timing(data: Path, repeats: int, cv_threshold: float) -> list[dict]:
+    """Whole-pipeline seconds per TUM pair, ours and OpenCV interleaved; medians over ``repeats`` runs."""
+    config = PoseConfig()
+    out = []
+    for name, ps, pt, K, T in tum_pairs(data / "tum_fr1_xyz_pairs"):
+        a, b = _rgb(ps), _rgb(pt)
+        ours, cv = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            geo = estimate_two_view(a, b, K, config)
+            ours.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            res = opencv_whole(a, b, K, config, cv_threshold)
+            cv.append(time.perf_counter() - t0)
+        out.append({"pair": name, "ours_s": float(np.median(ours)), "opencv_s": float(np.median(cv)),
+                    "ours_err": _err(geo.R, geo.t, T), "opencv_err": _err(*res, T) if res is not None else None})
+    return out
+
+
 def table(rows: list[dict]) -> str:
     """Errors per dataset over the pairs each method solved, then over the pairs both solved."""
     out = ["| data | pairs | baseline (m) | method | rot. median | rot. mean | transl. median | transl. mean | failed |",
@@ -161,6 +187,8 @@ def main() -> int:
     ap.add_argument("--opencv-threshold", type=float, default=1.0,
                     help="findEssentialMat threshold in pixels (OpenCV's default: 1.0)")
     ap.add_argument("--per-pair", action="store_true", help="also print every pair's errors")
+    ap.add_argument("--timing-repeats", type=int, default=5,
+                    help="whole-pipeline runs per TUM pair and method for the timing table (0: skip)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
@@ -180,7 +208,17 @@ def main() -> int:
     print(table(rows))
     ours_t = np.mean([r["ours_s"] for r in rows])
     cv_t = np.mean([r["opencv_s"] for r in rows])
-    print(f"\nmean time per pair (1 thread): ours {ours_t:.3f} s (incl. target SIFT), OpenCV geometry {cv_t:.3f} s")
+    print(f"\nmean time per pair (1 thread): ours {ours_t:.3f} s (incl. target SIFT and matching), OpenCV geometry "
+          f"{cv_t:.4f} s")
+    if args.timing_repeats > 0:
+        print(f"\nwhole pipeline per TUM pair (SIFT of both images + matching + geometry; 1 thread; median of "
+              f"{args.timing_repeats}, interleaved):\n")
+        print("| pair | ours (s) | OpenCV (s) | ratio | ours rot. / transl. (deg) | OpenCV rot. / transl. (deg) |")
+        print("|---|---|---|---|---|---|")
+        fmt = lambda e: "failed" if e is None else f"{e[0]:.2f} / {e[1]:.2f}"  # noqa: E731
+        for r in timing(args.data, args.timing_repeats, args.opencv_threshold):
+            print(f"| {r['pair']} | {r['ours_s']:.3f} | {r['opencv_s']:.3f} | {r['ours_s'] / r['opencv_s']:.2f} | "
+                  f"{fmt(r['ours_err'])} | {fmt(r['opencv_err'])} |")
     return 0
 
 

@@ -121,7 +121,7 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         raise ClassicFailure(f"no motion puts enough inliers in front of both cameras: {n_front} of {len(s_in)}",
                              "cheirality", info)
     if config.refine:
-        error_before = reprojection_error(R, t, s_in, t_in, Kd)
+        R_ransac, t_ransac = R, t
         thr_sq = float(config.ransac.threshold) ** 2
         for round_ in range(config.reselect_rounds + 1):
             if config.pose_refiner == "colmap":
@@ -138,6 +138,7 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
                 break
             inl = new_inl
             s_in, t_in = p_src[inl], p_tgt[inl]
+        error_before = reprojection_error(R_ransac, t_ransac, s_in, t_in, Kd)  # on the final inliers
         ba = refine_two_view(R, t, s_in, t_in, Kd, config.bundle_adjustment)  # structure and final polish
         if not (torch.isfinite(ba.R).all() and torch.isfinite(ba.t).all()):
             raise ClassicFailure("bundle adjustment diverged", "refinement", info)

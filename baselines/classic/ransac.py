@@ -136,8 +136,8 @@ def calibrated_local_optimisation(pts_src: torch.Tensor, pts_tgt: torch.Tensor, 
 
 
 def _usac_inliers(pts_src: np.ndarray, pts_tgt: np.ndarray, K: np.ndarray | None,
-                  config: RansacConfig) -> np.ndarray | None:
-    """OpenCV's USAC MAGSAC++ consensus set ``(N,)`` bool, or None when it finds no model."""
+                  config: RansacConfig) -> tuple[np.ndarray, np.ndarray] | None:
+    """OpenCV's USAC MAGSAC++ consensus set ``(N,)`` bool and its model as a fundamental matrix, or None."""
     params = cv2.UsacParams()
     params.confidence = float(config.confidence)
     params.maxIterations = int(config.max_iterations)
@@ -154,9 +154,11 @@ def _usac_inliers(pts_src: np.ndarray, pts_tgt: np.ndarray, K: np.ndarray | None
         model, mask = cv2.findEssentialMat(pts_src, pts_tgt, Kc, Kc, dist, dist, params=params)
     else:
         model, mask = cv2.findFundamentalMat(pts_src, pts_tgt, params=params)
-    if model is None or mask is None:
+    if model is None or mask is None or model.shape[0] < 3:
         return None
-    return mask.reshape(-1).astype(bool)
+    model = model[:3]  # a 5-point solve may stack several essential matrices; USAC returns its best first
+    F = model if K is None else np.linalg.inv(Kc).T @ model @ np.linalg.inv(Kc)
+    return mask.reshape(-1).astype(bool), F
 
 
 def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor, config: RansacConfig | None = None,
@@ -166,7 +168,7 @@ def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor, config: Ran
     OpenCV's USAC (MAGSAC++ scoring, uniform sampler, seeded) draws and scores the hypotheses in C++: 5-point
     essential matrices when ``K`` is given, 7-point fundamental matrices otherwise. Its consensus set is then
     fitted by the normalised 8-point algorithm (kornia) and locally optimised by reweighted 8-point refits that
-    approximate Sampson minimisation; with ``K``, the local optimisation continues in the calibrated model
+    approximate Sampson minimisation (OpenCV's own model is kept instead when its MSAC score is lower); with ``K``, the local optimisation continues in the calibrated model
     (:func:`calibrated_local_optimisation`: ``E = K^T F K``, cheirality, two-view bundle adjustment, re-selected
     inliers), so the winner and its inliers obey the 5-dof essential constraint. The inliers are the matches
     within ``config.threshold`` (Sampson, pixels) of the final model.
@@ -196,16 +198,21 @@ def fundamental_ransac(pts_src: torch.Tensor, pts_tgt: torch.Tensor, config: Ran
     pts_tgt = pts_tgt.to(torch.float64)
     K = None if K is None else K.to(torch.float64)
     thr_sq = float(config.threshold) ** 2
-    seed_inl = _usac_inliers(pts_src.numpy(), pts_tgt.numpy(), None if K is None else K.numpy(), config)
-    if seed_inl is None or int(seed_inl.sum()) < 8:
+    usac = _usac_inliers(pts_src.numpy(), pts_tgt.numpy(), None if K is None else K.numpy(), config)
+    if usac is None or int(usac[0].sum()) < 8:
         empty = torch.zeros(n, dtype=torch.bool)
         return RansacResult(F=torch.zeros(3, 3, dtype=torch.float64), inliers=empty, iterations=0,
                             score=float("inf"))
-    inl = torch.from_numpy(seed_inl)
+    inl = torch.from_numpy(usac[0])
     F = fundamental_from_matches(pts_src[inl][None], pts_tgt[inl][None])[0]
     if not torch.isfinite(F).all():
         F = torch.zeros(3, 3, dtype=torch.float64)
     F, score, refits = _local_optimisation(pts_src, pts_tgt, F, thr_sq, config.lo_iterations)
+    F_usac = torch.from_numpy(np.ascontiguousarray(usac[1], dtype=np.float64))
+    if torch.isfinite(F_usac).all():  # keep OpenCV's own model when it scores better than the 8-point refit
+        s_usac = float(_msac_score(sampson_error_sq(pts_src, pts_tgt, F_usac[None]), thr_sq))
+        if s_usac < score:
+            F, score = F_usac, s_usac
     if K is not None and calibrated_lo:
         F, score = calibrated_local_optimisation(pts_src, pts_tgt, F, K, thr_sq)
     inliers = sampson_error_sq(pts_src, pts_tgt, F[None])[0] < thr_sq
