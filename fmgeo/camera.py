@@ -2,6 +2,10 @@
 
 Pixel ``(u, v)`` = (column, row); pixel centres sit at integer coordinates, so the top-left pixel centre is
 ``(0, 0)`` and the image spans ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
+
+Built on kornia: ``kornia.geometry.create_meshgrid`` (unnormalised: integer pixel centres, as fmgeo),
+``kornia.geometry.camera.project_points`` and ``kornia.geometry.depth.depth_to_3d_v2``; fmgeo adds the argument
+checks, batch-of-1 broadcasting of ``K`` and the channel-first layout.
 """
 
 from __future__ import annotations
@@ -9,6 +13,9 @@ from __future__ import annotations
 from typing import Optional, Union
 
 import torch
+from kornia.geometry import create_meshgrid
+from kornia.geometry.camera import project_points as _kornia_project_points
+from kornia.geometry.depth import depth_to_3d_v2
 
 from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 
@@ -45,9 +52,8 @@ def pixel_grid(H: int, W: int, device: Optional[Union[str, torch.device]] = None
     if isinstance(W, bool) or not isinstance(W, int) or W <= 0:
         raise ValueError(f"W must be a positive int, got {W!r}")
     dtype = dtype or torch.get_default_dtype()
-    v, u = torch.meshgrid(torch.arange(H, device=device, dtype=dtype),
-                          torch.arange(W, device=device, dtype=dtype), indexing="ij")
-    return torch.stack([u, v], dim=0).unsqueeze(0)
+    device = torch.device(device) if device is not None else torch.device("cpu")
+    return create_meshgrid(H, W, normalized_coordinates=False, device=device, dtype=dtype).permute(0, 3, 1, 2)
 
 
 def normalize_pixels(pix: torch.Tensor, H: int, W: int) -> torch.Tensor:
@@ -116,10 +122,11 @@ def project_points(X: torch.Tensor, K: torch.Tensor, eps: float = 1e-8) -> torch
     check_intrinsics(K, "K")
     check_batch({"X": sx["B"], "K": K.shape[0]})
     check_same_dtype({"X": X, "K": K})
-    x = X @ K.transpose(-2, -1)
-    z = x[..., 2:]
+    z = X[..., 2:]  # K's bottom row is [0, 0, 1], so the projective depth is z itself
     z = torch.where(z.abs() < eps, torch.where(z < 0, -eps, eps) * torch.ones_like(z), z)
-    return x[..., :2] / z
+    B = max(sx["B"], K.shape[0])
+    return _kornia_project_points(torch.cat([X[..., :2], z], -1).expand(B, -1, 3),
+                                  K.expand(B, 3, 3)[:, None])
 
 
 def unproject_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -136,7 +143,8 @@ def unproject_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     check_intrinsics(K, "K")
     check_batch({"depth": sd["B"], "K": K.shape[0]})
     check_same_dtype({"depth": depth, "K": K})
-    return depth * _rays(K, sd["H"], sd["W"])
+    B = max(sd["B"], K.shape[0])
+    return depth_to_3d_v2(depth[:, 0].expand(B, -1, -1), K.expand(B, 3, 3)).permute(0, 3, 1, 2)
 
 
 def _rays(K: torch.Tensor, H: int, W: int) -> torch.Tensor:

@@ -2,6 +2,10 @@
 
 A pose is named by its direction: ``T_tgt_src`` maps source-camera points to the target camera,
 ``X_t = R X_s + t``; ``T_world_cam`` (cam2world) maps camera points to the world.
+
+Built on kornia's primitives (``kornia.geometry.liegroup.So3`` for exp/log, ``kornia.geometry.conversions`` for
+quaternions, ``kornia.geometry.linalg`` for inverse and relative transformations); fmgeo adds the argument checks,
+any leading batch dims, broadcasting of relative poses and the ``w >= 0`` quaternion sign.
 """
 
 from __future__ import annotations
@@ -10,6 +14,9 @@ import math
 from typing import Tuple
 
 import torch
+from kornia.geometry.conversions import quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
+from kornia.geometry.liegroup import So3
+from kornia.geometry.linalg import inverse_transformation, relative_transformation
 
 from ._checks import check_tensor
 
@@ -26,21 +33,17 @@ __all__ = [
     "translation_error_deg",
 ]
 
-_SMALL = 1e-6  # theta^2 below which the Taylor branches are used
 
-
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    x, y, z = v.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(v.shape[:-1] + (3, 3))
+def _flat(x: torch.Tensor, tail: int) -> torch.Tensor:
+    """``(..., *tail_dims)`` -> ``(N, *tail_dims)`` (kornia's functions take one batch dim)."""
+    return x.reshape((-1,) + tuple(x.shape[x.ndim - tail:]))
 
 
 def axis_angle_to_matrix(r: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices from axis-angle vectors (Rodrigues' formula).
+    """Rotation matrices from axis-angle vectors (the SO(3) exponential, kornia's ``So3.exp``).
 
-    ``r = theta * axis``; ``R = I + A [r]_x + B [r]_x^2`` with ``A = sin(theta)/theta`` and
-    ``B = (1 - cos(theta))/theta^2``, using Taylor series for small ``theta`` so values and gradients are finite at
-    ``r = 0``.
+    ``r = theta * axis``; through the unit quaternion ``(cos(theta/2), sin(theta/2) axis)``, so values and
+    gradients are finite and exact at ``r = 0`` and for small ``theta``.
 
     Args:
         r: ``(..., 3)`` axis-angle vectors (radians).
@@ -55,19 +58,12 @@ def axis_angle_to_matrix(r: torch.Tensor) -> torch.Tensor:
                 [ 0.,  0.,  1.]])
     """
     check_tensor(r, "r", ("...", 3))
-    th2 = (r * r).sum(-1, keepdim=True)
-    small = th2 < _SMALL
-    th2_safe = torch.where(small, torch.ones_like(th2), th2)
-    th = th2_safe.sqrt()
-    a = torch.where(small, 1.0 - th2 / 6.0 + th2 * th2 / 120.0, torch.sin(th) / th)
-    b = torch.where(small, 0.5 - th2 / 24.0 + th2 * th2 / 720.0, (1.0 - torch.cos(th)) / th2_safe)
-    Kx = _skew(r)
-    eye = torch.eye(3, dtype=r.dtype, device=r.device).expand(Kx.shape)
-    return eye + a.unsqueeze(-1) * Kx + b.unsqueeze(-1) * (Kx @ Kx)
+    return So3.exp(_flat(r, 1)).matrix().reshape(r.shape[:-1] + (3, 3))
 
 
 def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
-    """Unit quaternions ``(w, x, y, z)`` (kornia's order, ``w >= 0``) of rotation matrices.
+    """Unit quaternions ``(w, x, y, z)`` (kornia's order, ``w >= 0``) of rotation matrices
+    (kornia's ``rotation_matrix_to_quaternion``, sign fixed to ``w >= 0``).
 
     TUM RGB-D trajectory files store ``qx qy qz qw`` (xyzw): reorder with ``q[..., [1, 2, 3, 0]]``.
 
@@ -78,22 +74,7 @@ def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
         ``(..., 4)`` quaternions ``(w, x, y, z)`` with ``w >= 0``.
     """
     check_tensor(R, "R", ("...", 3, 3))
-    m = R
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    # Four candidate (unnormalised) quaternions, each well conditioned when its leading term is large
-    # (Shepperd's method); pick the best per element.
-    cands = torch.stack([
-        torch.stack([1 + m00 + m11 + m22, m21 - m12, m02 - m20, m10 - m01], -1),
-        torch.stack([m21 - m12, 1 + m00 - m11 - m22, m01 + m10, m02 + m20], -1),
-        torch.stack([m02 - m20, m01 + m10, 1 - m00 + m11 - m22, m12 + m21], -1),
-        torch.stack([m10 - m01, m02 + m20, m12 + m21, 1 - m00 - m11 + m22], -1),
-    ], -2)  # (..., 4, 4)
-    diag = torch.stack([m00 + m11 + m22, m00, m11, m22], -1)
-    idx = diag.argmax(-1)
-    q = torch.gather(cands, -2, idx[..., None, None].expand(idx.shape + (1, 4))).squeeze(-2)
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    q = rotation_matrix_to_quaternion(_flat(R, 2)).reshape(R.shape[:-2] + (4,))
     return torch.where(q[..., :1] < 0, -q, q)
 
 
@@ -114,20 +95,14 @@ def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
     n = q.norm(dim=-1, keepdim=True)
     if q.numel() and bool((n < 1e-12).any()):
         raise ValueError("q contains a zero-norm quaternion")
-    w, x, y, z = (q / n).unbind(-1)
-    R = torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], -1)
-    return R.reshape(q.shape[:-1] + (3, 3))
+    return quaternion_to_rotation_matrix(_flat(q / n, 1)).reshape(q.shape[:-1] + (3, 3))
 
 
 def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     """Axis-angle vectors ``theta * axis`` (``theta`` in ``[0, pi]``) of rotation matrices.
 
-    Goes through the unit quaternion ``(w, v)``: ``r = 2 atan2(|v|, w) v / |v|`` with a Taylor branch near
-    ``|v| = 0``, so the identity gives ``r = 0`` with finite gradients.
+    The SO(3) logarithm (kornia's ``So3.from_matrix(R).log()``, through the unit quaternion), so the identity
+    gives ``r = 0`` with finite gradients.
 
     Args:
         R: ``(..., 3, 3)`` rotation matrices.
@@ -135,14 +110,8 @@ def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3)`` axis-angle vectors.
     """
-    q = matrix_to_quaternion(R)
-    w, v = q[..., :1], q[..., 1:]
-    n2 = (v * v).sum(-1, keepdim=True)
-    small = n2 < _SMALL
-    n = torch.where(small, torch.ones_like(n2), n2).sqrt()
-    w_safe = torch.where(small, w.clamp_min(0.5), w)
-    factor = torch.where(small, 2.0 / w_safe - 2.0 * n2 / (3.0 * w_safe ** 3), 2.0 * torch.atan2(n, w) / n)
-    return factor * v
+    check_tensor(R, "R", ("...", 3, 3))
+    return So3.from_matrix(_flat(R, 2)).log().reshape(R.shape[:-2] + (3,))
 
 
 def pose_from_rt(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -187,9 +156,8 @@ def invert_pose(T: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 4, 4)`` inverse poses.
     """
-    R, t = rt_from_pose(T)
-    Rt = R.transpose(-2, -1)
-    return pose_from_rt(Rt, -(Rt @ t.unsqueeze(-1)).squeeze(-1))
+    check_tensor(T, "T", ("...", 4, 4))
+    return inverse_transformation(_flat(T, 2)).reshape(T.shape)
 
 
 def relative_pose(T_world_src: torch.Tensor, T_world_tgt: torch.Tensor) -> torch.Tensor:
@@ -210,7 +178,10 @@ def relative_pose(T_world_src: torch.Tensor, T_world_tgt: torch.Tensor) -> torch
     except RuntimeError as err:
         raise ValueError(f"T_world_src {tuple(T_world_src.shape)} and T_world_tgt {tuple(T_world_tgt.shape)} "
                          "have mismatched batch dims") from err
-    return invert_pose(T_world_tgt) @ T_world_src
+    shape = torch.broadcast_shapes(T_world_src.shape, T_world_tgt.shape)
+    # kornia's relative_transformation(T_01, T_02) = inv(T_01) @ T_02, here T_01 = T_world_tgt, T_02 = T_world_src
+    rel = relative_transformation(_flat(T_world_tgt.expand(shape), 2), _flat(T_world_src.expand(shape), 2))
+    return rel.reshape(shape)
 
 
 def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:

@@ -78,20 +78,22 @@ def _inv3(A: torch.Tensor) -> torch.Tensor:
 
 @contextlib.contextmanager
 def _onnx_friendly_linalg() -> Iterator[None]:
-    """While tracing, ``torch.linalg.inv`` of 3x3 matrices (intrinsics) becomes :func:`_inv3`: ONNX has no
-    matrix inverse. Restored on exit."""
-    inv = torch.linalg.inv
+    """While tracing, ``torch.linalg.inv`` / ``torch.inverse`` of 3x3 matrices (intrinsics; kornia inverts with
+    ``torch.inverse``) become :func:`_inv3`: ONNX has no matrix inverse. Restored on exit."""
+    inv, inverse = torch.linalg.inv, torch.inverse
 
-    def patched(A: torch.Tensor, *args, **kwargs) -> torch.Tensor:
-        if not args and not kwargs and A.shape[-2:] == (3, 3):
-            return _inv3(A)
-        return inv(A, *args, **kwargs)
+    def patch(orig):
+        def patched(A: torch.Tensor, *args, **kwargs) -> torch.Tensor:
+            if not args and not kwargs and A.shape[-2:] == (3, 3):
+                return _inv3(A)
+            return orig(A, *args, **kwargs)
+        return patched
 
-    torch.linalg.inv = patched
+    torch.linalg.inv, torch.inverse = patch(inv), patch(inverse)
     try:
         yield
     finally:
-        torch.linalg.inv = inv
+        torch.linalg.inv, torch.inverse = inv, inverse
 
 
 def check_export_inputs(source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor) -> None:
