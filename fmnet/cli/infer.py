@@ -644,9 +644,10 @@ def _validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names: list
     f = flows[None].double()
     n = flows.shape[0]
     usable = torch.ones(n, dtype=torch.bool)
-    per_target, warnings = [], []
+    per_target, warnings, maps = [], [], []
     for i, name in enumerate(names):
         v_i, p_i = parallax_validity(f[:, i:i + 1], K[None].double(), R[None, i:i + 1], t[None, i:i + 1])
+        maps.append((v_i, p_i))
         frac = float(v_i.float().mean())
         med = float(p_i[v_i].median()) if bool(v_i.any()) else 0.0
         same = (source_t is not None and targets_t is not None
@@ -661,7 +662,11 @@ def _validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names: list
                             f"{MIN_PARALLAX_DEG} deg): a copy of the source, a pure rotation or too short a baseline")
         per_target.append({"name": name, "valid_fraction": frac, "median_parallax_deg": med,
                            "identical_to_source": bool(same)})
-    valid, parallax = parallax_validity(f, K[None].double(), R[None], t[None], view_mask=usable[None])
+    valid = torch.zeros_like(maps[0][0])
+    parallax = torch.zeros_like(maps[0][1])
+    for ok, (v_i, p_i) in zip(usable.tolist(), maps):  # the union over the usable targets
+        if ok:
+            valid, parallax = valid | v_i, torch.maximum(parallax, torch.where(v_i, p_i, torch.zeros_like(p_i)))
     frac = float(valid.float().mean())
     if frac < MIN_VALID_FRACTION:
         warnings.append(f"{source}: the motion gives no usable parallax ({frac:.1%} of pixels): its depth is "
