@@ -19,6 +19,8 @@ from .metrics import depth_metrics, flow_epe
 from .pose import (axis_angle_to_matrix, invert_pose, matrix_to_axis_angle, matrix_to_quaternion, pose_from_rt,
                    quaternion_to_matrix, relative_pose, rotation_error_deg, rt_from_pose, translation_error_deg)
 from .triangulation import rigid_flow, triangulate_depth, triangulation_layer
+from .kornia_interop import (camera_from_fmgeo, intrinsics_from_camera, pose_from_camera, pose_from_se3,
+                             relative_pose_from_cameras, se3_from_pose)
 from ._amp import autocast_geometry as _autocast_geometry
 
 # Mixed precision: under torch.autocast every geometry function of the public API runs in float32 (float64 when
@@ -40,6 +42,12 @@ rotation_error_deg = _autocast_geometry(rotation_error_deg)
 translation_error_deg = _autocast_geometry(translation_error_deg)
 
 __all__ = [
+    "camera_from_fmgeo",
+    "intrinsics_from_camera",
+    "pose_from_camera",
+    "relative_pose_from_cameras",
+    "se3_from_pose",
+    "pose_from_se3",
     # camera
     "pixel_grid",
     "normalize_pixels",
