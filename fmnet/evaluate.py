@@ -58,8 +58,8 @@ import torch
 from tqdm import tqdm
 
 from fmgeo import depth_metrics, flow_epe, rotation_error_deg, translation_error_deg
-from fmnet.stats import CONFIDENCE, MIN_SAMPLES, RESAMPLES, SEED, bootstrap_interval, depth_completeness, fill_nearest, \
-    intervals_overlap
+from fmnet.stats import (CONFIDENCE, MIN_SAMPLES, RESAMPLES, SEED, bootstrap_interval, depth_completeness,
+                         fill_nearest, intervals_overlap)
 
 __all__ = [
     "METRICS",

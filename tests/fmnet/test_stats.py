@@ -44,7 +44,8 @@ class TestBootstrap:
         assert iv["median"][0] < iv["median"][1], "scattered data must give an interval of some width"
 
     def test_constant_data_and_too_few_samples(self):
-        assert bootstrap_interval([[2.0], [2.0, 2.0], [2.0], [2.0], [2.0]]) == {"median": [2.0, 2.0], "mean": [2.0, 2.0]}
+        constant = [[2.0], [2.0, 2.0], [2.0], [2.0], [2.0]]
+        assert bootstrap_interval(constant) == {"median": [2.0, 2.0], "mean": [2.0, 2.0]}
         assert bootstrap_interval([[1.0, 5.0, 9.0]], min_samples=1) == {"median": None, "mean": None}, "one sample"
         assert bootstrap_interval([[1.0], [], [float("nan")]], min_samples=2) == {"median": None, "mean": None}
         assert bootstrap_interval([[1.0], [2.0]], resamples=0, min_samples=2) == {"median": None, "mean": None}
