@@ -172,7 +172,7 @@ checkpoint_every = {ckpt_every}
 name = "flow"
 steps = {flow_steps}
 lr = 3e-4
-warmup = 20
+warmup = {flow_warmup}
 min_lr_ratio = 0.1
 known_pose_prob = 0.5
 
@@ -180,7 +180,7 @@ known_pose_prob = 0.5
 name = "depth"
 steps = {depth_steps}
 lr = 2e-4
-warmup = 10
+warmup = {depth_warmup}
 known_pose_prob = 0.5
 """
 
@@ -196,7 +196,8 @@ def train_for(args, dev: torch.device, seconds: float, samples_per_s: float) -> 
     cfg_path.write_text(_CONFIG.format(
         threads=0 if dev.type == "cuda" else 1, init=init, size=f"{args.train_size[0]}x{args.train_size[1]}",
         workers=args.workers, val_every=max(2, min(args.val_every, flow_steps)), batch=args.batch, amp=args.amp,
-        ckpt_every=max(2, min(200, steps // 4)), flow_steps=flow_steps, depth_steps=depth_steps))
+        ckpt_every=max(2, min(200, steps // 4)), flow_steps=flow_steps, depth_steps=depth_steps,
+        flow_warmup=min(20, flow_steps // 4), depth_warmup=min(10, depth_steps // 4)))
     log.info("config %s:\n%s", cfg_path, cfg_path.read_text())
     run_dir = Path(args.run_dir)
     if run_dir.exists():
