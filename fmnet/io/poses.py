@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 
 __all__ = [
     "write_poses_txt",
@@ -149,7 +150,6 @@ def write_tum(path: str | Path, T_tgt_src, target_names: Sequence[str] | None = 
     Returns:
         ``path``; the file has ``N + 1`` lines after its comment header, the source first.
     """
-    import pycolmap
 
     T = _as_poses(T_tgt_src)
     names = [source_name or "source"] + _names(target_names, T.shape[0], "target")
@@ -157,13 +157,19 @@ def write_tum(path: str | Path, T_tgt_src, target_names: Sequence[str] | None = 
     lines = ["# timestamp tx ty tz qx qy qz qw  (camera-to-world, world = source camera "
              f"{names[0]}; views: {' '.join(names)})"]
     for i, (name, M) in enumerate(zip(names, cam2world)):
-        q = np.asarray(pycolmap.Rotation3d(M[:3, :3]).quat, dtype=np.float64)  # x, y, z, w
-        q = q if q[3] >= 0 else -q
+        q = _fmgeo().matrix_to_quaternion(torch.from_numpy(M[:3, :3]))[[1, 2, 3, 0]].numpy()  # wxyz -> xyzw, w >= 0
         lines.append(" ".join([_timestamp(name, i)] + [f"{v:.9g}" for v in (*M[:3, 3], *q)]))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _fmgeo():
+    """fmgeo, imported on first use (its quaternion conversions are the project's one implementation)."""
+    import fmgeo
+
+    return fmgeo
 
 
 def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -195,12 +201,8 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         n = (x * x + y * y + z * z + w * w) ** 0.5
         if not n > 0:
             raise ValueError(f"{str(path)!r} line {lineno}: zero quaternion")
-        x, y, z, w = x / n, y / n, z / n, w / n
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
         M = np.eye(4)
-        M[:3, :3] = R
+        M[:3, :3] = _fmgeo().quaternion_to_matrix(torch.tensor([w, x, y, z], dtype=torch.float64)).numpy()
         M[:3, 3] = vals[1:4]
         stamps.append(vals[0])
         poses.append(M)
