@@ -1,5 +1,6 @@
-"""The classic two-view baseline: SIFT matches, normalised 8-point LO-RANSAC, two-view bundle adjustment, and
-plane-sweep stereo with semi-global matching."""
+"""The classic two-view baseline: SIFT matches, OpenCV USAC consensus refitted by the normalised 8-point
+algorithm, pycolmap relative-pose refinement and two-view bundle adjustment, and plane-sweep stereo with
+semi-global matching."""
 
 from baselines.classic.bundle_adjustment import BundleAdjustmentConfig, BundleAdjustmentResult, refine_two_view
 from baselines.classic.eight_point import fundamental_from_matches, sampson_error_sq

@@ -160,10 +160,13 @@ def estimate_pose(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torc
                   ) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Relative pose of two calibrated views by the classic pipeline.
 
-    SIFT keypoints (OpenCV) matched with the ratio test and a mutual check; the normalised 8-point algorithm inside
-    LO-RANSAC (kornia, vectorised hypotheses, Sampson error; the local optimisation continues in the calibrated
-    model); ``E = K^T F K``; the decomposition with the most points in front of both cameras; then two-view bundle
-    adjustment of the inliers' reprojection error, with the inliers re-selected by the refined motion.
+    SIFT keypoints (OpenCV) matched with the ratio test and a mutual check; OpenCV's USAC (MAGSAC++, 5-point
+    hypotheses, C++) finds the consensus set, which the normalised 8-point algorithm (kornia) refits with
+    Sampson-reweighted local optimisation (OpenCV's model is kept when it scores better); ``E = K^T F K``; the
+    decomposition with the most points in front of both cameras; pycolmap's ``refine_relative_pose`` (C++, tangent
+    Sampson error) with the inliers re-selected by the refined motion; then one two-view bundle adjustment of the
+    inliers' reprojection error for the structure (``config.pose_refiner = "ba"`` runs the bundle adjustment in
+    every round instead).
 
     Args:
         img_src: source image, ``(H, W, 3)`` uint8 array or ``(3, H, W)`` float tensor in [0, 1].
