@@ -20,6 +20,8 @@ from typing import Any
 __all__ = ["FlowMotionConfig", "DepthConfig", "FMDConfig", "PRESETS"]
 
 NUM_LEVELS = 5
+POSE_SOLVERS = ("regression", "essential")
+DEPTH_ANCHORS = ("none", "triangulation")
 
 
 def _as_tuple(value: Any) -> Any:
@@ -49,6 +51,10 @@ class FlowMotionConfig:
             volumes, so the correlation is a scaled cosine similarity. The paper correlates raw features
             (``False``); normalising gives a well-scaled matching signal from the first step, which makes short
             training runs converge much faster (the small preset turns it on).
+        pose_solver: ``"regression"`` (the paper's pose heads) or ``"essential"``: at every pose level the pose
+            is solved from that level's flow by a differentiable weighted 8-point essential solve with learned
+            per-pixel confidences (:class:`fmnet.pose_solver.EssentialPoseHead`), so levels 2-1 sample along the
+            epipolar lines of a pose computed from the correspondences rather than regressed.
     """
 
     pyramid_channels: tuple[int, ...] = (16, 32, 64, 96, 128)
@@ -69,8 +75,11 @@ class FlowMotionConfig:
     upfeat_channels: int = 2
     leaky_slope: float = 0.1
     normalize_features: bool = False
+    pose_solver: str = "regression"
 
     def __post_init__(self) -> None:
+        if self.pose_solver not in POSE_SOLVERS:
+            raise ValueError(f"FlowMotionConfig.pose_solver must be one of {POSE_SOLVERS}, got {self.pose_solver!r}")
         for name in ("pyramid_channels", "estimator_channels", "h_max", "v_max"):
             if len(getattr(self, name)) != NUM_LEVELS:
                 raise ValueError(f"FlowMotionConfig.{name} needs {NUM_LEVELS} entries (levels 5..1 or 1..5), "
@@ -104,6 +113,12 @@ class DepthConfig:
         max_log_depth: log-depth (in units of the reference translation) is soft-clamped to
             ``[-max_log_depth, max_log_depth]`` so ``exp`` never overflows.
         max_tri_depth: the ``tri=False`` input (directly triangulated depth) is clipped to this value.
+        anchor: ``"none"`` (the paper: the decoder outputs log-depth) or ``"triangulation"``: every pair's flow and
+            pose are also triangulated directly (``fmgeo.triangulate_depth``); the encoder sees the triangulated
+            log-depth, its validity and its parallax angle, and the decoder predicts a log-depth *residual* over
+            the parallax-weighted mean of the views' triangulated log-depths (the image median where no view
+            triangulates). Depth then follows the geometry and the translation's scale instead of a prior.
+        anchor_min_parallax_deg: parallax below which a pixel's triangulation does not enter the anchor.
     """
 
     encoder_channels: tuple[int, ...] = (64, 128, 256, 512, 512)
@@ -113,8 +128,12 @@ class DepthConfig:
     max_log_depth: float = 10.0
     max_tri_depth: float = 100.0
     leaky_slope: float = 0.1
+    anchor: str = "none"
+    anchor_min_parallax_deg: float = 0.25
 
     def __post_init__(self) -> None:
+        if self.anchor not in DEPTH_ANCHORS:
+            raise ValueError(f"DepthConfig.anchor must be one of {DEPTH_ANCHORS}, got {self.anchor!r}")
         if len(self.encoder_channels) != NUM_LEVELS:
             raise ValueError(f"DepthConfig.encoder_channels needs {NUM_LEVELS} entries, got "
                              f"{len(self.encoder_channels)}")

@@ -21,6 +21,7 @@ over the valid views at every level (:func:`fmnet.fusion.mean_pool_views`) and d
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as nnf
 from torch import nn
 from torch.profiler import record_function
 
@@ -29,7 +30,7 @@ from fmnet.blocks import conv, resize_to, upsample_flow
 from fmnet.config import FMDConfig
 from fmnet.fusion import FusionDecoder, mean_pool_views
 
-__all__ = ["DepthEncoder", "DepthNet", "depth_inputs_from_flow"]
+__all__ = ["DepthEncoder", "DepthNet", "depth_inputs_from_flow", "triangulation_anchor_inputs", "fuse_anchors"]
 
 _NORM_EPS = 1e-8
 
@@ -61,6 +62,59 @@ def depth_inputs_from_flow(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor,
         geo = torch.where(valid, depth.clamp(0.0, max_tri_depth), torch.zeros_like(depth))
     scale = flow.new_tensor([2.0 / max(W - 1, 1), 2.0 / max(H - 1, 1)]).reshape(1, 2, 1, 1)
     return torch.cat([geo, flow * scale], dim=1)
+
+
+def triangulation_anchor_inputs(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                                min_parallax_deg: float = 0.25,
+                                max_log_depth: float = 10.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-pair direct triangulation as depth-network inputs and anchor (no gradient: a fixed reference).
+
+    Args:
+        flow: ``(M, 2, H, W)`` flow in pixels of ``(H, W)``.
+        K: ``(M, 3, 3)``.
+        R: ``(M, 3, 3)``.
+        t: ``(M, 3)`` (divided by the reference norm).
+        min_parallax_deg: parallax below which a pixel does not triangulate.
+        max_log_depth: clamp of the log-depth.
+
+    Returns:
+        ``inputs (M, 3, H, W)`` = ``[log-depth (0 where invalid), valid, log(1 + parallax deg) / 3]``,
+        ``log_depth (M, 1, H, W)`` and the anchor weight ``(M, 1, H, W)`` (parallax in degrees, capped at 10,
+        0 where invalid).
+    """
+    with torch.no_grad():
+        d, valid, par = fmgeo.triangulate_depth(flow.detach().float(), K.float(), R.detach().float(),
+                                                t.detach().float(), min_parallax_deg=min_parallax_deg,
+                                                return_parallax=True)
+        logd = torch.where(valid, d.clamp_min(1e-6).log().clamp(-max_log_depth, max_log_depth), torch.zeros_like(d))
+        v = valid.float()
+        inputs = torch.cat([logd, v, torch.log1p(par.clamp(0.0, 90.0)) / 3.0], dim=1)
+        weight = v * par.clamp(0.0, 10.0)
+    dtype = flow.dtype
+    return inputs.to(dtype), logd.to(dtype), weight.to(dtype)
+
+
+def fuse_anchors(log_depth: torch.Tensor, weight: torch.Tensor, view_mask: torch.Tensor | None) -> torch.Tensor:
+    """Parallax-weighted mean over views of the triangulated log-depths, holes filled with the image median.
+
+    Args:
+        log_depth: ``(B, N, 1, H, W)``.
+        weight: ``(B, N, 1, H, W)`` (0 = no triangulation).
+        view_mask: ``(B, N)`` bool or None.
+
+    Returns:
+        ``(B, 1, H, W)`` anchor log-depth (0 for an element where nothing triangulates, e.g. pure rotation).
+    """
+    with torch.no_grad():
+        if view_mask is not None:
+            weight = weight * view_mask[:, :, None, None, None].to(weight.dtype)
+        wsum = weight.sum(1)
+        fused = (log_depth * weight).sum(1) / wsum.clamp_min(1e-6)
+        ok = wsum > 1e-6
+        B = fused.shape[0]
+        flat = torch.where(ok, fused, torch.full_like(fused, float("nan"))).reshape(B, -1)
+        med = torch.nan_to_num(flat.float().nanmedian(dim=1).values, nan=0.0).to(fused.dtype)
+        return torch.where(ok, fused, med[:, None, None, None].expand_as(fused))
 
 
 class DepthEncoder(nn.Module):
@@ -106,7 +160,9 @@ class DepthNet(nn.Module):
         self.tri = config.tri
         self.feature_proj = conv(flow_feature_channels, cfg.feature_channels, 1, 1, cfg.leaky_slope)
         self.geometry_channels = 8 if self.tri else 1
-        self.in_channels = self.geometry_channels + 2 + 3 + cfg.feature_channels
+        self.anchor = cfg.anchor
+        self.anchor_channels = 3 if self.anchor == "triangulation" else 0
+        self.in_channels = self.geometry_channels + 2 + 3 + cfg.feature_channels + self.anchor_channels
         self.encoder = DepthEncoder(self.in_channels, cfg.encoder_channels, cfg.leaky_slope)
         self.decoder = FusionDecoder(cfg.encoder_channels, cfg.decoder_channels, cfg.image_channels,
                                      cfg.max_log_depth, cfg.leaky_slope)
@@ -137,9 +193,19 @@ class DepthNet(nn.Module):
                                          self.config.depth.max_tri_depth)
             feats = resize_to(self.feature_proj(features), (H, W))
             src = (source - 0.5).unsqueeze(1).expand(B, N, 3, H, W).reshape(M, 3, H, W)
-            x = torch.cat([geo, src, feats], dim=1)
+            parts = [geo, src, feats]
+            anchors = None
+            if self.anchor == "triangulation":
+                cfg = self.config.depth
+                extra, logd, weight = triangulation_anchor_inputs(flow_full, K_m, R.reshape(M, 3, 3),
+                                                                  t.reshape(M, 3), cfg.anchor_min_parallax_deg,
+                                                                  cfg.max_log_depth)
+                parts.append(extra)
+                anchor = fuse_anchors(logd.reshape(B, N, 1, H, W), weight.reshape(B, N, 1, H, W), view_mask)
+                anchors = [nnf.avg_pool2d(anchor, 2 ** lv) for lv in (3, 2, 1)]
+            x = torch.cat(parts, dim=1)
         with record_function("fmd.depth.encoder"):
             codes = self.encoder(x)
         with record_function("fmd.depth.fusion"):
             pooled = [mean_pool_views(c.reshape(B, N, *c.shape[1:]), view_mask) for c in codes]
-            return self.decoder(pooled, source)
+            return self.decoder(pooled, source, anchors)

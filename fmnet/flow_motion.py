@@ -29,6 +29,7 @@ from fmnet.blocks import upsample_flow
 from fmnet.config import FMDConfig
 from fmnet.estimator import FlowEstimator
 from fmnet.pose_head import PoseHead
+from fmnet.pose_solver import EssentialPoseHead
 from fmnet.pyramid import FeaturePyramid
 
 __all__ = ["FlowMotionNet", "calibrated_correspondences"]
@@ -84,7 +85,10 @@ class FlowMotionNet(nn.Module):
             est = FlowEstimator(cost, cfg.pyramid_channels[level - 1], cfg.estimator_channels[i], upfeat_in,
                                 upfeat_out, slope)
             self.estimators[str(level)] = est
-            if level in self.pose_levels:
+            if level in self.pose_levels and cfg.pose_solver == "essential":
+                self.pose_heads[str(level)] = EssentialPoseHead(est.out_channels, cfg.pose_feature_channels,
+                                                                slope=slope)
+            elif level in self.pose_levels:
                 self.pose_heads[str(level)] = PoseHead(est.out_channels, cfg.pose_feature_channels,
                                                        cfg.pose_conv_channels, cfg.pose_fc_channels, slope)
             upfeat_in = upfeat_out
@@ -129,8 +133,9 @@ class FlowMotionNet(nn.Module):
             R_known = R_known.reshape(M, 3, 3).to(source.dtype)
             t_known = t_known.reshape(M, 3).to(source.dtype)
 
-        def used_pose(r: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            R = fmgeo.axis_angle_to_matrix(r)
+        def used_pose(r: torch.Tensor, t: torch.Tensor,
+                      R: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+            R = fmgeo.axis_angle_to_matrix(r) if R is None else R.to(r.dtype)
             if known is None:
                 return R, t
             return (torch.where(known[:, None, None], R_known, R), torch.where(known[:, None], t_known, t))
@@ -170,12 +175,18 @@ class FlowMotionNet(nn.Module):
                 flow, feats, upfeat = self.estimators[str(level)](cost, fs, flow_init, upfeat)
             flows.append(flow.reshape(B, N, 2, h, w))
             if level in self.pose_levels:
+                R_solved = None
                 with record_function("fmd.pose_head"):
-                    coords = calibrated_correspondences(flow, K_l)
-                    r, t = self.pose_heads[str(level)](feats, coords)
+                    head = self.pose_heads[str(level)]
+                    if isinstance(head, EssentialPoseHead):
+                        r, t, R_solved, _ = head(feats, flow, K_l)
+                        r, t = r.to(flow.dtype), t.to(flow.dtype)
+                    else:
+                        coords = calibrated_correspondences(flow, K_l)
+                        r, t = head(feats, coords)
                 rotations.append(r.reshape(B, N, 3))
                 translations.append(t.reshape(B, N, 3))
-                pose = used_pose(r, t)
+                pose = used_pose(r, t, R_solved)
         assert pose is not None and feats is not None
         return {
             "flows": flows,

@@ -71,7 +71,10 @@ class FusionDecoder(nn.Module):
                 self.predict[str(level)] = conv(dc, 1, 3, 1, slope=None)
             ch = dc
 
-    def forward(self, codes: list[torch.Tensor], source: torch.Tensor) -> list[torch.Tensor]:
+    def forward(self, codes: list[torch.Tensor], source: torch.Tensor,
+                anchors: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+        """Log-depths at levels 3, 2, 1; with ``anchors`` (log-depths at levels 3, 2, 1) the predictions are
+        residuals over them (and the residual, not the absolute log-depth, feeds the next finer level)."""
         img_feats = []
         x = source - 0.5
         for stage in self.image_encoder:
@@ -79,15 +82,27 @@ class FusionDecoder(nn.Module):
             img_feats.append(x)
         x = codes[4]
         log_depths: list[torch.Tensor] = []
+        residuals: list[torch.Tensor] = []
         for i, level in enumerate((4, 3, 2, 1)):
             skip = codes[level - 1]
             x = self.up[i](F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False))
             parts = [x, skip, img_feats[level - 1]]
             if level <= 2:
-                parts.append(resize_to(log_depths[-1], skip.shape[-2:]))
+                parts.append(resize_to((residuals if anchors is not None else log_depths)[-1], skip.shape[-2:]))
             x = self.fuse[i](torch.cat(parts, dim=1))
             if level <= 3:
                 raw = self.predict[str(level)](x)
                 m = self.max_log_depth
+                if anchors is not None:
+                    residuals.append(raw)
+                    raw = raw + anchors[3 - level].to(raw.dtype)
                 log_depths.append(m * torch.tanh(raw / m))
         return log_depths
+
+    def reset_outputs(self) -> None:
+        """Zero the log-depth output convs (a residual decoder warm-started from an absolute one starts at 0)."""
+        for head in self.predict.values():
+            for mod in head.modules():
+                if isinstance(mod, nn.Conv2d):
+                    nn.init.zeros_(mod.weight)
+                    nn.init.zeros_(mod.bias)

@@ -34,6 +34,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "train", help
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. optim.lr=1e-4, stages.flow.steps=200 (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt")
+    p.add_argument("--budget-minutes", type=float, default=None, metavar="M",
+                   help="stop after M CPU-minutes of the training process (validate, save; resumable with a "
+                        "larger budget); same as --set budget_minutes=M")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:K (default: CUDA if available)")
     p.add_argument("--check", action="store_true", help="validate the config and the data, print the resolved "
                    "config and exit")
@@ -59,7 +62,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from fmnet.train.config import config_to_dict, load_config
 
-    cfg = load_config(args.config, args.overrides)
+    overrides = list(args.overrides)
+    if args.budget_minutes is not None:
+        overrides.append(f"budget_minutes={args.budget_minutes}")
+    cfg = load_config(args.config, overrides)
     if args.check:
         from fmnet.train.loop import check_data
 

@@ -92,7 +92,7 @@ class SceneGenerator:
     def __init__(self, config: Optional[GeneratorConfig] = None):
         self.config = GeneratorConfig() if config is None else config
         self.bank: TextureBank = texture_bank(self.config.num_textures, self.config.texture_size,
-                                              self.config.texture_seed)
+                                              self.config.texture_seed, self.config.texture_split)
 
     # camera placement -------------------------------------------------------------------------------------
     def _lowres(self, scene: Scene, K: np.ndarray, poses: np.ndarray) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -140,7 +140,11 @@ class SceneGenerator:
         motion = cfg.motions[int(rng.integers(len(cfg.motions)))]
         dist = float(np.linalg.norm(focus - source[:3, 3]))
         scale = 1.0
-        b = rng.uniform(*cfg.baseline) * dist
+        lo, hi = cfg.depth_baseline_ratio
+        if hi > 0:  # distance / baseline drawn log-uniformly
+            b = dist / math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        else:
+            b = rng.uniform(*cfg.baseline) * dist
         orbit = rng.uniform(*cfg.orbit_deg)
         roll = rng.uniform(*cfg.roll_deg)
         jitter = rng.uniform(*cfg.rotation_jitter_deg)

@@ -6,7 +6,7 @@ from typing import Callable, Dict, Optional, Tuple
 
 from torch.utils.data import Dataset
 
-from fmnet.data.config import GeneratorConfig
+from fmnet.data.config import GENERATOR_PRESETS, GeneratorConfig
 from fmnet.data.generator import SceneGenerator, scene_seed
 
 __all__ = ["SyntheticDataset"]
@@ -26,18 +26,26 @@ class SyntheticDataset(Dataset):
         offset: index offset added before seeding.
         config: generator options; ``num_views`` and ``size`` override its fields.
         transform: optional callable applied to each sample dict (e.g. :class:`PhotometricAugmentation`).
+        preset: generator preset when ``config`` is None: ``"default"``, ``"wide"`` (the training distribution
+            of the generalisation work) or ``"heldout"`` (its validation configuration); see
+            :class:`~fmnet.data.config.GeneratorConfig`.
     """
 
     def __init__(self, length: int = 10000, num_views: int = 2, size: Tuple[int, int] = (320, 256), seed: int = 0,
                  offset: int = 0, config: Optional[GeneratorConfig] = None,
-                 transform: Optional[Callable[[Dict[str, object]], Dict[str, object]]] = None):
+                 transform: Optional[Callable[[Dict[str, object]], Dict[str, object]]] = None,
+                 preset: str = "default"):
         if length < 1:
             raise ValueError(f"length must be >= 1, got {length}")
         if num_views < 2:
             raise ValueError(f"num_views counts all views (source + targets) and must be >= 2, got {num_views}")
         if offset < 0:
             raise ValueError(f"offset must be >= 0, got {offset}")
-        base = GeneratorConfig() if config is None else config
+        if preset not in GENERATOR_PRESETS:
+            raise ValueError(f"preset must be one of {sorted(GENERATOR_PRESETS)}, got {preset!r}")
+        if config is not None and preset != "default":
+            raise ValueError("give either config or preset, not both")
+        base = GENERATOR_PRESETS[preset]() if config is None else config
         self.config = base.replace(num_views=int(num_views), size=(int(size[0]), int(size[1])))
         self.length = int(length)
         self.seed = int(seed)

@@ -127,9 +127,21 @@ def _load_photos() -> List[np.ndarray]:
     return photos
 
 
-def photo_textures(rng: np.random.Generator, size: int, count: int) -> List[np.ndarray]:
-    """Random crops of the bundled photographs, recoloured for grey ones, each (size, size, 3) in [0, 1]."""
-    photos = _load_photos()
+def _split(items: list, split: str) -> list:
+    """The ``train`` (even positions) or ``val`` (odd positions) half of a list, or all of it."""
+    if split == "all":
+        return list(items)
+    if split not in ("train", "val"):
+        raise ValueError(f"split must be 'all', 'train' or 'val', got {split!r}")
+    return list(items[0 if split == "train" else 1::2])
+
+
+def photo_textures(rng: np.random.Generator, size: int, count: int, split: str = "all") -> List[np.ndarray]:
+    """Random crops of the bundled photographs, recoloured for grey ones, each (size, size, 3) in [0, 1].
+
+    ``split`` = ``"train"`` / ``"val"`` draws from disjoint halves of the photographs (alternate ones).
+    """
+    photos = _split(_load_photos(), split)
     out = []
     for _ in range(count if photos else 0):
         img = photos[int(rng.integers(len(photos)))]
@@ -226,7 +238,7 @@ def _build_atlas(tiles: List[np.ndarray], levels: int) -> TextureBank:
 
 
 @functools.lru_cache(maxsize=4)
-def texture_bank(num_textures: int = 40, size: int = 256, seed: int = 0) -> TextureBank:
+def texture_bank(num_textures: int = 40, size: int = 256, seed: int = 0, split: str = "all") -> TextureBank:
     """Build (once per process and arguments) the texture bank.
 
     About 40% of the tiles are photo crops, the rest procedural textures of every kind.
@@ -235,6 +247,8 @@ def texture_bank(num_textures: int = 40, size: int = 256, seed: int = 0) -> Text
         num_textures: number of tiles.
         size: tile side in texels (power of two).
         seed: seed of the crops, kinds, colours and patterns; the same seed gives the same bank everywhere.
+        split: ``"all"``, or the disjoint halves ``"train"`` / ``"val"`` of the photographs and of the procedural
+            kinds (``train``: noise, checker, cells; ``val``: stripes, marble).
 
     Returns:
         The :class:`TextureBank`.
@@ -245,9 +259,10 @@ def texture_bank(num_textures: int = 40, size: int = 256, seed: int = 0) -> Text
         raise ValueError(f"size must be a power of two >= 16, got {size}")
     rng = np.random.default_rng(seed)
     n_photo = int(round(0.4 * num_textures))
-    tiles = photo_textures(rng, size, n_photo)
+    tiles = photo_textures(rng, size, n_photo, split)
+    kinds = _split(PROCEDURAL_KINDS, split)
     while len(tiles) < num_textures:
-        kind = PROCEDURAL_KINDS[len(tiles) % len(PROCEDURAL_KINDS)]
+        kind = kinds[len(tiles) % len(kinds)]
         tiles.append(procedural_texture(rng, size, kind))
     levels = int(math.log2(size)) - 2  # down to 8x8 texels
     return _build_atlas(tiles, levels)

@@ -84,7 +84,8 @@ def target_pose(rng: np.random.Generator, source: np.ndarray, focus: np.ndarray,
         focus: (3,) point the source looks at (targets keep it in view).
         motion: ``forward`` (along the optical axis), ``sideways`` (in the image plane), ``orbit`` (around the
             focus point about the world up axis), ``roll`` (translation plus roll about the optical axis) or
-            ``random`` (any direction, any roll).
+            ``random`` (any direction, any roll) or ``pan`` (a small translation in any direction while the
+            camera turns by ``orbit_deg`` about the world up axis: rotation-heavy).
         baseline: translation length in metres (for ``orbit``: the angle is ``orbit_deg`` instead).
         orbit_deg: orbit angle in degrees (signed randomly).
         roll_deg: roll angle in degrees for ``roll`` and ``random``.
@@ -115,13 +116,20 @@ def target_pose(rng: np.random.Generator, source: np.ndarray, focus: np.ndarray,
         d = rng.normal(size=3)
         new = eye + baseline * d / np.linalg.norm(d)
         roll = math.radians(roll_deg)
+    elif motion == "pan":  # rotation-heavy: a small translation while turning about the world up axis
+        d = rng.normal(size=3)
+        new = eye + baseline * d / np.linalg.norm(d)
+        ang = math.radians(orbit_deg) * rng.choice([-1.0, 1.0])
+        rel = focus - eye
+        c, s = math.cos(ang), math.sin(ang)
+        look = new + np.array([c * rel[0] - s * rel[1], s * rel[0] + c * rel[1], rel[2]])
     elif motion == "random":
         d = rng.normal(size=3)
         new = eye + baseline * d / np.linalg.norm(d)
         look = focus + rng.normal(size=3) * 0.08 * np.linalg.norm(focus - eye)
         roll = math.radians(roll_deg)
     else:
-        raise ValueError(f"motion must be one of forward, sideways, orbit, roll, random; got {motion!r}")
+        raise ValueError(f"motion must be one of forward, sideways, orbit, roll, random, pan; got {motion!r}")
     if np.linalg.norm(look - new) < 0.2 * np.linalg.norm(focus - eye):  # walked onto the focus point
         look = new + fwd * np.linalg.norm(focus - eye)
     pose = look_at(new, look, roll=roll)

@@ -81,12 +81,22 @@ class ModelSection:
         joint: joint flow and pose estimation (False = the window-cost-volume ablation).
         tri: triangulation layer input to the depth net (False = directly triangulated depth ablation).
         init: optional checkpoint (``FMD.save`` file or a training checkpoint) whose weights start the run.
+        pose_solver: ``"regression"`` (the paper's pose heads) or ``"essential"`` (poses solved from the flow with
+            learned confidences); see ``fmnet.config.FlowMotionConfig``.
+        depth_anchor: ``"none"`` (the paper) or ``"triangulation"`` (depth as a residual over the triangulated
+            flow); see ``fmnet.config.DepthConfig``.
+        init_partial: with ``init``, warm-start a network whose config differs from the checkpoint's: tensors of
+            the same shape are copied, conv inputs that grew get the old weights in their first channels and zeros
+            in the new ones, everything else keeps its fresh initialisation (logged). False = strict keys.
     """
 
     preset: str = "small"
     joint: bool = True
     tri: bool = True
     init: str = ""
+    pose_solver: str = "regression"
+    depth_anchor: str = "none"
+    init_partial: bool = False
 
 
 @dataclass(frozen=True)
@@ -118,6 +128,9 @@ class ValSection:
         samples: number of validation samples (the first ones of the split).
         every: validate every this many steps (and at the end of every stage); 0 = only at stage ends.
         options: extra ``make_dataset`` keyword arguments (e.g. another ``seed``).
+        extra: further validation sets evaluated at the same steps and logged to ``val_<name>.csv`` (and
+            TensorBoard) but not used to choose checkpoints, e.g. the real sets of the generalisation
+            validation: a table ``{name, format, path, samples, options}`` each (TOML ``[[val.extra]]``).
     """
 
     format: str = "synthetic"
@@ -125,6 +138,7 @@ class ValSection:
     samples: int = 16
     every: int = 500
     options: dict = field(default_factory=dict)
+    extra: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -252,6 +266,10 @@ class TrainConfig:
             much faster than oversubscribed threads that spin-wait for each other.
         export_to: when set, the final checkpoint (best of the last stage) is exported there at the end
             (fp16 ``FMD.save`` file plus a ``.json`` record and the training-curve CSVs).
+        budget_minutes: stop after this many CPU-minutes of the training process (``time.process_time``, all
+            its threads; DataLoader workers are separate processes, so equal-budget studies use
+            ``data.num_workers = 0`` to count the data generation too); 0 = no limit. The run validates, saves and
+            stops at the first step past the budget; the CPU time is kept across ``--resume``.
         model, data, val, augment, optim, log: the sections above.
         stages: the stages, run in order.
     """
@@ -259,6 +277,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0
     export_to: str = ""
+    budget_minutes: float = 0.0
     model: ModelSection = field(default_factory=ModelSection)
     data: DataSection = field(default_factory=DataSection)
     val: ValSection = field(default_factory=ValSection)
@@ -340,6 +359,10 @@ def _check_values(cfg: TrainConfig) -> None:
     need(cfg.threads >= 0, f"threads must be >= 0, got {cfg.threads}")
     need(cfg.model.preset in ("small", "paper"), f"model.preset: expected 'small' or 'paper', got "
                                                  f"{cfg.model.preset!r}")
+    need(cfg.model.pose_solver in ("regression", "essential"),
+         f"model.pose_solver: expected 'regression' or 'essential', got {cfg.model.pose_solver!r}")
+    need(cfg.model.depth_anchor in ("none", "triangulation"),
+         f"model.depth_anchor: expected 'none' or 'triangulation', got {cfg.model.depth_anchor!r}")
     w, h = cfg.size
     need(w % 32 == 0 and h % 32 == 0, f"data.size: width and height must be multiples of 32, got {w}x{h}")
     need(cfg.data.format in FORMATS, f"data.format: expected one of {', '.join(FORMATS)}, got {cfg.data.format!r}")
@@ -347,6 +370,23 @@ def _check_values(cfg: TrainConfig) -> None:
     need(cfg.data.num_workers >= 0, f"data.num_workers must be >= 0, got {cfg.data.num_workers}")
     need(cfg.val.samples >= 0, f"val.samples must be >= 0, got {cfg.val.samples}")
     need(cfg.val.every >= 0, f"val.every must be >= 0, got {cfg.val.every}")
+    need(cfg.budget_minutes >= 0, f"budget_minutes must be >= 0 (0 = no limit), got {cfg.budget_minutes}")
+    names = set()
+    for i, e in enumerate(cfg.val.extra):
+        key = f"val.extra.{i}"
+        need(isinstance(e, dict), f"{key}: expected a table {{name, format, path, samples, options}}, got {e!r}")
+        bad = sorted(set(e) - {"name", "format", "path", "samples", "options"})
+        need(not bad, f"{key}: unknown keys {bad} (known: name, format, path, samples, options)")
+        name = e.get("name", "")
+        need(isinstance(name, str) and name.replace("_", "").replace("-", "").isalnum() and name not in names,
+             f"{key}.name: expected a unique name of letters, digits, '-' and '_', got {name!r}")
+        names.add(name)
+        need(e.get("format") in FORMATS, f"{key}.format: expected one of {', '.join(FORMATS)}, got "
+                                         f"{e.get('format')!r}")
+        need(isinstance(e.get("path", ""), str), f"{key}.path: expected a string")
+        n = e.get("samples", 8)
+        need(isinstance(n, int) and not isinstance(n, bool) and n >= 1, f"{key}.samples must be an int >= 1")
+        need(isinstance(e.get("options", {}), dict), f"{key}.options: expected a table")
     o = cfg.optim
     need(o.batch_size >= 1, f"optim.batch_size must be >= 1, got {o.batch_size}")
     need(o.lr > 0, f"optim.lr must be > 0, got {o.lr}")
@@ -392,7 +432,7 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """
     if not isinstance(d, dict):
         raise ConfigError(f"config: expected a table, got {type(d).__name__}")
-    top_known = {"seed", "threads", "export_to", "stages", *_SECTIONS}
+    top_known = {"seed", "threads", "export_to", "budget_minutes", "stages", *_SECTIONS}
     unknown = sorted(set(d) - top_known)
     if unknown:
         raise ConfigError(f"unknown top-level key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} "
@@ -404,6 +444,8 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
         kw["threads"] = _coerce(d["threads"], int, "threads")
     if "export_to" in d:
         kw["export_to"] = _coerce(d["export_to"], str, "export_to")
+    if "budget_minutes" in d:
+        kw["budget_minutes"] = _coerce(d["budget_minutes"], float, "budget_minutes")
     for name, klass in _SECTIONS.items():
         if name in d:
             kw[name] = _section_from_dict(klass, d[name], name)
@@ -497,10 +539,11 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str] | tuple[str, ...]) ->
         key = key.strip()
         parts = key.split(".")
         if len(parts) == 1:
-            if parts[0] not in ("seed", "threads", "export_to"):
-                raise ConfigError(f"override {key!r}: unknown key (top-level keys: seed, threads, export_to; else "
-                                  f"use section.key)")
-            d[parts[0]] = _parse_scalar(text, str if parts[0] == "export_to" else int, key)
+            if parts[0] not in ("seed", "threads", "export_to", "budget_minutes"):
+                raise ConfigError(f"override {key!r}: unknown key (top-level keys: seed, threads, export_to, "
+                                  f"budget_minutes; else use section.key)")
+            tp = {"export_to": str, "budget_minutes": float}.get(parts[0], int)
+            d[parts[0]] = _parse_scalar(text, tp, key)
             continue
         head = parts[0]
         if head == "stages":

@@ -40,7 +40,7 @@ from fmnet.train.config import ConfigError, StageConfig, TrainConfig, config_fro
 from fmnet.train.data import StreamSampler, build_dataset, check_data_path, make_loader, prepare_batch, step_generator
 from fmnet.train.export import export_run
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
-from fmnet.train.logger import TrainLogger
+from fmnet.train.logger import VAL_COLUMNS, CsvLog, TrainLogger
 from fmnet.train.objective import stage_loss, step_metrics
 from fmnet.train.schedule import scheduler_from_stage
 from fmnet.train.visualize import training_panel, write_png
@@ -76,17 +76,62 @@ class TrainResult:
 def model_from_config(cfg: TrainConfig) -> FMD:
     """The FMD of ``cfg.model`` (preset, ablation switches), initialised from ``cfg.model.init`` if set."""
     base = FMDConfig.small() if cfg.model.preset == "small" else FMDConfig.paper()
-    model = FMD(base.replace(joint=cfg.model.joint, tri=cfg.model.tri))
+    base = base.replace(joint=cfg.model.joint, tri=cfg.model.tri,
+                        flow=dataclasses.replace(base.flow, pose_solver=cfg.model.pose_solver),
+                        depth=dataclasses.replace(base.depth, anchor=cfg.model.depth_anchor))
+    model = FMD(base)
     if cfg.model.init:
         path = Path(cfg.model.init)
         if not path.is_file():
             raise FileNotFoundError(f"model.init: checkpoint not found: {path}")
         ckpt = torch_load_file(path, "model.init checkpoint")
         if isinstance(ckpt, dict) and ckpt.get("kind") == "fmd-train":
-            model.load_state_dict(ckpt["model"], strict=True)
+            state, saved_cfg = ckpt["model"], ckpt.get("model_config") or {}
         else:
-            load_into(model, read_checkpoint(path))
+            ckpt = read_checkpoint(path)
+            state, saved_cfg = ckpt["state_dict"], ckpt.get("config") or {}
+        if cfg.model.init_partial:
+            warm_start(model, state)
+            old_anchor = (saved_cfg.get("depth") or {}).get("anchor", "none")
+            if model.config.depth.anchor != "none" and old_anchor == "none":
+                model.depth_net.decoder.reset_outputs()  # residual outputs start at 0 (= the anchor)
+        elif isinstance(ckpt, dict) and ckpt.get("kind") == "fmd-train":
+            model.load_state_dict(state, strict=True)
+        else:
+            load_into(model, ckpt)
     return model
+
+
+def warm_start(model: nn.Module, state: dict[str, torch.Tensor]) -> dict[str, list[str]]:
+    """Copy the weights of another configuration's state_dict where they fit (``model.init_partial``).
+
+    Same-shape tensors are copied; a weight whose input channels grew (dim 1) gets the old weights in its first
+    channels and zeros in the new ones, so the warm-started layer computes what it did before; the rest keep their
+    fresh initialisation.
+
+    Returns:
+        ``{"copied": [...], "grown": [...], "fresh": [...], "unused": [...]}`` key lists (also logged).
+    """
+    own = model.state_dict()
+    report: dict[str, list[str]] = {"copied": [], "grown": [], "fresh": [], "unused": sorted(set(state) - set(own))}
+    with torch.no_grad():
+        for k, v in own.items():
+            src = state.get(k)
+            if src is not None and src.shape == v.shape:
+                v.copy_(src.to(v.dtype))
+                report["copied"].append(k)
+            elif (src is not None and src.dim() == v.dim() >= 2 and src.shape[0] == v.shape[0]
+                  and src.shape[2:] == v.shape[2:] and src.shape[1] < v.shape[1]):
+                v.zero_()
+                v[:, :src.shape[1]].copy_(src.to(v.dtype))
+                report["grown"].append(k)
+            else:
+                report["fresh"].append(k)
+    log.info("model.init (partial): %d tensors copied, %d grown (%s), %d fresh (%s), %d unused",
+             len(report["copied"]), len(report["grown"]), ", ".join(report["grown"]) or "-",
+             len(report["fresh"]), ", ".join(report["fresh"][:8]) + (" ..." if len(report["fresh"]) > 8 else ""),
+             len(report["unused"]))
+    return report
 
 
 class _CachedSubset:
@@ -141,6 +186,28 @@ def check_data(cfg: TrainConfig, world: int = 1) -> tuple[dict[int, Any], dict[i
                                   f"({len(ds)} samples with {v} views)")
             val_sets[v] = _CachedSubset(ds, cfg.val.samples)
     return train_sets, val_sets
+
+
+def extra_val_sets(cfg: TrainConfig, views: list[int]) -> dict[tuple[str, int], Any]:
+    """The ``val.extra`` sets (e.g. real data), keyed by ``(name, views)``; a set that cannot give a view count
+    (too few frames) is left out with a warning."""
+    sets: dict[tuple[str, int], Any] = {}
+    for e in cfg.val.extra:
+        name = e["name"]
+        check_data_path(e["format"], e.get("path", ""), f"val.extra.{name}")
+        for v in views:
+            try:
+                ds = build_dataset(e["format"], e.get("path", ""), v, cfg.size, e.get("options", {}),
+                                   f"val.extra.{name}")
+            except (ValueError, ConfigError) as exc:
+                log.warning("val.extra.%s: no %d-view samples (%s); left out", name, v, exc)
+                continue
+            n = min(int(e.get("samples", 8)), len(ds))
+            if n == 0:
+                log.warning("val.extra.%s: no %d-view samples; left out", name, v)
+                continue
+            sets[(name, v)] = _CachedSubset(ds, n)
+    return sets
 
 
 def _set_stage_trainable(model: FMD, stage: str) -> list[nn.Parameter]:
@@ -260,11 +327,13 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
         raise RuntimeError(f"--resume: {out} holds no training checkpoint ({out / 'checkpoints' / 'last.pt'}) to "
                            "continue from; leave out --resume to start a new run there")
     train_sets, val_sets = check_data(cfg, info.world)
+    extra_sets = extra_val_sets(cfg, sorted(val_sets)) if info.is_main else {}
+    extra_logs: dict[str, CsvLog] = {}
 
     torch.manual_seed(cfg.seed)
     model = model_from_config(cfg).to(dev)
     state: dict[str, Any] = {"step": 0, "stage_index": 0, "stage_step": 0, "position": 0, "best": {},
-                             "last_val": {}}
+                             "last_val": {}, "cpu_seconds": 0.0}
     ckpt = None
     commands = [command]
     if resume and existing is not None:
@@ -275,12 +344,13 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                               f"for {cfg.model}")
         model.load_state_dict(ckpt["model"], strict=True)
         for k in state:
-            state[k] = ckpt[k]
+            state[k] = ckpt.get(k, state[k])
         commands = list(ckpt.get("commands") or [ckpt.get("command", "")]) + [command]
         restore_rng_state(ckpt["rng"])
         log.info("resuming %s at step %d (stage %d, data position %d)", out, state["step"], state["stage_index"],
                  state["position"])
 
+    resumed = ckpt is not None
     logger = TrainLogger(out, tensorboard=cfg.log.tensorboard, enabled=info.is_main, fresh=ckpt is None)
     if info.is_main:
         out.mkdir(parents=True, exist_ok=True)
@@ -291,6 +361,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
     bar = tqdm(total=total, initial=state["step"], desc="train", disable=quiet or not info.is_main,
                dynamic_ncols=True)
     scaler = torch.amp.GradScaler("cuda", enabled=dev.type == "cuda" and cfg.optim.amp == "fp16")
+    _check_amp(cfg, dev)
     bare: FMD = model
 
     def save_last(opt: torch.optim.Optimizer, sched: Any, done: bool = False) -> None:
@@ -303,7 +374,8 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
             "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "scaler": scaler.state_dict(),
             "rng": capture_rng_state(), "config": config_to_dict(cfg), "command": commands[0],
             "commands": commands, "done": done,
-            **{k: state[k] for k in ("step", "stage_index", "stage_step", "position", "best", "last_val")},
+            **{k: state[k] for k in ("step", "stage_index", "stage_step", "position", "best", "last_val",
+                                     "cpu_seconds")},
         }, ckpt_path)
 
     def validate_and_keep_best(stage_i: int, stage: StageConfig) -> None:
@@ -328,15 +400,32 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                                  "val": {k: x for k, x in row.items() if x is not None}, "command": command})
             log.info("step %d val: %s", state["step"], ", ".join(f"{k}={x:.4g}" for k, x in row.items()
                                                                  if isinstance(x, float)))
+            for (name, views), ds in extra_sets.items():
+                if views != v:
+                    continue
+                xrow = _validate(bare, ds, dev)
+                xrow.update(step=state["step"], stage=stage.name)
+                if name not in extra_logs:
+                    extra_logs[name] = CsvLog(out / f"val_{name}.csv", VAL_COLUMNS, fresh=not resumed)
+                    if resumed:
+                        extra_logs[name].truncate_after(state["step"])
+                extra_logs[name].write(xrow)
+                logger._scalars(f"val_{name}", xrow, int(state["step"]))
+                log.info("step %d val %s: %s", state["step"], name,
+                         ", ".join(f"{k}={x:.4g}" for k, x in xrow.items() if isinstance(x, float)))
         if info.distributed:
             torch.distributed.barrier()
 
     bad_steps = 0
+    cpu_start, cpu_before = time.process_time(), float(state["cpu_seconds"])
+    budget_s = cfg.budget_minutes * 60.0
+    out_of_budget = False
     for stage_i in range(state["stage_index"], len(cfg.stages)):
+        if out_of_budget:
+            break
         stage = cfg.stages[stage_i]
         if stage_i != state["stage_index"]:
             state.update(stage_index=stage_i, stage_step=0)
-    _check_amp(cfg, dev)
         if state["stage_step"] >= stage.steps:
             continue
         params = _set_stage_trainable(bare, stage.name)
@@ -416,13 +505,21 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                 window, t_window = {}, now
             if info.is_main and cfg.log.image_every and step % cfg.log.image_every == 0:
                 write_png(out / "images" / f"step_{step:07d}.png", _panel(output, prep))
-            stage_end = state["stage_step"] == stage.steps
+            state["cpu_seconds"] = cpu_before + time.process_time() - cpu_start
+            out_of_budget = budget_s > 0 and state["cpu_seconds"] >= budget_s
+            stage_end = state["stage_step"] == stage.steps or out_of_budget
+            if out_of_budget:
+                log.info("budget of %.3g CPU-minutes spent at step %d (stage '%s', step %d of %d): validating, "
+                         "saving and stopping", cfg.budget_minutes, step, stage.name, state["stage_step"],
+                         stage.steps)
             if (cfg.val.every and step % cfg.val.every == 0) or stage_end:
                 validate_and_keep_best(stage_i, stage)
                 _set_stage_trainable(bare, stage.name)
             if (cfg.log.checkpoint_every and step % cfg.log.checkpoint_every == 0) or stage_end:
-                save_last(opt, sched, done=stage_end and stage_i == len(cfg.stages) - 1)
+                save_last(opt, sched, done=stage_end and stage_i == len(cfg.stages) - 1 and not out_of_budget)
                 logger.flush()
+            if out_of_budget:
+                break
         del loader
     bar.close()
     logger.close()

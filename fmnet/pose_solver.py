@@ -1,0 +1,57 @@
+"""The geometric pose head: learned per-pixel confidences and a differentiable weighted essential-matrix solve.
+
+The alternative to the paper's regression head (:class:`fmnet.pose_head.PoseHead`), selected by
+``FlowMotionConfig.pose_solver = "essential"``. At a pose level it turns the level's flow into correspondences
+``[x, x + w]``, predicts a confidence for each from the flow-estimator features (a 3x3 and a 1x1 conv, sigmoid),
+and solves the relative pose with ``fmgeo.pose_from_flow`` (weighted normalised 8-point, IRLS with Cauchy weights
+on the Sampson distance, cheirality). Nothing about the scene, the camera or the baseline is regressed, so the
+pose follows the correspondences on any data; the gradient of the motion loss reaches the confidences and the
+flow through the solve.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+import fmgeo
+from fmnet.blocks import conv
+
+__all__ = ["EssentialPoseHead"]
+
+
+class EssentialPoseHead(nn.Module):
+    """Per-pixel confidences + ``fmgeo.pose_from_flow``.
+
+    Args:
+        feature_channels: channels of the flow-estimator features.
+        hidden_channels: channels of the 3x3 conv of the confidence branch.
+        iterations: IRLS solves of the weighted 8-point.
+        sigma_px: robust scale of the IRLS weights in pixels of the level.
+        slope: LeakyReLU negative slope.
+
+    Shape:
+        ``features (M, C, h, w)``, ``flow (M, 2, h, w)``, ``K (M, 3, 3)`` -> ``r (M, 3)`` axis-angle,
+        ``t (M, 3)`` unit, ``R (M, 3, 3)``, ``weights (M, 1, h, w)``.
+    """
+
+    def __init__(self, feature_channels: int, hidden_channels: int = 16, iterations: int = 5,
+                 sigma_px: float = 0.5, slope: float = 0.1) -> None:
+        super().__init__()
+        self.hidden = conv(feature_channels + 2, hidden_channels, 3, 1, slope)
+        self.logit = nn.Conv2d(hidden_channels, 1, 1)
+        nn.init.normal_(self.logit.weight, std=1e-3)
+        nn.init.constant_(self.logit.bias, 2.0)  # start with every confidence about 0.88 (plain 8-point + IRLS)
+        self.iterations = int(iterations)
+        self.sigma_px = float(sigma_px)
+
+    def forward(self, features: torch.Tensor, flow: torch.Tensor,
+                K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        h, w = flow.shape[-2:]
+        scale = flow.new_tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)]).reshape(1, 2, 1, 1)
+        x = torch.cat([features, (flow * scale).to(features.dtype)], dim=1)
+        geo = torch.float64 if flow.dtype == torch.float64 else torch.float32  # geometry never in half precision
+        weights = torch.sigmoid(self.logit(self.hidden(x)).to(geo))
+        R, t = fmgeo.pose_from_flow(flow.to(geo), K.to(geo), weights, self.iterations, self.sigma_px)
+        r = fmgeo.matrix_to_axis_angle(R)
+        return r, t, R, weights

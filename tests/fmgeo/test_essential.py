@@ -1,0 +1,129 @@
+"""fmgeo.essential: the weighted normalised 8-point + IRLS + cheirality pose solve, against analytic geometry."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import fmgeo
+
+
+def _scene(B: int, N: int, seed: int, dtype=torch.float64, rot: float = 0.3, depth=(3.0, 6.0)):
+    g = torch.Generator().manual_seed(seed)
+    R = fmgeo.axis_angle_to_matrix((torch.rand(B, 3, generator=g, dtype=dtype) - 0.5) * 2 * rot)
+    t = torch.nn.functional.normalize(torch.randn(B, 3, generator=g, dtype=dtype), dim=-1)
+    xy = (torch.rand(B, N, 2, generator=g, dtype=dtype) - 0.5) * 1.2
+    z = depth[0] + (depth[1] - depth[0]) * torch.rand(B, N, 1, generator=g, dtype=dtype)
+    X = torch.cat([xy * z, z], dim=-1)
+    Y = X @ R.transpose(1, 2) + t[:, None]
+    return X[..., :2] / X[..., 2:], Y[..., :2] / Y[..., 2:], R, t
+
+
+class TestPoseFromCorrespondences:
+    @settings(max_examples=15, deadline=None)
+    @given(seed=st.integers(0, 10_000), B=st.integers(1, 3))
+    def test_exact_on_noise_free_points(self, seed, B):
+        x1, x2, R, t = _scene(B, 40, seed)
+        R_est, t_est = fmgeo.pose_from_correspondences(x1, x2)
+        assert fmgeo.rotation_error_deg(R_est, R).max() < 1e-4
+        assert fmgeo.translation_error_deg(t_est, t).max() < 1e-3
+        assert torch.allclose(R_est.transpose(1, 2) @ R_est, torch.eye(3, dtype=R.dtype).expand(B, 3, 3), atol=1e-9)
+        assert torch.allclose(torch.linalg.det(R_est), torch.ones(B, dtype=R.dtype), atol=1e-9)
+
+    def test_essential_constraint(self):
+        x1, x2, _, _ = _scene(2, 30, 1)
+        E = fmgeo.essential_from_correspondences(x1, x2)
+        assert fmgeo.sampson_distance(x1, x2, E).max() < 1e-16
+
+    def test_irls_rejects_outliers(self):
+        x1, x2, R, t = _scene(6, 500, 2, depth=(2.0, 4.0))
+        g = torch.Generator().manual_seed(0)
+        out = torch.rand(6, 500, generator=g) < 0.3
+        bad = x2 + torch.randn(x2.shape, generator=g, dtype=x2.dtype) * 0.2
+        x2o = torch.where(out[..., None], bad, x2)
+        R1, t1 = fmgeo.pose_from_correspondences(x1, x2o, iterations=1)
+        R8, t8 = fmgeo.pose_from_correspondences(x1, x2o, iterations=8, sigma=1e-3)
+        assert fmgeo.rotation_error_deg(R8, R).median() < 0.2 * fmgeo.rotation_error_deg(R1, R).median()
+        assert fmgeo.rotation_error_deg(R8, R).median() < 1.0
+
+    def test_weights_remove_outliers(self):
+        x1, x2, R, t = _scene(2, 200, 3)
+        out = torch.zeros(2, 200, dtype=torch.bool)
+        out[:, :60] = True
+        x2o = torch.where(out[..., None], x2 + 0.3, x2)
+        R_est, t_est = fmgeo.pose_from_correspondences(x1, x2o, weights=(~out).double(), iterations=1)
+        # Zero weights keep a 1e-6 floor (finite gradients), so the outliers move the result by a hair only.
+        assert fmgeo.rotation_error_deg(R_est, R).max() < 1e-2
+        assert fmgeo.translation_error_deg(t_est, t).max() < 5e-2
+        R_all, _ = fmgeo.pose_from_correspondences(x1, x2o, iterations=1)
+        assert fmgeo.rotation_error_deg(R_all, R).min() > 1.0
+
+    def test_pure_rotation_finite_and_rotation_right(self):
+        x1, _, R, _ = _scene(3, 60, 4)
+        X = torch.cat([x1, torch.ones_like(x1[..., :1])], -1) @ R.transpose(1, 2)
+        x2 = X[..., :2] / X[..., 2:]
+        w = torch.ones(3, 60, dtype=x1.dtype, requires_grad=True)
+        R_est, t_est = fmgeo.pose_from_correspondences(x1, x2, w)
+        (R_est.sum() + t_est.sum()).backward()
+        assert torch.isfinite(R_est).all() and torch.isfinite(t_est).all() and torch.isfinite(w.grad).all()
+        assert fmgeo.rotation_error_deg(R_est, R).max() < 1e-3
+
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    def test_dtypes_and_batch(self, dtype):
+        x1, x2, R, t = _scene(4, 50, 5, dtype=dtype)
+        R_est, t_est = fmgeo.pose_from_correspondences(x1, x2)
+        assert R_est.shape == (4, 3, 3) and t_est.shape == (4, 3)
+        assert R_est.dtype == dtype and t_est.dtype == dtype
+        assert fmgeo.rotation_error_deg(R_est.double(), R.double()).max() < 1e-2
+
+    def test_gradcheck(self):
+        x1, x2, _, _ = _scene(1, 12, 6)
+        x2 = x2 + 1e-3 * torch.randn(x2.shape, dtype=x2.dtype, generator=torch.Generator().manual_seed(1))
+        w = torch.rand(1, 12, dtype=torch.float64, generator=torch.Generator().manual_seed(2)) + 0.5
+        w.requires_grad_()
+        x1.requires_grad_()
+
+        def f(w, x1):
+            R, t = fmgeo.pose_from_correspondences(x1, x2, w, iterations=1)
+            return R, t
+
+        assert torch.autograd.gradcheck(f, (w, x1), eps=1e-6, atol=1e-4)
+
+    def test_bad_input(self):
+        x1, x2, _, _ = _scene(1, 10, 7)
+        with pytest.raises(ValueError, match="at least 8"):
+            fmgeo.pose_from_correspondences(x1[:, :5], x2[:, :5])
+        with pytest.raises(ValueError, match="same shape"):
+            fmgeo.pose_from_correspondences(x1, x2[:, :9])
+        with pytest.raises(ValueError, match="weights"):
+            fmgeo.pose_from_correspondences(x1, x2, torch.ones(1, 3))
+        with pytest.raises(ValueError, match="x1"):
+            fmgeo.pose_from_correspondences(x1[0], x2)
+
+
+class TestPoseFromFlow:
+    def test_rigid_flow_gives_the_pose(self):
+        B, H, W = 2, 24, 32
+        K = torch.tensor([[[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]]], dtype=torch.float64).expand(B, 3, 3)
+        R = fmgeo.axis_angle_to_matrix(torch.tensor([[0.02, -0.05, 0.01], [0.0, 0.1, -0.03]], dtype=torch.float64))
+        t = torch.nn.functional.normalize(torch.tensor([[1.0, 0.2, 0.1], [-0.3, 0.1, 1.0]], dtype=torch.float64), dim=-1)
+        yy, xx = torch.meshgrid(torch.linspace(0, 1, H, dtype=torch.float64), torch.linspace(0, 1, W, dtype=torch.float64),
+                                indexing="ij")
+        depth = (4.0 + 2.0 * xx + torch.sin(6 * yy))[None, None].expand(B, 1, H, W)
+        flow = fmgeo.rigid_flow(depth, K, R, t * 0.5)
+        R_est, t_est = fmgeo.pose_from_flow(flow, K)
+        assert fmgeo.rotation_error_deg(R_est, R).max() < 1e-4
+        assert fmgeo.translation_error_deg(t_est, t).max() < 1e-3
+
+    def test_bad_shapes(self):
+        K = torch.eye(3)[None]
+        with pytest.raises(ValueError, match="flow"):
+            fmgeo.pose_from_flow(torch.zeros(1, 3, 8, 8), K)
+        with pytest.raises(ValueError, match="weights"):
+            fmgeo.pose_from_flow(torch.zeros(1, 2, 8, 8), K, torch.ones(1, 8, 8))
+        with pytest.raises(ValueError, match="K"):
+            fmgeo.pose_from_flow(torch.zeros(1, 2, 8, 8), torch.eye(3))
