@@ -73,6 +73,7 @@ __all__ = [
     "aggregate",
     "evaluate",
     "merge_results",
+    "results_from_records",
     "results_markdown",
     "comparison_markdown",
     "results_csv",
@@ -370,8 +371,8 @@ def _is_failure(pred: Any, n: int, hw: tuple[int, int]) -> str | None:
 
 
 def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]], limit: int | None = None,
-             progress: bool = True, desc: str = "eval", resamples: int = RESAMPLES,
-             seed: int = SEED) -> dict[str, dict[str, dict]]:
+             progress: bool = True, desc: str = "eval", resamples: int = RESAMPLES, seed: int = SEED,
+             records: list[dict] | None = None) -> dict[str, dict[str, dict]]:
     """Runs every method on the same samples of ``dataset`` and aggregates the DeMoN metrics.
 
     Args:
@@ -383,6 +384,10 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
         desc: bar label.
         resamples: bootstrap draws of the 95% intervals (0: no intervals).
         seed: seed of the bootstrap.
+        records: if a list, one record per sample and method is appended to it: ``{"method", "views", "index"
+            (position in the dataset), "sample" (its name), "failed", "reason", "seconds", "values": {figure key:
+            [values]}}`` with the keys of :func:`aggregate`; :func:`results_from_records` turns them back into
+            the results (e.g. with other bootstrap settings, or for a paired comparison of two methods).
 
     Returns:
         ``{method: {views: {...}}}`` (see the module docstring); ``views`` is ``str(N + 1)`` for samples with
@@ -398,8 +403,6 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
     n_total = len(dataset) if hasattr(dataset, "__len__") else None
     if limit is not None and n_total is not None:
         n_total = min(n_total, limit)
-    acc: dict[tuple[str, str], dict[str, Any]] = {}
-
     def samples() -> Iterable[Mapping[str, Any]]:
         if hasattr(dataset, "__getitem__") and n_total is not None:
             for i in range(n_total):
@@ -410,14 +413,15 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
                     return
                 yield s
 
-    for sample in tqdm(samples(), total=n_total, desc=desc, disable=not progress, leave=False):
+    recs: list[dict] = []
+    for index, sample in enumerate(tqdm(samples(), total=n_total, desc=desc, disable=not progress, leave=False)):
         targets = sample["targets"]
         n = int(targets.shape[0])
         hw = tuple(sample["source"].shape[-2:])
         views = str(n + 1)
         preds: dict[str, Mapping[str, Any] | None] = {}
+        per_method: dict[str, dict] = {}
         for name, method in methods.items():
-            a = acc.setdefault((name, views), {"values": {}, "failures": 0, "samples": 0, "seconds": 0.0})
             start = time.perf_counter()
             try:
                 if getattr(method, "uses_gt_pose", False):
@@ -429,28 +433,52 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
                 reason = _is_failure(pred, n, hw)
             except _METHOD_ERRORS as exc:
                 pred, reason = None, f"raised {type(exc).__name__}: {exc}"
-            a["seconds"] += time.perf_counter() - start
-            a["samples"] += 1
+            rec: dict[str, Any] = {"method": name, "views": views, "index": index,
+                                   "sample": str(sample.get("name", index)), "failed": reason is not None,
+                                   "reason": reason, "seconds": time.perf_counter() - start, "values": {}}
             if reason is not None:
-                a["failures"] += 1
                 log.debug("%s failed on %s: %s", name, sample.get("name", "?"), reason)
                 pred = None
             else:
-                for k, vals in sample_metrics(pred, sample).items():
-                    a["values"].setdefault(k, []).append(vals)
+                rec["values"].update(sample_metrics(pred, sample))
             preds[name] = pred
-            scored_pose = not getattr(method, "uses_gt_pose", False)
-            for k, vals in coverage_metrics(pred, sample, pose=scored_pose).items():
-                a["values"].setdefault(k, []).append(vals)
+            rec["values"].update(coverage_metrics(pred, sample, pose=not getattr(method, "uses_gt_pose", False)))
+            per_method[name] = rec
         for name, per in intersection_metrics(preds, sample).items():
-            for k, vals in per.items():
-                acc[(name, views)]["values"].setdefault(k, []).append(vals)
+            per_method[name]["values"].update(per)
+        recs.extend(per_method.values())
+    if records is not None:
+        records.extend(recs)
+    return results_from_records(recs, resamples=resamples, seed=seed, methods=list(methods))
+
+
+def results_from_records(records: Iterable[Mapping[str, Any]], resamples: int = RESAMPLES, seed: int = SEED,
+                         methods: list[str] | None = None) -> dict[str, dict[str, dict]]:
+    """The results of :func:`evaluate` from its per-sample ``records`` (e.g. read back from ``samples.jsonl``).
+
+    Args:
+        records: the records (any order; grouped by method, then views).
+        resamples, seed: the bootstrap of the intervals.
+        methods: the methods whose common pixels the ``intersection`` figures are (default: all in the records).
+
+    Returns:
+        ``{method: {views: entry}}``, methods in order of first appearance, views sorted.
+    """
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in records:
+        groups.setdefault((r["method"], str(r["views"])), []).append(r)
+    names = methods if methods is not None else list(dict.fromkeys(m for m, _ in groups))
     results: dict[str, dict[str, dict]] = {}
-    for (name, views), a in acc.items():
-        entry = aggregate(a["values"], a["failures"], a["samples"], a["seconds"], resamples=resamples, seed=seed)
-        entry["intersection"]["methods"] = list(methods)
+    for (name, views), rs in groups.items():
+        values: dict[str, list] = {}
+        for r in rs:
+            for k, v in r["values"].items():
+                values.setdefault(k, []).append(list(v))
+        entry = aggregate(values, sum(bool(r["failed"]) for r in rs), len(rs), sum(float(r["seconds"]) for r in rs),
+                          resamples=resamples, seed=seed)
+        entry["intersection"]["methods"] = list(names)
         results.setdefault(name, {})[views] = entry
-    return results
+    return {name: dict(sorted(v.items(), key=lambda kv: int(kv[0]))) for name, v in results.items()}
 
 
 def merge_results(*parts: Mapping[str, Mapping[str, dict]]) -> dict[str, dict[str, dict]]:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 __all__ = ["FORMATS", "METHODS", "add_data_arguments", "parse_views", "parse_options", "build_methods",
-           "run_evaluation"]
+           "run_evaluation", "write_records"]
 
 log = logging.getLogger("fmd.eval")
 
@@ -105,8 +105,10 @@ def parse_methods(text: str) -> list[str]:
     return names
 
 
-def run_evaluation(args: argparse.Namespace, method_names: list[str], views: list[int]) -> dict:
-    """Builds the dataset for each number of views and evaluates all methods on the same samples."""
+def run_evaluation(args: argparse.Namespace, method_names: list[str], views: list[int],
+                   records: list[dict] | None = None) -> dict:
+    """Builds the dataset for each number of views and evaluates all methods on the same samples (per-sample
+    records appended to ``records`` if given, see ``fmnet.evaluate.evaluate``)."""
     from fmnet.evaluate import evaluate, merge_results
     from fmnet.train.config import parse_size
 
@@ -133,7 +135,17 @@ def run_evaluation(args: argparse.Namespace, method_names: list[str], views: lis
             continue
         log.info("%d views: %d samples%s", v, len(dataset), f" (first {args.limit})" if args.limit else "")
         parts.append(evaluate(methods, dataset, limit=args.limit, progress=not args.quiet, desc=f"{v} views",
-                              resamples=resamples, seed=boot_seed))
+                              resamples=resamples, seed=boot_seed, records=records))
     if not parts:
         raise ValueError(f"no samples to evaluate in {args.data or args.format} for views {views}")
     return merge_results(*parts)
+
+
+def write_records(path: Path, records: list[dict]) -> None:
+    """Writes per-sample records as JSON lines (``fmnet.evaluate.results_from_records`` reads them back)."""
+    import json
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as fh:
+        for r in records:
+            fh.write(json.dumps(r) + "\n")

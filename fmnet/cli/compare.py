@@ -7,7 +7,7 @@ import json
 import logging
 from pathlib import Path
 
-from fmnet.cli._evalcommon import add_data_arguments, parse_methods, parse_views, run_evaluation
+from fmnet.cli._evalcommon import add_data_arguments, parse_methods, parse_views, run_evaluation, write_records
 
 __all__ = ["add_parser", "run"]
 
@@ -23,8 +23,10 @@ examples:
 def add_parser(subparsers: argparse._SubParsersAction, name: str = "compare", help: str = "") -> None:
     """Registers ``fmd compare``."""
     p = subparsers.add_parser(name, help=help, description="Run several methods on the same samples and print "
-                              "one side-by-side table (median / mean per metric, failures, seconds per sample); "
-                              "writes compare.md, compare.csv and compare.json (the `fmd eval --json` shape) "
+                              "one side-by-side table (median [95% interval] / mean [95% interval] per figure, "
+                              "failures, seconds per sample, which methods' intervals overlap); writes compare.md, "
+                              "compare.csv, "
+                              "compare.json (the `fmd eval --json` shape) and samples.jsonl (per sample and method) "
                               "to --out.", epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--methods", default="fmd,classic",
                    help="comma list of fmd, fmd-gtpose, fmd-classic, classic, colmap (default fmd,classic)")
@@ -38,12 +40,14 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``fmd compare``; prints the side-by-side table."""
     from fmnet.evaluate import comparison_markdown, results_csv
 
-    results = run_evaluation(args, parse_methods(args.methods), parse_views(args.views))
+    records: list[dict] = []
+    results = run_evaluation(args, parse_methods(args.methods), parse_views(args.views), records=records)
     table = comparison_markdown(results)
     print(table, end="")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "compare.md").write_text(table)
     (args.out / "compare.csv").write_text(results_csv(results))
     (args.out / "compare.json").write_text(json.dumps(results, indent=2) + "\n")
-    log.info("wrote %s/compare.{md,csv,json}", args.out)
+    write_records(args.out / "samples.jsonl", records)
+    log.info("wrote %s/compare.{md,csv,json} and samples.jsonl", args.out)
     return 0

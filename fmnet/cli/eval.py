@@ -7,7 +7,7 @@ import json
 import logging
 from pathlib import Path
 
-from fmnet.cli._evalcommon import add_data_arguments, parse_methods, parse_views, run_evaluation
+from fmnet.cli._evalcommon import add_data_arguments, parse_methods, parse_views, run_evaluation, write_records
 
 __all__ = ["add_parser", "run"]
 
@@ -34,6 +34,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "eval", help:
     add_data_arguments(p)
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")
     p.add_argument("--md", type=Path, default=None, help="write the markdown table")
+    p.add_argument("--samples", type=Path, default=None, metavar="FILE",
+                   help="write one JSON line per sample and method (its figures' values, failure, seconds): "
+                        "fmnet.evaluate.results_from_records re-aggregates them")
     p.set_defaults(func=run)
 
 
@@ -41,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``fmd eval``; prints the markdown table."""
     from fmnet.evaluate import results_markdown
 
-    results = run_evaluation(args, parse_methods(args.method), parse_views(args.views))
+    records: list[dict] = []
+    results = run_evaluation(args, parse_methods(args.method), parse_views(args.views), records=records)
     table = results_markdown(results)
     print(table, end="")
     if args.md is not None:
@@ -50,4 +54,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
+    if args.samples is not None:
+        write_records(args.samples, records)
     return 0

@@ -37,6 +37,8 @@ def test_compare_writes_table_csv_json(tmp_path, capsys):
     assert rows[0]["completeness_median"] == "1", "the network gives a depth at every pixel"
     assert res["fmd"]["2"]["intersection"]["methods"] == ["fmd", "classic"]
     assert res["fmd"]["2"]["rot_deg"]["median_ci"] is None, "one sample gives no interval"
+    lines = [json.loads(x) for x in (out / "samples.jsonl").read_text().splitlines()]
+    assert [r["method"] for r in lines] == ["fmd", "classic"] and "l1_rel" in lines[0]["values"]
 
 
 def test_compare_bootstrap_options(tmp_path, capsys, monkeypatch):
@@ -46,7 +48,7 @@ def test_compare_bootstrap_options(tmp_path, capsys, monkeypatch):
     from tests.fmnet.train.standin import PlaneDataset
 
     ds = PlaneDataset(num_views=2, length=6)
-    monkeypatch.setattr(common, "build_methods", lambda names, weights, device: {"oracle": oracle(ds, 3.0)})
+    monkeypatch.setattr(common, "build_methods", lambda *a, **k: {"oracle": oracle(ds, 3.0)})
     monkeypatch.setattr("fmnet.data.make_dataset", lambda *a, **k: ds)
     seen = []
     for extra in ([], ["--bootstrap", "0"], ["--bootstrap", "200", "--bootstrap-seed", "5"]):

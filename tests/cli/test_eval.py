@@ -24,10 +24,13 @@ def weights(tmp_path_factory):
 
 class TestEvalCommand:
     def test_json_and_markdown(self, weights, tmp_path, capsys):
-        js, md = tmp_path / "r.json", tmp_path / "r.md"
+        js, md, per = tmp_path / "r.json", tmp_path / "r.md", tmp_path / "s.jsonl"
         rc = main(["eval", "--format", "synthetic", "--option", "seed=2000", "--size", "64x64", "--views", "2,3",
-                   "--limit", "1", "--weights", str(weights), "--json", str(js), "--md", str(md), "--quiet"])
+                   "--limit", "1", "--weights", str(weights), "--json", str(js), "--md", str(md), "--quiet",
+                   "--samples", str(per)])
         assert rc == 0
+        lines = [json.loads(x) for x in per.read_text().splitlines()]
+        assert [(r["method"], r["views"]) for r in lines] == [("fmd", "2"), ("fmd", "3")]
         res = json.loads(js.read_text())
         assert list(res) == ["fmd"] and list(res["fmd"]) == ["2", "3"], res.keys()
         for views, e in res["fmd"].items():

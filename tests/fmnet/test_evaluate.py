@@ -10,7 +10,7 @@ import torch
 
 import fmgeo
 from fmnet.evaluate import (METRICS, FMDMethod, comparison_markdown, evaluate, merge_results, overlap_statements,
-                            results_csv, results_markdown, sample_metrics)
+                            results_csv, results_from_records, results_markdown, sample_metrics)
 from tests.fmnet.train.standin import PlaneDataset
 
 
@@ -350,3 +350,19 @@ class TestFairness:
         assert e["rot_deg"]["median"] == pytest.approx(float(pooled.median()), abs=1e-4)
         assert e["rot_deg"]["mean"] == pytest.approx(float(pooled.mean()), abs=1e-4)
         assert e["rot_deg"]["n"] == 15 and e["rot_deg"]["n_samples"] == 5
+
+
+def test_records_give_back_the_results():
+    ds = PlaneDataset(num_views=3, length=6)
+    records: list = []
+    res = evaluate({"oracle": oracle(ds, rot_offset_deg=4.0), "bad": failing}, ds, progress=False, records=records)
+    assert len(records) == 12 and {r["method"] for r in records} == {"oracle", "bad"}
+    assert all(r["failed"] for r in records if r["method"] == "bad") and records[0]["sample"] == "plane0"
+    back = results_from_records(json.loads(json.dumps(records)))
+    for name in res:
+        a, b = res[name]["3"], back[name]["3"]
+        assert a["seconds_per_sample"] == pytest.approx(b["seconds_per_sample"])
+        a, b = dict(a, seconds_per_sample=0), dict(b, seconds_per_sample=0)
+        assert a == b, name
+    other = results_from_records(records, resamples=100, seed=3)
+    assert other["oracle"]["3"]["bootstrap"]["seed"] == 3
