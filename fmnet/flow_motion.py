@@ -20,7 +20,6 @@ The source pyramid is computed once and shared by the ``N`` targets, which are p
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as nnf
 from torch import nn
 from torch.profiler import record_function
 
@@ -152,8 +151,8 @@ class FlowMotionNet(nn.Module):
             fs_c, ft_c = fs, ft  # features correlated by the cost volume
             if self.config.flow.normalize_features:
                 scale = fs.shape[1] ** 0.5
-                fs_c = nnf.normalize(fs, dim=1, eps=1e-6) * scale
-                ft_c = nnf.normalize(ft, dim=1, eps=1e-6) * scale
+                fs_c = fmgeo.normalize_features(fs, 1e-6, scale)
+                ft_c = fmgeo.normalize_features(ft, 1e-6, scale)
             h, w = fs.shape[-2:]
             if flow is None:
                 flow_init = fs.new_zeros(M, 2, h, w)
