@@ -3,9 +3,10 @@
 Pixel ``(u, v)`` = (column, row); pixel centres sit at integer coordinates, so the top-left pixel centre is
 ``(0, 0)`` and the image spans ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``.
 
-Built on kornia: ``kornia.geometry.create_meshgrid`` (unnormalised: integer pixel centres, as fmgeo),
-``kornia.geometry.camera.project_points`` and ``kornia.geometry.depth.depth_to_3d_v2``; fmgeo adds the argument
-checks, batch-of-1 broadcasting of ``K`` and the channel-first layout.
+The pixel grid is kornia's ``create_meshgrid`` (unnormalised: integer pixel centres, as fmgeo). Projection and
+back-projection stay fmgeo's own (``K X`` and ``K^-1 [u, v, 1]``): kornia's ``camera.project_points`` and
+``depth.depth_to_3d_v2`` drop the skew ``K[0, 1]``, which fmgeo's intrinsics may have; they agree to 1e-14 at
+zero skew (tested).
 """
 
 from __future__ import annotations
@@ -14,8 +15,6 @@ from typing import Optional, Union
 
 import torch
 from kornia.geometry import create_meshgrid
-from kornia.geometry.camera import project_points as _kornia_project_points
-from kornia.geometry.depth import depth_to_3d_v2
 
 from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 
@@ -122,11 +121,12 @@ def project_points(X: torch.Tensor, K: torch.Tensor, eps: float = 1e-8) -> torch
     check_intrinsics(K, "K")
     check_batch({"X": sx["B"], "K": K.shape[0]})
     check_same_dtype({"X": X, "K": K})
-    z = X[..., 2:]  # K's bottom row is [0, 0, 1], so the projective depth is z itself
+    # not kornia's project_points / depth_to_3d_v2: both drop the skew K[0, 1] (u = fx x / z + cx), which fmgeo's
+    # K may have (check_intrinsics allows it); with zero skew they agree to 1e-14
+    x = X @ K.transpose(-2, -1)
+    z = x[..., 2:]
     z = torch.where(z.abs() < eps, torch.where(z < 0, -eps, eps) * torch.ones_like(z), z)
-    B = max(sx["B"], K.shape[0])
-    return _kornia_project_points(torch.cat([X[..., :2], z], -1).expand(B, -1, 3),
-                                  K.expand(B, 3, 3)[:, None])
+    return x[..., :2] / z
 
 
 def unproject_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -143,8 +143,7 @@ def unproject_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     check_intrinsics(K, "K")
     check_batch({"depth": sd["B"], "K": K.shape[0]})
     check_same_dtype({"depth": depth, "K": K})
-    B = max(sd["B"], K.shape[0])
-    return depth_to_3d_v2(depth[:, 0].expand(B, -1, -1), K.expand(B, 3, 3)).permute(0, 3, 1, 2)
+    return depth * _rays(K, sd["H"], sd["W"])  # K^-1 with its skew (kornia's depth_to_3d_v2 ignores it)
 
 
 def _rays(K: torch.Tensor, H: int, W: int) -> torch.Tensor:

@@ -118,3 +118,22 @@ class TestUnprojectDepth:
             fmgeo.unproject_depth(torch.ones(1, 2, 3, 3), make_K(1, 1, 0, 0, torch.float32))
         with pytest.raises(ValueError, match="K"):
             fmgeo.unproject_depth(torch.ones(1, 1, 3, 3), torch.zeros(1, 3, 3))
+
+
+def test_kornia_agrees_at_zero_skew_and_drops_skew():
+    """kornia's project_points / depth_to_3d_v2 equal fmgeo's at zero skew; with skew only fmgeo's is K X."""
+    from kornia.geometry.camera import project_points as k_project
+    from kornia.geometry.depth import depth_to_3d_v2
+
+    dt = torch.float64
+    K = torch.tensor([[[100.0, 0.0, 50.0], [0.0, 110.0, 40.0], [0.0, 0.0, 1.0]]], dtype=dt)
+    X = torch.tensor([[[1.0, 2.0, 5.0], [-0.5, 0.3, 2.0]]], dtype=dt)
+    d = torch.rand(1, 1, 4, 5, dtype=dt) + 1
+    torch.testing.assert_close(fmgeo.project_points(X, K), k_project(X, K[:, None]), atol=1e-14, rtol=0)
+    torch.testing.assert_close(fmgeo.unproject_depth(d, K), depth_to_3d_v2(d[:, 0], K).permute(0, 3, 1, 2),
+                               atol=1e-14, rtol=0)
+    Ks = K.clone()
+    Ks[:, 0, 1] = 0.3
+    x = X @ Ks.transpose(-2, -1)
+    torch.testing.assert_close(fmgeo.project_points(X, Ks), x[..., :2] / x[..., 2:])
+    assert not torch.allclose(k_project(X, Ks[:, None]), x[..., :2] / x[..., 2:])
