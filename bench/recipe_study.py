@@ -66,7 +66,7 @@ def _toml(arm: dict, seed: int, init: str, minutes: float, real: str, size: str,
                      'options = { gap = 2, stride = 10 } }]')
     lines += ["[optim]", "batch_size = 4", "lr = 3e-4", "grad_clip = 10.0", "motion_weight = 3.0",
               "[log]", "every = 10", "image_every = 0", "checkpoint_every = 50", "tensorboard = false",
-              "[[stages]]", 'name = "flow"', f"steps = {flow_steps}", "lr = 3e-4", "warmup = 10",
+              "[[stages]]", 'name = "flow"', f"steps = {flow_steps}", "lr = 3e-4", f"warmup = {min(10, flow_steps)}",
               "known_pose_prob = 0.3",
               "[[stages]]", 'name = "depth"', "steps = 100000", "lr = 3e-4", "warmup = 10",
               "known_pose_prob = 0.5"]

@@ -361,6 +361,11 @@ def _lattice_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, center: torch.Tens
     check_positive_int(chunk, "chunk", allow_zero=False)
     shape = (B,) + tuple(center.shape[1:])
     dt = f_src.dtype
+    if torch.jit.is_tracing():  # ONNX export: plain ops instead of the custom autograd node, sizes baked in
+        Ht, Wt = (int(n) for n in f_tgt.shape[-2:])
+        grid_of = _lattice(center.to(dt).expand(shape), d_a.to(dt).expand(shape), d_b.to(dt).expand(shape), offsets,
+                           Ht, Wt)
+        return _forward_chunks(f_src, f_tgt, int(offsets.shape[0]), int(offsets.shape[0]), grid_of)  # one chunk
     # the directions stay broadcastable (constant axes of a window: (1, 2, 1, 1)), see _lattice
     return _LatticeCostVolume.apply(f_src, f_tgt, center.to(dt).expand(shape), d_a.to(dt), d_b.to(dt), offsets,
                                     chunk)

@@ -43,6 +43,48 @@ def _homog(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x, torch.ones_like(x[..., :1])], dim=-1)
 
 
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Cross product along the last dimension (plain ops, so it also exports to ONNX)."""
+    a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
+    b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
+    return torch.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], dim=-1)
+
+
+def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 12) -> torch.Tensor:
+    """Eigenvector of the smallest eigenvalue of SPD ``(B, n, n)`` matrices by inverse iteration on an unrolled
+    Cholesky factorisation: only elementwise ops, for ONNX export (which has no eigensolver)."""
+    n = M.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        acc = M[:, j, j]
+        for k in range(j):
+            acc = acc - L[j][k] * L[j][k]
+        L[j][j] = acc.clamp_min(1e-30).sqrt()
+        for i in range(j + 1, n):
+            acc = M[:, i, j]
+            for k in range(j):
+                acc = acc - L[i][k] * L[j][k]
+            L[i][j] = acc / L[j][j]
+    x = [torch.ones_like(M[:, 0, 0]) * (1.0 + 0.1 * i) for i in range(n)]
+    for _ in range(iterations):
+        y = []
+        for i in range(n):  # L y = x
+            acc = x[i]
+            for k in range(i):
+                acc = acc - L[i][k] * y[k]
+            y.append(acc / L[i][i])
+        z = [None] * n
+        for i in reversed(range(n)):  # L^T z = y
+            acc = y[i]
+            for k in range(i + 1, n):
+                acc = acc - L[k][i] * z[k]
+            z[i] = acc / L[i][i]
+        v = torch.stack(z, dim=-1)
+        v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+        x = list(v.unbind(-1))
+    return torch.stack(x, dim=-1)
+
+
 def _skew(v: torch.Tensor) -> torch.Tensor:
     z = torch.zeros_like(v[..., 0])
     return torch.stack([z, -v[..., 2], v[..., 1], v[..., 2], z, -v[..., 0], -v[..., 1], v[..., 0], z],
@@ -108,10 +150,14 @@ def _eight_point(x1: torch.Tensor, x2: torch.Tensor, w: torch.Tensor) -> torch.T
     wn = w / w.sum(1, keepdim=True).clamp_min(_EPS)
     M = A.transpose(-2, -1) @ (A * wn[..., None])
     # A tiny, distinct ridge keeps the eigenvalues apart in exactly degenerate cases (finite gradients).
-    tr = M.diagonal(dim1=-2, dim2=-1).sum(-1)[:, None, None]
+    eye = torch.eye(9, dtype=M.dtype, device=M.device)
+    tr = (M * eye).sum((-2, -1))[:, None, None]  # the trace (diagonal() exports badly to ONNX in float64)
     M = M + 1e-10 * tr * torch.diag(torch.linspace(1.0, 2.0, 9, dtype=M.dtype, device=M.device))
-    _, V = torch.linalg.eigh(M)
-    En = V[..., 0].reshape(-1, 3, 3)
+    if torch.jit.is_tracing():
+        En = _smallest_eigvec_traceable(M + 1e-9 * tr * eye).reshape(-1, 3, 3)
+    else:
+        _, V = torch.linalg.eigh(M)
+        En = V[..., 0].reshape(-1, 3, 3)
     E = T2.transpose(-2, -1) @ En @ T1
     return E / (E.pow(2).sum((-2, -1), keepdim=True) / 2).sqrt().clamp_min(_EPS)
 
@@ -127,7 +173,8 @@ def essential_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: 
         iterations: solves in all; after the first, each point's weight is multiplied by the Cauchy weight
             ``1 / (1 + d^2 / s)`` of its squared Sampson distance ``d^2`` to the previous solution (detached),
             with ``s`` the larger of the weighted median of ``d^2`` and ``sigma^2``.
-        sigma: scale of the robust weight, in calibrated units (about ``pixels / f``).
+        sigma: scale of the robust weight, in calibrated units (about ``pixels / f``): a float or a ``(B,)``
+            tensor.
 
     Returns:
         ``(B, 3, 3)`` essential matrix with ``x2^T E x1 = 0``, scaled so its non-zero singular values are about 1
@@ -136,7 +183,10 @@ def essential_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: 
     _check_points(x1, x2, weights)
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
-    if not sigma > 0:
+    if isinstance(sigma, torch.Tensor):
+        if sigma.numel() not in (1, x1.shape[0]):
+            raise ValueError(f"sigma must be a float or a (B,) tensor, got shape {tuple(sigma.shape)}")
+    elif not sigma > 0:
         raise ValueError(f"sigma must be > 0, got {sigma}")
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
@@ -144,10 +194,12 @@ def essential_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: 
         w = torch.ones_like(a[..., 0]) if weights is None else weights.double().clamp_min(0.0)
         w = w + 1e-6 * w.detach().mean(1, keepdim=True).clamp_min(_EPS)
         E = _eight_point(a, b, w)
+        s2 = (sigma.detach().double().reshape(-1, 1) ** 2 if isinstance(sigma, torch.Tensor)
+              else a.new_full((1, 1), float(sigma) ** 2))
         for _ in range(iterations - 1):
             with torch.no_grad():  # Cauchy weights; the scale anneals from the median residual down to sigma
                 d2 = sampson_distance(a, b, E)
-                scale = torch.maximum(_weighted_median(d2, w), d2.new_tensor(sigma ** 2))
+                scale = torch.maximum(_weighted_median(d2, w), s2.expand_as(d2[:, :1]))
                 rob = 1.0 / (1.0 + d2 / scale)
             E = _eight_point(a, b, w * rob)
     return E.to(dtype)
@@ -183,13 +235,13 @@ def motion_from_essential(E: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor,
         E = E.double()
         E = E / (E.pow(2).sum((-2, -1), keepdim=True) / 2).sqrt().clamp_min(_EPS)
         c = E.transpose(-2, -1)  # rows = columns of E
-        crosses = torch.stack([torch.linalg.cross(c[:, 0], c[:, 1]), torch.linalg.cross(c[:, 1], c[:, 2]),
-                               torch.linalg.cross(c[:, 2], c[:, 0])], dim=1)  # (B, 3, 3)
+        crosses = torch.stack([_cross(c[:, 0], c[:, 1]), _cross(c[:, 1], c[:, 2]),
+                               _cross(c[:, 2], c[:, 0])], dim=1)  # (B, 3, 3)
         k = crosses.norm(dim=-1).argmax(dim=1)
-        t = crosses[torch.arange(E.shape[0], device=E.device), k]
+        t = crosses.gather(1, k[:, None, None].expand(-1, 1, 3))[:, 0]
         t = t / t.norm(dim=-1, keepdim=True).clamp_min(_EPS)
-        cof = torch.stack([torch.linalg.cross(E[:, 1], E[:, 2]), torch.linalg.cross(E[:, 2], E[:, 0]),
-                           torch.linalg.cross(E[:, 0], E[:, 1])], dim=1)
+        cof = torch.stack([_cross(E[:, 1], E[:, 2]), _cross(E[:, 2], E[:, 0]),
+                           _cross(E[:, 0], E[:, 1])], dim=1)
         tx_E = _skew(t) @ E
         Ra, Rb = _polar(cof - tx_E), _polar(cof + tx_E)
         Rs = torch.stack([Ra, Ra, Rb, Rb], dim=1)  # (B, 4, 3, 3)
@@ -198,14 +250,14 @@ def motion_from_essential(E: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor,
             h1, h2 = _homog(x1.double()), _homog(x2.double())
             w = torch.ones_like(h1[..., 0]) if weights is None else weights.double()
             Rx = torch.einsum("bkij,bnj->bkni", Rs, h1)  # (B, 4, N, 3)
-            a = torch.linalg.cross(h2[:, None].expand_as(Rx), Rx, dim=-1)
-            bb = torch.linalg.cross(h2[:, None].expand_as(Rx), ts[:, :, None].expand_as(Rx), dim=-1)
+            a = _cross(h2[:, None].expand_as(Rx), Rx)
+            bb = _cross(h2[:, None].expand_as(Rx), ts[:, :, None].expand_as(Rx))
             d1 = -(a * bb).sum(-1) / (a * a).sum(-1).clamp_min(_EPS)
             d2 = d1 * Rx[..., 2] + ts[:, :, None, 2]
             score = (((d1 > 0) & (d2 > 0)).double() * w[:, None]).sum(-1)  # (B, 4)
             best = score.argmax(dim=1)
-        idx = torch.arange(E.shape[0], device=E.device)
-        R, t = Rs[idx, best], ts[idx, best]
+        R = Rs.gather(1, best[:, None, None, None].expand(-1, 1, 3, 3))[:, 0]
+        t = ts.gather(1, best[:, None, None].expand(-1, 1, 3))[:, 0]
     return R.to(dtype), t.to(dtype)
 
 
@@ -267,6 +319,5 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         w = inside.flatten(1).to(flow.dtype)
         if weights is not None:
             w = w * weights.flatten(1).to(flow.dtype)
-        f = 0.5 * (K[:, 0, 0] + K[:, 1, 1]).abs().mean()
-        sigma = float(sigma_px / f.clamp_min(_EPS))
+        sigma = sigma_px / (0.5 * (K[:, 0, 0] + K[:, 1, 1]).abs()).clamp_min(_EPS)  # (B,) calibrated units
         return pose_from_correspondences(x1, x2, w, iterations, sigma)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import Tuple, Union
 
+import math
+
 import torch
 
 from ._amp import autocast_geometry
@@ -99,7 +101,7 @@ def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: t
     Y = X - C_t
     sin = torch.linalg.cross(X, Y, dim=1).norm(dim=1, keepdim=True)
     cos = (X * Y).sum(1, keepdim=True)
-    parallax = torch.rad2deg(torch.atan2(sin, cos))
+    parallax = torch.atan2(sin, cos) * (180.0 / math.pi)  # (rad2deg has no ONNX op)
     z_t = a[:, 2:3] * d + b[:, 2:3]
     valid = ok & torch.isfinite(d) & (d > 0) & (z_t > 0) & torch.isfinite(parallax) & (parallax >= min_parallax_deg)
     if min_parallax_deg == 0:

@@ -112,8 +112,11 @@ def fuse_anchors(log_depth: torch.Tensor, weight: torch.Tensor, view_mask: torch
         fused = (log_depth * weight).sum(1) / wsum.clamp_min(1e-6)
         ok = wsum > 1e-6
         B = fused.shape[0]
-        flat = torch.where(ok, fused, torch.full_like(fused, float("nan"))).reshape(B, -1)
-        med = torch.nan_to_num(flat.float().nanmedian(dim=1).values, nan=0.0).to(fused.dtype)
+        # median of the covered pixels (sort with the holes last; plain ops, so it exports to ONNX)
+        flat = torch.where(ok, fused, torch.full_like(fused, 1e30)).reshape(B, -1).sort(dim=1).values
+        count = ok.reshape(B, -1).sum(dim=1, keepdim=True)
+        med = flat.gather(1, ((count - 1).clamp_min(0) // 2))[:, 0]
+        med = torch.where(count[:, 0] > 0, med, torch.zeros_like(med))
         return torch.where(ok, fused, med[:, None, None, None].expand_as(fused))
 
 

@@ -118,3 +118,18 @@ class TestAnchor:
         R = p.T_tgt_src[:, 0, :3, :3]
         inputs, logd, w = triangulation_anchor_inputs(p.flow[:, 0], p.K, R, torch.zeros(1, 3))
         assert torch.isfinite(inputs).all() and float(w.abs().max()) == 0.0 and float(inputs[:, 1].max()) == 0.0
+
+
+def test_onnx_export_of_the_geometric_options(tmp_path):
+    """The essential solve (inverse iteration instead of eigh while tracing) and the anchor export to ONNX and
+    agree with predict."""
+    pytest.importorskip("onnxruntime")
+    from fmnet.export_onnx import compare_with_predict, export_onnx
+
+    torch.manual_seed(0)
+    model = fmnet.FMD(_config()).eval()
+    p = render_pair(64, 64)
+    path = export_onnx(model, tmp_path / "m.onnx", 64, 64, views=1)
+    diff = compare_with_predict(model, path, p.source, p.targets, p.K)
+    assert diff["depth_log_ratio_median"] < 0.01, diff
+    assert diff["R_max_abs"] < 1e-3, diff
