@@ -13,7 +13,7 @@ Arms (each changes one thing against the one before it, then the paper's two abl
 - ``wide``: + the ``wide`` generator distribution;
 - ``wide+essential``: + the essential-matrix pose solver;
 - ``wide+essential+anchor``: + the triangulation-anchored depth (the recipe of the new shipped weights);
-- ``...+joint=False`` and ``...+tri=False``: the paper's ablations of that recipe.
+- ``...-nojoint`` (``joint = False``) and ``...-notri`` (``tri = False``): the paper's ablations of that recipe.
 
 Usage (about ``arms x seeds x (minutes + 1)`` CPU-minutes; ``--jobs 2`` runs two arms at a time)::
 
@@ -40,9 +40,9 @@ ARMS = {
     "wide": dict(preset="wide", pose_solver="regression", depth_anchor="none"),
     "wide+essential": dict(preset="wide", pose_solver="essential", depth_anchor="none"),
     "wide+essential+anchor": dict(preset="wide", pose_solver="essential", depth_anchor="triangulation"),
-    "wide+essential+anchor, joint=False": dict(preset="wide", pose_solver="essential",
+    "wide+essential+anchor-nojoint": dict(preset="wide", pose_solver="essential",
                                                depth_anchor="triangulation", joint=False),
-    "wide+essential+anchor, tri=False": dict(preset="wide", pose_solver="essential",
+    "wide+essential+anchor-notri": dict(preset="wide", pose_solver="essential",
                                              depth_anchor="triangulation", tri=False),
 }
 METRICS = ("rot_deg", "trans_deg", "epe", "l1_rel")
