@@ -74,6 +74,7 @@ __all__ = [
     "evaluate",
     "merge_results",
     "results_from_records",
+    "paired_difference",
     "results_markdown",
     "comparison_markdown",
     "results_csv",
@@ -707,3 +708,45 @@ def results_csv(results: Mapping[str, Mapping[str, dict]]) -> str:
                     boot.get("resamples", ""), boot.get("seed", "")]
             w.writerow(row)
     return buf.getvalue()
+
+
+def paired_difference(records: Iterable[Mapping[str, Any]], key: str, first: tuple[str, str | int],
+                      second: tuple[str, str | int], resamples: int = RESAMPLES, seed: int = SEED) -> dict[str, Any]:
+    """Per-sample difference ``second - first`` of one figure, with bootstrap intervals over the paired samples.
+
+    A paired comparison is sharper than whether two intervals overlap: the scatter between samples (easy and hard
+    scenes) cancels. Records are paired by their ``index`` (position in the dataset): two methods on the same
+    views are always the same sample; two view counts are the same scene where the loader keeps the index
+    (``synthetic``: scene ``i`` is the same with more targets, the first target too).
+
+    Args:
+        records: per-sample records of :func:`evaluate` (``records=``, ``fmd eval --samples``, compare's
+            ``samples.jsonl``).
+        key: a figure key of the records, e.g. ``"l1_rel"``, ``"filled.l1_rel"``, ``"penalized.rot_deg"``; a
+            sample with several values (one per target) contributes their mean.
+        first, second: ``(method, views)``.
+        resamples, seed: the bootstrap (:func:`fmnet.stats.bootstrap_interval`).
+
+    Returns:
+        ``{"n", "median", "mean", "median_ci", "mean_ci", "lower"}``: paired samples, the median and mean
+        difference with 95% intervals (``None`` from fewer than 5 pairs), and in how many pairs ``second`` is
+        lower.
+    """
+    def values(method: str, views: str | int) -> dict[int, float]:
+        out = {}
+        for r in records:
+            if r["method"] == method and str(r["views"]) == str(views) and r["values"].get(key):
+                v = [x for x in r["values"][key] if math.isfinite(x)]
+                if v:
+                    out[int(r["index"])] = float(np.mean(v))
+        return out
+
+    records = list(records)
+    a, b = values(*first), values(*second)
+    diffs = [b[i] - a[i] for i in sorted(set(a) & set(b))]
+    if not diffs:
+        return {"n": 0, "median": None, "mean": None, "median_ci": None, "mean_ci": None, "lower": 0}
+    ci = bootstrap_interval([[d] for d in diffs], resamples=resamples, seed=seed)
+    d = np.asarray(diffs)
+    return {"n": len(diffs), "median": float(np.median(d)), "mean": float(d.mean()), "median_ci": ci["median"],
+            "mean_ci": ci["mean"], "lower": int((d < 0).sum())}

@@ -10,7 +10,8 @@ import torch
 
 import fmgeo
 from fmnet.evaluate import (METRICS, FMDMethod, comparison_markdown, evaluate, merge_results, overlap_statements,
-                            results_csv, results_from_records, results_markdown, sample_metrics)
+                            paired_difference, results_csv, results_from_records, results_markdown,
+                            sample_metrics)
 from tests.fmnet.train.standin import PlaneDataset
 
 
@@ -366,3 +367,26 @@ def test_records_give_back_the_results():
         assert a == b, name
     other = results_from_records(records, resamples=100, seed=3)
     assert other["oracle"]["3"]["bootstrap"]["seed"] == 3
+
+
+def test_paired_difference():
+    ds = PlaneDataset(num_views=2, length=8)
+    find = by_index(ds)
+
+    def off(deg_of):  # rotation error deg_of(i) on sample i
+        def method(source, targets, K):
+            i, s = find(source)
+            return {"R": turned(s["T_tgt_src"], deg_of(i)), "t": s["T_tgt_src"][:, :3, 3], "depth": s["depth"][0],
+                    "failed": False, "info": {}}
+        return method
+
+    records: list = []
+    # the samples differ a lot (1-36 deg), "b" is always 0.5 deg better: overlapping intervals, a clear pairing
+    res = evaluate({"a": off(lambda i: 1.0 + 5 * i), "b": off(lambda i: 0.5 + 5 * i)}, ds, progress=False,
+                   records=records)
+    ia, ib = res["a"]["2"]["rot_deg"]["median_ci"], res["b"]["2"]["rot_deg"]["median_ci"]
+    assert ia[0] <= ib[1] and ib[0] <= ia[1], "unpaired intervals overlap"
+    d = paired_difference(records, "rot_deg", ("a", "2"), ("b", 2))
+    assert d["n"] == 8 and d["lower"] == 8 and d["median"] == pytest.approx(-0.5, abs=1e-3)
+    assert d["median_ci"][1] < 0, f"the paired interval must exclude 0: {d}"
+    assert paired_difference(records, "epe", ("a", "2"), ("b", "2"))["n"] == 0
