@@ -11,7 +11,7 @@ from .cost_volume import (cost_volume_from_grid, default_chunk, epipolar_cost_vo
                           window_cost_volume, window_grid)
 from .epipolar import epipolar_directions, epipolar_grid, regularize_flow
 from .essential import (essential_from_correspondences, motion_from_essential, pose_from_correspondences,
-                        pose_from_flow, sampson_distance)
+                        pose_from_flow, refine_pose_sampson, sampson_distance)
 from .fundamental import epipolar_lines, fundamental_from_pose
 from .losses import (berhu, depth_gradient_loss, flow_loss, motion_loss, resample_depth, resample_flow,
                      scale_invariant_depth_loss)
@@ -77,6 +77,7 @@ __all__ = [
     "motion_from_essential",
     "pose_from_correspondences",
     "pose_from_flow",
+    "refine_pose_sampson",
     "sampson_distance",
     # cost volumes
     "epipolar_cost_volume",

@@ -34,7 +34,7 @@ from fmgeo._checks import check_intrinsics
 from fmgeo.camera import pixel_grid
 
 __all__ = ["essential_from_correspondences", "motion_from_essential", "pose_from_correspondences",
-           "pose_from_flow", "sampson_distance"]
+           "pose_from_flow", "refine_pose_sampson", "sampson_distance"]
 
 _EPS = 1e-12
 
@@ -83,6 +83,130 @@ def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 12) -> torch.T
         v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
         x = list(v.unbind(-1))
     return torch.stack(x, dim=-1)
+
+
+def _spd_solve_traceable(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``A^-1 b`` for SPD ``(B, n, n)`` ``A`` and ``(B, n)`` ``b`` by an unrolled Cholesky factorisation (plain ops, so
+    it exports to ONNX, which has no linear solver)."""
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        acc = A[:, j, j]
+        for k in range(j):
+            acc = acc - L[j][k] * L[j][k]
+        L[j][j] = acc.clamp_min(1e-30).sqrt()
+        for i in range(j + 1, n):
+            acc = A[:, i, j]
+            for k in range(j):
+                acc = acc - L[i][k] * L[j][k]
+            L[i][j] = acc / L[j][j]
+    y = []
+    for i in range(n):
+        acc = b[:, i]
+        for k in range(i):
+            acc = acc - L[i][k] * y[k]
+        y.append(acc / L[i][i])
+    z = [None] * n
+    for i in reversed(range(n)):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc = acc - L[k][i] * z[k]
+        z[i] = acc / L[i][i]
+    return torch.stack(z, dim=-1)
+
+
+def _tangent_basis(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two unit vectors orthogonal to the unit ``t (B, 3)`` and to each other."""
+    ex = torch.zeros_like(t)
+    ex[:, 0] = 1.0
+    ey = torch.zeros_like(t)
+    ey[:, 1] = 1.0
+    a = torch.where(t[:, :1].abs() < 0.9, ex, ey)
+    b1 = _cross(t, a)
+    b1 = b1 / b1.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    return b1, _cross(t, b1)
+
+
+def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                        weights: Optional[torch.Tensor] = None, steps: int = 5,
+                        sigma: float | torch.Tensor = 1e-3) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Gauss-Newton refinement of ``(R, t)`` on the robustly weighted Sampson error (5 degrees of freedom).
+
+    The 8-point solution minimises an algebraic error, which is biased under noise; a few Gauss-Newton steps on the
+    Sampson distance (rotation by a left increment ``exp([w]_x)``, the unit translation moved in its tangent
+    plane) reduce its error several-fold (docs/networks.md has the measurement). Cauchy weights with the scale of
+    the weighted median residual (at least ``sigma``), an analytic Jacobian and a damped 5x5 solve: plain ops,
+    differentiable, and exportable to ONNX.
+
+    Args:
+        x1: ``(B, N, 2)`` calibrated source points.
+        x2: ``(B, N, 2)`` calibrated target points.
+        R: ``(B, 3, 3)`` initial rotation.
+        t: ``(B, 3)`` initial unit translation.
+        weights: ``(B, N)`` confidences (None = all 1).
+        steps: Gauss-Newton steps.
+        sigma: least robust scale in calibrated units (float or ``(B,)``).
+
+    Returns:
+        refined ``R (B, 3, 3)`` and unit ``t (B, 3)`` (float64 inside, the dtype of ``x1`` out).
+    """
+    _check_points(x1, x2, weights)
+    dtype = x1.dtype
+    with torch.autocast(device_type=x1.device.type, enabled=False):
+        h1, h2 = _homog(x1.double()), _homog(x2.double())
+        R, t = R.double(), t.double()
+        w = torch.ones_like(h1[..., 0]) if weights is None else weights.double().clamp_min(0.0)
+        s2 = (sigma.detach().double().reshape(-1, 1) ** 2 if isinstance(sigma, torch.Tensor)
+              else h1.new_full((1, 1), float(sigma) ** 2))
+        eye3 = torch.eye(3, dtype=R.dtype, device=R.device)
+        for _ in range(steps):
+            b1, b2 = _tangent_basis(t)
+            tx = _skew(t)
+            E = tx @ R
+            dEs = [tx @ _skew(eye3[k].expand_as(t)) @ R for k in range(3)] + [_skew(b1) @ R, _skew(b2) @ R]
+            Ex1 = h1 @ E.transpose(-2, -1)  # (B, N, 3)
+            Etx2 = h2 @ E
+            n = (h2 * Ex1).sum(-1)
+            D = (Ex1[..., 0] ** 2 + Ex1[..., 1] ** 2 + Etx2[..., 0] ** 2 + Etx2[..., 1] ** 2).clamp_min(1e-18)
+            sD = D.sqrt()
+            r = n / sD
+            cols = []
+            for dE in dEs:
+                dEx1 = h1 @ dE.transpose(-2, -1)
+                dEtx2 = h2 @ dE
+                dn = (h2 * dEx1).sum(-1)
+                dD = 2 * (Ex1[..., 0] * dEx1[..., 0] + Ex1[..., 1] * dEx1[..., 1] +
+                          Etx2[..., 0] * dEtx2[..., 0] + Etx2[..., 1] * dEtx2[..., 1])
+                cols.append(dn / sD - n * dD / (2 * D * sD))
+            J = torch.stack(cols, dim=-1)  # (B, N, 5)
+            with torch.no_grad():
+                scale = torch.maximum(_weighted_median(r * r, w), s2.expand_as(r[:, :1]))
+                rob = 1.0 / (1.0 + r * r / scale)
+            wr = w * rob
+            A = (J * wr[..., None]).transpose(1, 2) @ J
+            A = A + (1e-9 + 1e-6 * (A * torch.eye(5, dtype=A.dtype, device=A.device)).sum((-2, -1), keepdim=True)
+                     / 5) * torch.eye(5, dtype=A.dtype, device=A.device)
+            g = ((J * wr[..., None]) * r[..., None]).sum(1)  # (B, 5)
+            if torch.jit.is_tracing():
+                d = -_spd_solve_traceable(A, g)
+            else:
+                d = -torch.linalg.solve(A, g[..., None])[..., 0]
+            R = _exp_so3(d[:, :3]) @ R
+            t = t + d[:, 3:4] * b1 + d[:, 4:5] * b2
+            t = t / t.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    return R.to(dtype), t.to(dtype)
+
+
+def _exp_so3(w: torch.Tensor) -> torch.Tensor:
+    """Rodrigues' formula with a series near 0 (plain ops)."""
+    th2 = (w * w).sum(-1, keepdim=True)
+    th = th2.clamp_min(1e-24).sqrt()
+    small = th2 < 1e-8
+    a = torch.where(small, 1 - th2 / 6, torch.sin(th) / th)
+    b = torch.where(small, 0.5 - th2 / 24, (1 - torch.cos(th)) / th2.clamp_min(1e-24))
+    K = _skew(w)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    return eye + a[..., None] * K + b[..., None] * (K @ K)
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
@@ -262,7 +386,8 @@ def motion_from_essential(E: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor,
 
 
 def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor] = None,
-                              iterations: int = 3, sigma: float = 1e-2) -> Tuple[torch.Tensor, torch.Tensor]:
+                              iterations: int = 3, sigma: float = 1e-2,
+                              refine_steps: int = 0) -> Tuple[torch.Tensor, torch.Tensor]:
     """Relative pose ``T_tgt_src`` from calibrated correspondences (weighted 8-point + IRLS + cheirality).
 
     Args:
@@ -271,17 +396,22 @@ def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optio
         weights: ``(B, N)`` non-negative confidences (None = all 1).
         iterations: IRLS solves (see :func:`essential_from_correspondences`).
         sigma: robust scale in calibrated units.
+        refine_steps: Gauss-Newton steps on the Sampson error after the 8-point (:func:`refine_pose_sampson`).
 
     Returns:
         ``R (B, 3, 3)`` and unit ``t (B, 3)``. Without translation (pure rotation) ``t`` is undetermined (any unit
         vector) while ``R`` stays finite; the scene must not be planar with all points on one plane.
     """
     E = essential_from_correspondences(x1, x2, weights, iterations, sigma)
-    return motion_from_essential(E, x1, x2, weights)
+    R, t = motion_from_essential(E, x1, x2, weights)
+    if refine_steps > 0:
+        R, t = refine_pose_sampson(x1, x2, R, t, weights, refine_steps, sigma)
+    return R, t
 
 
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
-                   iterations: int = 3, sigma_px: float = 1.0) -> Tuple[torch.Tensor, torch.Tensor]:
+                   iterations: int = 3, sigma_px: float = 1.0,
+                   refine_steps: int = 0) -> Tuple[torch.Tensor, torch.Tensor]:
     """Relative pose from a dense flow field and intrinsics (every pixel a correspondence).
 
     Pixels whose target ``x + w`` falls outside the image get weight 0.
@@ -292,6 +422,7 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         weights: ``(B, 1, H, W)`` non-negative confidences (None = all 1).
         iterations: IRLS solves.
         sigma_px: robust scale in pixels (converted with the mean focal length).
+        refine_steps: Gauss-Newton steps on the Sampson error after the 8-point.
 
     Returns:
         ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``.
@@ -320,4 +451,4 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         if weights is not None:
             w = w * weights.flatten(1).to(flow.dtype)
         sigma = sigma_px / (0.5 * (K[:, 0, 0] + K[:, 1, 1]).abs()).clamp_min(_EPS)  # (B,) calibrated units
-        return pose_from_correspondences(x1, x2, w, iterations, sigma)
+        return pose_from_correspondences(x1, x2, w, iterations, sigma, refine_steps)

@@ -55,6 +55,9 @@ class FlowMotionConfig:
             is solved from that level's flow by a differentiable weighted 8-point essential solve with learned
             per-pixel confidences (:class:`fmnet.pose_solver.EssentialPoseHead`), so levels 2-1 sample along the
             epipolar lines of a pose computed from the correspondences rather than regressed.
+        pose_refine_steps: with ``pose_solver = "essential"``, Gauss-Newton steps on the robust Sampson error after
+            the 8-point solve at every pose level (``fmgeo.refine_pose_sampson``; no parameters, so it can be
+            switched on for weights trained without it). 0 = the 8-point solution.
     """
 
     pyramid_channels: tuple[int, ...] = (16, 32, 64, 96, 128)
@@ -76,8 +79,11 @@ class FlowMotionConfig:
     leaky_slope: float = 0.1
     normalize_features: bool = False
     pose_solver: str = "regression"
+    pose_refine_steps: int = 0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.pose_refine_steps, int) or self.pose_refine_steps < 0:
+            raise ValueError(f"FlowMotionConfig.pose_refine_steps must be an int >= 0, got {self.pose_refine_steps!r}")
         if self.pose_solver not in POSE_SOLVERS:
             raise ValueError(f"FlowMotionConfig.pose_solver must be one of {POSE_SOLVERS}, got {self.pose_solver!r}")
         for name in ("pyramid_channels", "estimator_channels", "h_max", "v_max"):

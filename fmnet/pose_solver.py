@@ -29,6 +29,7 @@ class EssentialPoseHead(nn.Module):
         iterations: IRLS solves of the weighted 8-point.
         sigma_px: robust scale of the IRLS weights in pixels of the level.
         slope: LeakyReLU negative slope.
+        refine_steps: Gauss-Newton steps on the Sampson error after the 8-point (``fmgeo.refine_pose_sampson``).
 
     Shape:
         ``features (M, C, h, w)``, ``flow (M, 2, h, w)``, ``K (M, 3, 3)`` -> ``r (M, 3)`` axis-angle,
@@ -36,7 +37,7 @@ class EssentialPoseHead(nn.Module):
     """
 
     def __init__(self, feature_channels: int, hidden_channels: int = 16, iterations: int = 5,
-                 sigma_px: float = 0.5, slope: float = 0.1) -> None:
+                 sigma_px: float = 0.5, slope: float = 0.1, refine_steps: int = 0) -> None:
         super().__init__()
         self.hidden = conv(feature_channels + 2, hidden_channels, 3, 1, slope)
         self.logit = nn.Conv2d(hidden_channels, 1, 1)
@@ -44,6 +45,7 @@ class EssentialPoseHead(nn.Module):
         nn.init.constant_(self.logit.bias, 2.0)  # start with every confidence about 0.88 (plain 8-point + IRLS)
         self.iterations = int(iterations)
         self.sigma_px = float(sigma_px)
+        self.refine_steps = int(refine_steps)
 
     def forward(self, features: torch.Tensor, flow: torch.Tensor,
                 K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -52,6 +54,7 @@ class EssentialPoseHead(nn.Module):
         x = torch.cat([features, (flow * scale).to(features.dtype)], dim=1)
         geo = torch.float64 if flow.dtype == torch.float64 else torch.float32  # geometry never in half precision
         weights = torch.sigmoid(self.logit(self.hidden(x)).to(geo))
-        R, t = fmgeo.pose_from_flow(flow.to(geo), K.to(geo), weights, self.iterations, self.sigma_px)
+        R, t = fmgeo.pose_from_flow(flow.to(geo), K.to(geo), weights, self.iterations, self.sigma_px,
+                                    self.refine_steps)
         r = fmgeo.matrix_to_axis_angle(R)
         return r, t, R, weights

@@ -127,3 +127,36 @@ class TestPoseFromFlow:
             fmgeo.pose_from_flow(torch.zeros(1, 2, 8, 8), K, torch.ones(1, 8, 8))
         with pytest.raises(ValueError, match="K"):
             fmgeo.pose_from_flow(torch.zeros(1, 2, 8, 8), torch.eye(3))
+
+
+class TestRefinePoseSampson:
+    def test_reduces_the_error_under_noise(self):
+        x1, x2, R, t = _scene(6, 400, 11, depth=(2.0, 5.0))
+        g = torch.Generator().manual_seed(3)
+        x2n = x2 + torch.randn(x2.shape, generator=g, dtype=x2.dtype) * 3e-3
+        R0, t0 = fmgeo.pose_from_correspondences(x1, x2n)
+        R1, t1 = fmgeo.pose_from_correspondences(x1, x2n, refine_steps=8)
+        e0 = fmgeo.rotation_error_deg(R0, R).median() + fmgeo.translation_error_deg(t0, t).median()
+        e1 = fmgeo.rotation_error_deg(R1, R).median() + fmgeo.translation_error_deg(t1, t).median()
+        assert e1 < 0.7 * e0, (e0, e1)
+
+    def test_fixed_point_at_the_truth(self):
+        x1, x2, R, t = _scene(2, 60, 12)
+        R1, t1 = fmgeo.refine_pose_sampson(x1, x2, R, t, steps=3)
+        assert fmgeo.rotation_error_deg(R1, R).max() < 1e-5 and fmgeo.translation_error_deg(t1, t).max() < 1e-4
+        assert torch.allclose(R1.transpose(1, 2) @ R1, torch.eye(3, dtype=R.dtype).expand(2, 3, 3), atol=1e-9)
+
+    def test_converges_from_a_perturbed_start(self):
+        x1, x2, R, t = _scene(3, 100, 13)
+        Rp = fmgeo.axis_angle_to_matrix(torch.full((3, 3), 0.02, dtype=R.dtype)) @ R
+        tp = torch.nn.functional.normalize(t + 0.1, dim=-1)
+        R1, t1 = fmgeo.refine_pose_sampson(x1, x2, Rp, tp, steps=10)
+        assert fmgeo.rotation_error_deg(R1, R).max() < 1e-3 and fmgeo.translation_error_deg(t1, t).max() < 1e-2
+
+    def test_gradients_finite(self):
+        x1, x2, R, t = _scene(2, 40, 14)
+        w = torch.ones(2, 40, dtype=x1.dtype, requires_grad=True)
+        x2n = (x2 + 1e-3).requires_grad_()
+        R1, t1 = fmgeo.pose_from_correspondences(x1, x2n, w, refine_steps=4)
+        (R1.sum() + t1.sum()).backward()
+        assert torch.isfinite(w.grad).all() and torch.isfinite(x2n.grad).all()

@@ -15,9 +15,9 @@ from fmnet.pose_solver import EssentialPoseHead
 from tests.fmnet._pair import render_pair, tiny_config
 
 
-def _config(pose_solver="essential", anchor="triangulation", **kw):
+def _config(pose_solver="essential", anchor="triangulation", refine=0, **kw):
     c = tiny_config(**kw)
-    return c.replace(flow=dataclasses.replace(c.flow, pose_solver=pose_solver),
+    return c.replace(flow=dataclasses.replace(c.flow, pose_solver=pose_solver, pose_refine_steps=refine),
                      depth=dataclasses.replace(c.depth, anchor=anchor))
 
 
@@ -52,11 +52,12 @@ class TestEssentialPoseHead:
 
 
 class TestNetwork:
-    @pytest.mark.parametrize("pose_solver,anchor", [("essential", "triangulation"), ("essential", "none"),
-                                                    ("regression", "triangulation")])
-    def test_forward_backward_finite(self, pose_solver, anchor):
+    @pytest.mark.parametrize("pose_solver,anchor,refine", [("essential", "triangulation", 0),
+                                                           ("essential", "none", 3),
+                                                           ("regression", "triangulation", 0)])
+    def test_forward_backward_finite(self, pose_solver, anchor, refine):
         torch.manual_seed(0)
-        model = fmnet.FMD(_config(pose_solver, anchor))
+        model = fmnet.FMD(_config(pose_solver, anchor, refine))
         p = render_pair(64, 64, num_targets=2)
         out = model(p.source, p.targets, p.K)
         assert out["R"].shape == (1, 2, 3, 3) and out["depth"].shape == (1, 1, 64, 64)
@@ -127,7 +128,7 @@ def test_onnx_export_of_the_geometric_options(tmp_path):
     from fmnet.export_onnx import compare_with_predict, export_onnx
 
     torch.manual_seed(0)
-    model = fmnet.FMD(_config()).eval()
+    model = fmnet.FMD(_config(refine=3)).eval()
     p = render_pair(64, 64)
     path = export_onnx(model, tmp_path / "m.onnx", 64, 64, views=1)
     diff = compare_with_predict(model, path, p.source, p.targets, p.K)
