@@ -92,6 +92,6 @@ class TestWarmStart:
         m = model_from_config(cfg)
         assert m.config.flow.pose_solver == "essential" and m.config.depth.anchor == "triangulation"
         for head in m.depth_net.decoder.predict.values():  # residual outputs start at zero
-            assert all(float(q.abs().max()) == 0 for q in head.parameters())
+            assert all(float(q.detach().abs().max()) == 0 for q in head.parameters())
         with pytest.raises(Exception):
             model_from_config(config_from_dict({"model": {"init": str(path), "pose_solver": "essential"}}))
