@@ -50,44 +50,9 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], dim=-1)
 
 
-def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 12) -> torch.Tensor:
-    """Eigenvector of the smallest eigenvalue of SPD ``(B, n, n)`` matrices by inverse iteration on an unrolled
-    Cholesky factorisation: only elementwise ops, for ONNX export (which has no eigensolver)."""
-    n = M.shape[-1]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        acc = M[:, j, j]
-        for k in range(j):
-            acc = acc - L[j][k] * L[j][k]
-        L[j][j] = acc.clamp_min(1e-30).sqrt()
-        for i in range(j + 1, n):
-            acc = M[:, i, j]
-            for k in range(j):
-                acc = acc - L[i][k] * L[j][k]
-            L[i][j] = acc / L[j][j]
-    x = [torch.ones_like(M[:, 0, 0]) * (1.0 + 0.1 * i) for i in range(n)]
-    for _ in range(iterations):
-        y = []
-        for i in range(n):  # L y = x
-            acc = x[i]
-            for k in range(i):
-                acc = acc - L[i][k] * y[k]
-            y.append(acc / L[i][i])
-        z = [None] * n
-        for i in reversed(range(n)):  # L^T z = y
-            acc = y[i]
-            for k in range(i + 1, n):
-                acc = acc - L[k][i] * z[k]
-            z[i] = acc / L[i][i]
-        v = torch.stack(z, dim=-1)
-        v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
-        x = list(v.unbind(-1))
-    return torch.stack(x, dim=-1)
-
-
-def _spd_solve_traceable(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``A^-1 b`` for SPD ``(B, n, n)`` ``A`` and ``(B, n)`` ``b`` by an unrolled Cholesky factorisation (plain ops, so
-    it exports to ONNX, which has no linear solver)."""
+def _cholesky_traceable(A: torch.Tensor) -> list:
+    """Lower Cholesky factor of SPD ``(B, n, n)`` matrices as a nested list of ``(B,)`` tensors (plain ops, so it
+    exports to ONNX, which has neither a factorisation nor a linear solver)."""
     n = A.shape[-1]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
@@ -100,9 +65,15 @@ def _spd_solve_traceable(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
             for k in range(j):
                 acc = acc - L[i][k] * L[j][k]
             L[i][j] = acc / L[j][j]
+    return L
+
+
+def _cholesky_solve_traceable(L: list, b: list) -> list:
+    """``(L L^T)^-1 b`` by forward and back substitution; ``b`` a list of ``(B,)`` tensors."""
+    n = len(L)
     y = []
     for i in range(n):
-        acc = b[:, i]
+        acc = b[i]
         for k in range(i):
             acc = acc - L[i][k] * y[k]
         y.append(acc / L[i][i])
@@ -112,7 +83,25 @@ def _spd_solve_traceable(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         for k in range(i + 1, n):
             acc = acc - L[k][i] * z[k]
         z[i] = acc / L[i][i]
-    return torch.stack(z, dim=-1)
+    return z
+
+
+def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 12) -> torch.Tensor:
+    """Eigenvector of the smallest eigenvalue of SPD ``(B, n, n)`` matrices by inverse iteration on an unrolled
+    Cholesky factorisation: only elementwise ops, for ONNX export (which has no eigensolver)."""
+    n = M.shape[-1]
+    L = _cholesky_traceable(M)
+    x = [torch.ones_like(M[:, 0, 0]) * (1.0 + 0.1 * i) for i in range(n)]
+    for _ in range(iterations):
+        v = torch.stack(_cholesky_solve_traceable(L, x), dim=-1)
+        v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+        x = list(v.unbind(-1))
+    return torch.stack(x, dim=-1)
+
+
+def _spd_solve_traceable(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``A^-1 b`` for SPD ``(B, n, n)`` ``A`` and ``(B, n)`` ``b`` (unrolled Cholesky; ONNX-exportable)."""
+    return torch.stack(_cholesky_solve_traceable(_cholesky_traceable(A), list(b.unbind(-1))), dim=-1)
 
 
 def _tangent_basis(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -15,14 +15,6 @@ from tests.fmnet._pair import render_pair, tiny_config
 from tests.fmnet.train.standin import TINY, patch_build_dataset
 
 
-@pytest.fixture
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _rows(path):
     with open(path) as fh:
         return list(csv.DictReader(fh))

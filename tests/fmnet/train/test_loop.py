@@ -41,14 +41,6 @@ def _flat(state: dict) -> torch.Tensor:
     return torch.cat([v.detach().float().reshape(-1) for _, v in sorted(state.items())])
 
 
-@pytest.fixture
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 class TestTrain:
     def test_smoke_outputs(self, tmp_path, monkeypatch, one_thread):
         patch_build_dataset(monkeypatch)
