@@ -13,6 +13,7 @@ import logging
 import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 __all__ = [
@@ -78,7 +79,7 @@ def write_pfm(path: str | Path, image) -> Path:
 
 
 def read_pfm(path: str | Path) -> np.ndarray:
-    """Read a PFM file into an ``(H, W)`` or ``(H, W, 3)`` float32 array (top row first).
+    """Read a PFM file into an ``(H, W)`` or ``(H, W, 3)`` float32 array (top row first; RGB), with OpenCV.
 
     Raises:
         FileNotFoundError: missing file.
@@ -95,16 +96,19 @@ def read_pfm(path: str | Path) -> np.ndarray:
         scale_line = f.readline().strip()
         try:
             w, h = int(dims[0]), int(dims[1])
-            scale = float(scale_line)
+            float(scale_line)
         except (IndexError, ValueError):
             raise ValueError(f"{str(path)!r}: malformed PFM header") from None
         channels = 3 if kind == b"PF" else 1
-        endian = "<" if scale < 0 else ">"
-        data = np.frombuffer(f.read(), dtype=f"{endian}f4")
-    if data.size != w * h * channels:
-        raise ValueError(f"{str(path)!r}: PFM holds {data.size} values, header says {w}x{h}x{channels}")
-    arr = data.reshape(h, w, channels) if channels == 3 else data.reshape(h, w)
-    return np.ascontiguousarray(arr[::-1]).astype(np.float32)
+        size = len(f.read())
+    if size != 4 * w * h * channels:
+        raise ValueError(f"{str(path)!r}: PFM holds {size // 4} values, header says {w}x{h}x{channels}")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"{str(path)!r}: OpenCV could not read the PFM file")
+    if img.ndim == 3:
+        img = img[..., ::-1]  # OpenCV's channel order is BGR
+    return np.ascontiguousarray(img, dtype=np.float32)
 
 
 def depth_png16_divisor(depth) -> int:

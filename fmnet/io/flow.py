@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 __all__ = ["write_flo", "read_flo", "color_from_flow", "write_flow_png"]
@@ -26,26 +27,27 @@ def _as_flow(flow, name: str = "flow") -> np.ndarray:
 
 
 def write_flo(path: str | Path, flow) -> Path:
-    """Write flow as a Middlebury ``.flo`` file (tag 202021.25, int32 width and height, float32 u,v pairs).
+    """Write flow as a Middlebury ``.flo`` file (tag 202021.25, int32 width and height, float32 u,v pairs), with
+    OpenCV's ``cv2.writeOpticalFlow``.
 
     Args:
         path: output file.
         flow: ``(H, W, 2)`` array or ``(2, H, W)`` tensor in pixels. Non-finite values are written as 0.
+
+    Raises:
+        OSError: OpenCV could not write the file.
     """
     arr = _as_flow(flow)
-    arr = np.where(np.isfinite(arr), arr, np.float32(0.0))
+    arr = np.ascontiguousarray(np.where(np.isfinite(arr), arr, np.float32(0.0)))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    h, w = arr.shape[:2]
-    with open(path, "wb") as f:
-        f.write(np.array([_FLO_TAG], "<f4").tobytes())
-        f.write(np.array([w, h], "<i4").tobytes())
-        f.write(arr.astype("<f4").tobytes())
+    if not cv2.writeOpticalFlow(str(path), arr):
+        raise OSError(f"could not write the flow file {str(path)!r}")
     return path
 
 
 def read_flo(path: str | Path) -> np.ndarray:
-    """Read a Middlebury ``.flo`` file into an ``(H, W, 2)`` float32 array.
+    """Read a Middlebury ``.flo`` file into an ``(H, W, 2)`` float32 array (OpenCV's ``cv2.readOpticalFlow``).
 
     Raises:
         FileNotFoundError: missing file.
@@ -54,14 +56,18 @@ def read_flo(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"flow file {str(path)!r} does not exist")
-    raw = path.read_bytes()
-    if len(raw) < 12 or np.frombuffer(raw[:4], "<f4")[0] != np.float32(_FLO_TAG):
+    with open(path, "rb") as f:
+        head = f.read(12)
+    if len(head) < 12 or np.frombuffer(head[:4], "<f4")[0] != np.float32(_FLO_TAG):
         raise ValueError(f"{str(path)!r} is not a .flo file (bad magic number)")
-    w, h = (int(v) for v in np.frombuffer(raw[4:12], "<i4"))
-    data = np.frombuffer(raw[12:], "<f4")
-    if w <= 0 or h <= 0 or data.size != w * h * 2:
-        raise ValueError(f"{str(path)!r}: .flo holds {data.size} values, header says {w}x{h}x2")
-    return data.reshape(h, w, 2).astype(np.float32)
+    w, h = (int(v) for v in np.frombuffer(head[4:12], "<i4"))
+    if w <= 0 or h <= 0 or path.stat().st_size != 12 + 8 * w * h:
+        raise ValueError(f"{str(path)!r}: .flo holds {(path.stat().st_size - 12) // 4} values, header says "
+                         f"{w}x{h}x2")
+    flow = cv2.readOpticalFlow(str(path))
+    if flow is None:
+        raise ValueError(f"{str(path)!r}: OpenCV could not read the .flo file")
+    return np.asarray(flow, dtype=np.float32)
 
 
 def _color_wheel() -> np.ndarray:
