@@ -16,7 +16,7 @@ from fmnet.io.depth import squeeze_leading
 from fmnet.io.flow import _as_flow, color_from_flow
 from fmnet.io.images import write_image
 
-__all__ = ["inverse_depth_range", "color_from_inverse_depth", "summary_image", "write_summary"]
+__all__ = ["inverse_depth_range", "color_from_scalar", "color_from_inverse_depth", "summary_image", "write_summary"]
 
 
 def _as_map(depth) -> np.ndarray:
@@ -38,6 +38,36 @@ def inverse_depth_range(depth, low: float = 2.0, high: float = 98.0) -> tuple[fl
     return float(lo), float(hi if hi > lo else lo + 1e-6)
 
 
+def color_from_scalar(values, valid=None, value_range: tuple[float, float] | None = None,
+                      colormap: int = cv2.COLORMAP_MAGMA) -> np.ndarray:
+    """Colour-code a scalar map (an inverse depth, an error): ``(H, W)`` -> ``(H, W, 3)`` uint8 RGB, invalid black.
+
+    Args:
+        values: ``(H, W)`` array or tensor.
+        valid: ``(H, W)`` bool (default: the finite values); non-finite values are always invalid.
+        value_range: values mapped to the ends of the colour map; default the 2nd and 98th percentiles of the
+            valid values.
+        colormap: an OpenCV colour map id (e.g. ``cv2.COLORMAP_HOT`` for errors).
+    """
+    v = values.detach().float().cpu().numpy() if hasattr(values, "detach") else np.asarray(values, np.float64)
+    v = squeeze_leading(np.asarray(v, np.float64))
+    if v.ndim != 2:
+        raise ValueError(f"values must be (H, W), got shape {np.shape(values)}")
+    ok = np.isfinite(v)
+    if valid is not None:
+        ok &= squeeze_leading(np.asarray(valid.detach().cpu().numpy() if hasattr(valid, "detach") else valid)
+                              ).astype(bool)
+    if value_range is None:
+        lo, hi = (np.percentile(v[ok], [2, 98]) if ok.any() else (0.0, 1.0))
+    else:
+        lo, hi = value_range
+    x = np.clip((np.where(ok, v, lo) - lo) / max(float(hi) - float(lo), 1e-12), 0.0, 1.0)
+    bgr = cv2.applyColorMap((x * 255.0 + 0.5).astype(np.uint8), colormap)
+    rgb = np.ascontiguousarray(bgr[..., ::-1])
+    rgb[~ok] = 0
+    return rgb
+
+
 def color_from_inverse_depth(depth, value_range: tuple[float, float] | None = None,
                              colormap: int = cv2.COLORMAP_MAGMA) -> np.ndarray:
     """Colour-code ``1 / depth`` (near = bright): ``(H, W)`` depth -> ``(H, W, 3)`` uint8 RGB, invalid black.
@@ -51,11 +81,7 @@ def color_from_inverse_depth(depth, value_range: tuple[float, float] | None = No
     valid = np.isfinite(d) & (d > 0)
     lo, hi = inverse_depth_range(d) if value_range is None else value_range
     inv = np.where(valid, 1.0 / np.where(valid, d, 1.0), 0.0)
-    x = np.clip((inv - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
-    bgr = cv2.applyColorMap((x * 255.0 + 0.5).astype(np.uint8), colormap)
-    rgb = np.ascontiguousarray(bgr[..., ::-1])
-    rgb[~valid] = 0
-    return rgb
+    return color_from_scalar(inv, valid, (lo, hi), colormap)
 
 
 def _to_uint8(img) -> np.ndarray:

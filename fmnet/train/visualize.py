@@ -1,70 +1,48 @@
 """Training-time PNG panels: source image, flow (colour wheel), depth and error map side by side.
 
-Small self-contained colour maps (no matplotlib): flow as HSV (hue = direction, saturation = magnitude),
-depth as inverse depth through a piecewise-linear "magma-like" ramp, errors through a black-red-yellow ramp.
+The colour maps are fmnet.io's (one of each): flow through the Middlebury wheel, inverse depth through magma,
+errors through OpenCV's HOT map.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
+from fmnet.io.flow import color_from_flow
+from fmnet.io.visualize import color_from_scalar
+
 __all__ = ["colorize_flow", "colorize_scalar", "training_panel", "write_png"]
-
-_RAMP = np.array([[0, 0, 4], [40, 11, 84], [101, 21, 110], [159, 42, 99], [212, 72, 66], [245, 125, 21],
-                  [250, 193, 39], [252, 255, 164]], dtype=np.float32) / 255.0
-_HEAT = np.array([[0, 0, 0], [128, 0, 0], [255, 0, 0], [255, 128, 0], [255, 255, 0], [255, 255, 255]],
-                 dtype=np.float32) / 255.0
-
-
-def _ramp(x: np.ndarray, lut: np.ndarray) -> np.ndarray:
-    x = np.clip(np.nan_to_num(x, nan=0.0), 0.0, 1.0) * (len(lut) - 1)
-    lo = np.floor(x).astype(int).clip(0, len(lut) - 2)
-    f = (x - lo)[..., None]
-    return lut[lo] * (1 - f) + lut[lo + 1] * f
-
 
 def colorize_scalar(values: torch.Tensor, valid: torch.Tensor | None = None, heat: bool = False,
                     vmax: float | None = None) -> np.ndarray:
-    """A scalar map ``(H, W)`` -> RGB ``(H, W, 3)`` float in [0, 1]; invalid pixels black.
+    """A scalar map ``(H, W)`` -> RGB ``(H, W, 3)`` float in [0, 1]; invalid pixels black
+    (:func:`fmnet.io.visualize.color_from_scalar`: magma for depth, OpenCV's ``HOT`` map for errors).
 
     Args:
         values: ``(H, W)`` map (e.g. inverse depth or an error).
         valid: ``(H, W)`` bool; default = finite values.
-        heat: use the error ramp (black-red-yellow) instead of the depth ramp.
+        heat: use the error ramp (black-red-yellow-white, from 0) instead of the depth ramp.
         vmax: value mapped to the top of the ramp (default: 98th percentile of the valid values).
     """
     v = values.detach().float().cpu().numpy()
     ok = np.isfinite(v) if valid is None else (valid.detach().cpu().numpy().astype(bool) & np.isfinite(v))
     lo = 0.0 if heat else (float(np.percentile(v[ok], 2)) if ok.any() else 0.0)
     hi = vmax if vmax is not None else (float(np.percentile(v[ok], 98)) if ok.any() else 1.0)
-    x = (v - lo) / max(hi - lo, 1e-12)
-    rgb = _ramp(x, _HEAT if heat else _RAMP)
-    rgb[~ok] = 0.0
-    return rgb
+    rgb = color_from_scalar(v, ok, (lo, hi), cv2.COLORMAP_HOT if heat else cv2.COLORMAP_MAGMA)
+    return rgb.astype(np.float32) / 255.0
 
 
 def colorize_flow(flow: torch.Tensor, max_mag: float | None = None) -> np.ndarray:
-    """Flow ``(2, H, W)`` -> RGB ``(H, W, 3)`` in [0, 1]: hue = direction, saturation = magnitude / max_mag."""
+    """Flow ``(2, H, W)`` -> RGB ``(H, W, 3)`` in [0, 1] with the Middlebury wheel of
+    :func:`fmnet.io.flow.color_from_flow` (zero flow white); ``max_mag`` default: the 99th percentile."""
     f = flow.detach().float().cpu().numpy()
-    u, v = np.nan_to_num(f[0]), np.nan_to_num(f[1])
-    mag = np.sqrt(u * u + v * v)
+    mag = np.sqrt(np.nan_to_num(f[0]) ** 2 + np.nan_to_num(f[1]) ** 2)
     m = max_mag if max_mag is not None else max(float(np.percentile(mag, 99)), 1e-6)
-    hue = (np.arctan2(-v, -u) / math.pi + 1.0) * 3.0  # [0, 6)
-    sat = np.clip(mag / m, 0, 1)
-    c = sat
-    x = c * (1 - np.abs(np.mod(hue, 2) - 1))
-    z = np.zeros_like(c)
-    sector = np.floor(hue).astype(int) % 6
-    table = [(c, x, z), (x, c, z), (z, c, x), (z, x, c), (x, z, c), (c, z, x)]
-    rgb = np.zeros(u.shape + (3,), np.float32)
-    for s, (r, gch, b) in enumerate(table):
-        sel = sector == s
-        rgb[sel, 0], rgb[sel, 1], rgb[sel, 2] = r[sel], gch[sel], b[sel]
-    return 1.0 - sat[..., None] + rgb  # white at zero flow
+    return color_from_flow(f, m).astype(np.float32) / 255.0
 
 
 def training_panel(source: torch.Tensor, flow: torch.Tensor, depth: torch.Tensor | None,
@@ -106,8 +84,6 @@ def training_panel(source: torch.Tensor, flow: torch.Tensor, depth: torch.Tensor
 
 def write_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Writes an RGB uint8 array as PNG (through OpenCV)."""
-    import cv2
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1])):
