@@ -8,6 +8,8 @@ from typing import Sequence, Tuple, Union
 import cv2
 import numpy as np
 
+from fmnet.io.images import decode_image, read_image
+
 __all__ = ["read_rgb", "decode_rgb", "read_depth_png", "read_matrix", "check_pose_matrix"]
 
 PathLike = Union[str, Path]
@@ -21,32 +23,15 @@ def _exists(path: PathLike, what: str) -> Path:
 
 
 def decode_rgb(data: Union[bytes, np.ndarray], what: str = "image") -> np.ndarray:
-    """Decode encoded image bytes (PNG, JPEG, WebP, ...) to RGB float32 (H, W, 3) in [0, 1]."""
-    buf = np.frombuffer(bytes(data) if not isinstance(data, np.ndarray) else data.tobytes(), np.uint8)
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
-    if img is None:
-        raise ValueError(f"{what}: cannot decode the image bytes ({buf.size} bytes)")
-    return _to_rgb(img, what)
-
-
-def _to_rgb(img: np.ndarray, what: str) -> np.ndarray:
-    if img.ndim == 2:
-        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    elif img.shape[2] == 4:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
-    scale = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(img.dtype)
-    if scale is None:
-        raise ValueError(f"{what}: unsupported image dtype {img.dtype}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float32) / scale
+    """Decode encoded image bytes (PNG, JPEG, WebP, ...) to RGB float32 (H, W, 3) in [0, 1]
+    (:func:`fmnet.io.images.decode_image`: the same rules as every image fmd reads)."""
+    return decode_image(data, what)
 
 
 def read_rgb(path: PathLike) -> np.ndarray:
-    """Read an image file as RGB float32 (H, W, 3) in [0, 1]."""
+    """Read an image file as RGB float32 (H, W, 3) in [0, 1] (:func:`fmnet.io.images.read_image`)."""
     p = _exists(path, "image")
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"image {p} cannot be read (not an image file or corrupt)")
-    return _to_rgb(img, str(p))
+    return read_image(p)
 
 
 def read_depth_png(path: PathLike, scale: float, invalid: Sequence[int] = (0, 65535)) -> np.ndarray:

@@ -24,6 +24,8 @@ __all__ = [
     "IMAGE_EXTENSIONS",
     "list_images",
     "read_image",
+    "decode_image",
+    "rgb_from_decoded",
     "read_image_size",
     "read_images",
     "resize_image",
@@ -68,6 +70,57 @@ def list_images(folder: str | Path, pattern: str | None = None) -> list[Path]:
     return paths
 
 
+def rgb_from_decoded(img: np.ndarray | None, what: str) -> np.ndarray:
+    """An OpenCV-decoded image (BGR / BGRA / gray, 8 or 16 bit or float) as RGB float32 ``(H, W, 3)`` in [0, 1].
+
+    The one set of rules for every image fmd reads (files, and encoded bytes inside datasets): 8-bit / 255,
+    16-bit / 65535, float must be finite and in [0, 1], gray repeated to 3 channels, alpha dropped.
+
+    Raises:
+        ValueError: ``img`` is None (not decodable), or breaks a rule above; the message names ``what``.
+    """
+    if img is None:
+        raise ValueError(f"{what} is not a readable image (OpenCV could not decode it)")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    if img.dtype == np.uint8:
+        out = img.astype(np.float32) / 255.0
+    elif img.dtype == np.uint16:
+        log.info("%s: 16-bit image, scaled by 1/65535", what)
+        out = img.astype(np.float32) / 65535.0
+    elif img.dtype in (np.float32, np.float64):
+        out = img.astype(np.float32)
+        if not np.isfinite(out).all():
+            raise ValueError(f"{what} holds non-finite values")
+        if out.min() < 0.0 or out.max() > 1.0:
+            raise ValueError(f"{what} is floating point with values in [{out.min():g}, {out.max():g}]; "
+                             "expected [0, 1]")
+    else:
+        raise ValueError(f"{what} has unsupported pixel type {img.dtype}")
+    if out.ndim == 2:
+        log.info("%s: grayscale image, repeated to 3 channels", what)
+        return np.repeat(out[..., None], 3, axis=2)
+    channels = out.shape[2]
+    if channels == 2:  # grayscale + alpha
+        log.warning("%s: grayscale image with an alpha channel; alpha dropped", what)
+        return np.repeat(out[..., :1], 3, axis=2)
+    if channels == 4:
+        log.warning("%s: RGBA image; alpha channel dropped (transparent pixels keep their colour)", what)
+        out = out[..., :3]
+    elif channels != 3:
+        raise ValueError(f"{what} has {channels} channels; expected 1 (gray), 3 (RGB) or 4 (RGBA)")
+    return np.ascontiguousarray(out[..., ::-1])  # OpenCV decodes BGR
+
+
+def decode_image(data: bytes | np.ndarray, what: str = "image") -> np.ndarray:
+    """Encoded image bytes (PNG, JPEG, WebP, ...) -> RGB float32 ``(H, W, 3)`` in [0, 1] (:func:`rgb_from_decoded`)."""
+    buf = np.frombuffer(bytes(data) if not isinstance(data, np.ndarray) else data.tobytes(), np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    if img is None:
+        raise ValueError(f"{what}: cannot decode the image bytes ({buf.size} bytes)")
+    return rgb_from_decoded(img, what)
+
+
 def read_image(path: str | Path) -> np.ndarray:
     """Decode one image file into RGB float32 in ``[0, 1]``.
 
@@ -89,35 +142,7 @@ def read_image(path: str | Path) -> np.ndarray:
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise ValueError(f"image {str(path)!r} is not a readable image file (OpenCV could not decode it)")
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[..., 0]
-    if img.dtype == np.uint8:
-        out = img.astype(np.float32) / 255.0
-    elif img.dtype == np.uint16:
-        log.info("%s: 16-bit image, scaled by 1/65535", path.name)
-        out = img.astype(np.float32) / 65535.0
-    elif img.dtype in (np.float32, np.float64):
-        out = img.astype(np.float32)
-        if not np.isfinite(out).all():
-            raise ValueError(f"image {str(path)!r} holds non-finite values")
-        if out.min() < 0.0 or out.max() > 1.0:
-            raise ValueError(f"image {str(path)!r} is floating point with values in [{out.min():g}, {out.max():g}]; "
-                             "expected [0, 1]")
-    else:
-        raise ValueError(f"image {str(path)!r} has unsupported pixel type {img.dtype}")
-    if out.ndim == 2:
-        log.info("%s: grayscale image, repeated to 3 channels", path.name)
-        return np.repeat(out[..., None], 3, axis=2)
-    channels = out.shape[2]
-    if channels == 2:  # grayscale + alpha
-        log.warning("%s: grayscale image with an alpha channel; alpha dropped", path.name)
-        return np.repeat(out[..., :1], 3, axis=2)
-    if channels == 4:
-        log.warning("%s: RGBA image; alpha channel dropped (transparent pixels keep their colour)", path.name)
-        out = out[..., :3]
-    elif channels != 3:
-        raise ValueError(f"image {str(path)!r} has {channels} channels; expected 1 (gray), 3 (RGB) or 4 (RGBA)")
-    return np.ascontiguousarray(out[..., ::-1])  # OpenCV decodes BGR
+    return rgb_from_decoded(img, f"image {str(path)!r}")
 
 
 def read_image_size(path: str | Path) -> tuple[int, int]:

@@ -19,7 +19,7 @@ class TestReadRgb:
         with pytest.raises(FileNotFoundError, match="image not found"):
             read_rgb(tmp_path / "none.png")
         (tmp_path / "bad.png").write_bytes(b"xx")
-        with pytest.raises(ValueError, match="cannot be read"):
+        with pytest.raises(ValueError, match="not a readable image"):
             read_rgb(tmp_path / "bad.png")
         with pytest.raises(ValueError, match="cannot decode"):
             decode_rgb(b"abc")
