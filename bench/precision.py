@@ -123,7 +123,7 @@ def _worker(args: argparse.Namespace) -> int:
     net = fmnet.load(device=dev)
     kw = {} if args.precision == "fp32" or not _has_precision(net) else {"precision": args.precision}
     for W_, H_ in ((320, 256), (640, 480)):
-        s = torch.load(Path(args.scenes) / f"scene_{W_}x{H_}.pt")  # rendered once by the driver: same input
+        s = torch.load(Path(args.scenes) / f"scene_{W_}x{H_}.pt", weights_only=True)  # rendered once by the driver
         x, y, Kp = s["source"][None].to(dev), s["targets"][None].to(dev), s["K"][None].float().to(dev)
 
         def pred():
