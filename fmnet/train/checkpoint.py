@@ -41,6 +41,14 @@ PREVIOUS_NAME = "last.prev.pt"
 log = logging.getLogger(__name__)
 
 
+def _save_synced(obj: Any, path: Path) -> None:
+    """``torch.save`` to ``path`` and fsync it (the file is complete on disk when this returns)."""
+    with open(path, "wb") as fh:
+        torch.save(obj, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     """``torch.save`` to ``path`` through a temporary file and ``os.replace`` (never a half-written file).
 
@@ -55,10 +63,7 @@ def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
-        with open(tmp, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
+        _save_synced(obj, tmp)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -86,10 +91,7 @@ def save_training_checkpoint(obj: Any, path: str | Path) -> Path:
     prev = path.with_name(PREVIOUS_NAME)
     prev_tmp = path.with_name(f".{PREVIOUS_NAME}.tmp{os.getpid()}")
     try:
-        with open(tmp, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
+        _save_synced(obj, tmp)
         if path.is_file():
             if prev_tmp.exists():
                 prev_tmp.unlink()
