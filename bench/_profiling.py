@@ -21,3 +21,20 @@ def cpu_peak_bytes(prof: torch.profiler.profile) -> int:
         cur += e.nbytes()
         peak = max(peak, cur)
     return peak
+
+
+def random_training_batch(batch: int, height: int, width: int, device) -> dict:
+    """A fixed random training batch for timing steps (seed 0): images, K (f = 0.8 W), depth, flow, and the
+    identity-rotation / unit-translation pose targets, all on ``device``."""
+    g = torch.Generator().manual_seed(0)
+    f = 0.8 * width
+    K = torch.tensor([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]]).expand(batch, 3, 3).clone()
+    return {
+        "K": K.to(device),
+        "src": torch.rand(batch, 3, height, width, generator=g).to(device),
+        "tgt": torch.rand(batch, 1, 3, height, width, generator=g).to(device),
+        "gt_depth": (2 + torch.rand(batch, 1, height, width, generator=g)).to(device),
+        "gt_flow": torch.randn(batch, 1, 2, height, width, generator=g).to(device),
+        "zeros": torch.zeros(batch, 1, 3, device=device),
+        "ones": torch.ones(batch, 1, 3, device=device),
+    }

@@ -43,6 +43,8 @@ from fmnet.config import PRESETS
 from fmnet.model import FMD
 from fmnet.precision import cpu_capabilities
 
+from _profiling import random_training_batch  # bench/ is the script folder, first on sys.path
+
 log = logging.getLogger("gpu_session")
 
 
@@ -99,14 +101,9 @@ def time_training(dev: torch.device, batch: int, size: tuple[int, int], steps: i
         model = FMD(PRESETS["small"]()).to(dev).train()
         opt = torch.optim.Adam(model.parameters(), lr=1e-4)
         scaler = torch.amp.GradScaler("cuda", enabled=kind == "fp16")
-        g = torch.Generator().manual_seed(0)
-        f = 0.8 * W
-        K = torch.tensor([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]]).expand(batch, 3, 3).clone().to(dev)
-        src = torch.rand(batch, 3, H, W, generator=g).to(dev)
-        tgt = torch.rand(batch, 1, 3, H, W, generator=g).to(dev)
-        gt_depth = (2 + torch.rand(batch, 1, H, W, generator=g)).to(dev)
-        gt_flow = torch.randn(batch, 1, 2, H, W, generator=g).to(dev)
-        zeros, ones = torch.zeros(batch, 1, 3, device=dev), torch.ones(batch, 1, 3, device=dev)
+        b = random_training_batch(batch, H, W, dev)
+        K, src, tgt, gt_depth, gt_flow, zeros, ones = (b[k] for k in ("K", "src", "tgt", "gt_depth", "gt_flow",
+                                                                      "zeros", "ones"))
 
         def step():
             with _amp(kind, dev):

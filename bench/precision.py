@@ -61,8 +61,7 @@ def _worker(args: argparse.Namespace) -> int:
     from fmnet.config import PRESETS
     from fmnet.model import FMD
 
-    sys.path.insert(0, str(HERE))
-    from _profiling import cpu_peak_bytes
+    from _profiling import cpu_peak_bytes, random_training_batch  # bench/ (the script's folder) is sys.path[0]
 
     dev = torch.device(args.device)
     clock = time.process_time if args.clock == "cpu" else time.perf_counter
@@ -97,14 +96,9 @@ def _worker(args: argparse.Namespace) -> int:
     torch.manual_seed(0)
     B, H, W = 4, 160, 192
     model = FMD(PRESETS["small"]()).to(dev).train()
-    g = torch.Generator().manual_seed(0)
-    f = 0.8 * W
-    K = torch.tensor([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]]).expand(B, 3, 3).clone().to(dev)
-    src = torch.rand(B, 3, H, W, generator=g).to(dev)
-    tgt = torch.rand(B, 1, 3, H, W, generator=g).to(dev)
-    gt_depth = (2 + torch.rand(B, 1, H, W, generator=g)).to(dev)
-    gt_flow = torch.randn(B, 1, 2, H, W, generator=g).to(dev)
-    zeros, ones = torch.zeros(B, 1, 3, device=dev), torch.ones(B, 1, 3, device=dev)
+    b = random_training_batch(B, H, W, dev)
+    K, src, tgt, gt_depth, gt_flow, zeros, ones = (b[k] for k in ("K", "src", "tgt", "gt_depth", "gt_flow", "zeros",
+                                                                  "ones"))
 
     def step():
         with amp():
