@@ -7,12 +7,14 @@ import logging
 from pathlib import Path
 from typing import Any, Callable
 
+from fmnet.data.factory import DATASET_FORMATS
+
 __all__ = ["FORMATS", "METHODS", "add_data_arguments", "parse_views", "parse_options", "build_methods",
            "run_evaluation", "write_records"]
 
 log = logging.getLogger("fmd.eval")
 
-FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "colmap", "synthetic")
+FORMATS = DATASET_FORMATS
 METHODS = ("fmd", "fmd-gtpose", "fmd-classic", "classic", "colmap")
 
 

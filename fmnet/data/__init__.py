@@ -20,6 +20,7 @@ from fmnet.data.raycast import ShadowMap, ray_directions, render_views, shadow_m
 from fmnet.data.readers import check_pose_matrix, decode_rgb, read_depth_png, read_matrix, read_rgb
 from fmnet.data.sample import SAMPLE_KEYS, check_depth, check_rotation, check_sample, make_sample, sample_from_views
 from fmnet.data.scannet import ScanNetDataset
+from fmnet.data.kitti import KITTIOdometryDataset, read_kitti_calib, read_kitti_poses
 from fmnet.data.scene import Scene, points_inside, sample_scene
 from fmnet.data.sevenscenes import SEVEN_SCENES_K, SevenScenesDataset
 from fmnet.data.synthetic import SyntheticDataset
@@ -42,7 +43,7 @@ __all__ = [
     # loaders
     "Frame", "PosedFramesDataset", "GTASfMDataset", "write_gta_file", "read_gta_frame_count", "DeMoNDataset",
     "read_lz4half_depth", "write_demon_view", "camera_from_demon", "TUMDataset", "TUM_K", "pose_from_tum",
-    "read_tum_list", "associate", "SevenScenesDataset", "SEVEN_SCENES_K", "ScanNetDataset", "ColmapDataset",
+    "read_tum_list", "associate", "SevenScenesDataset", "SEVEN_SCENES_K", "ScanNetDataset", "KITTIOdometryDataset", "read_kitti_calib", "read_kitti_poses", "ColmapDataset",
     "frames_from_colmap",
     # grouping, transforms, readers
     "groups_by_gap", "groups_by_baseline", "resize_crop", "resize_depth", "PhotometricAugmentation",

@@ -9,7 +9,7 @@ from torch.utils.data import Dataset
 
 __all__ = ["DATASET_FORMATS", "make_dataset"]
 
-DATASET_FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "colmap", "synthetic")
+DATASET_FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "kitti", "colmap", "synthetic")
 
 
 def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views: int = 2,
@@ -17,7 +17,8 @@ def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views
     """Build a dataset that yields samples of the sample contract.
 
     Args:
-        format: one of ``gta``, ``demon``, ``tum``, ``7scenes``, ``scannet``, ``colmap``, ``synthetic``.
+        format: one of ``gta``, ``demon``, ``tum``, ``7scenes``, ``scannet``, ``kitti`` (odometry), ``colmap``,
+            ``synthetic``.
         path: dataset root (file or folder; unused for ``synthetic``).
         num_views: views per sample, the source included: ``N = num_views - 1`` targets (2 = one pair).
         size: network input size ``(W, H)``; images are resized/cropped to it with K adjusted.
@@ -44,6 +45,8 @@ def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views
         from fmnet.data.sevenscenes import SevenScenesDataset as cls
     elif format == "scannet":
         from fmnet.data.scannet import ScanNetDataset as cls
+    elif format == "kitti":
+        from fmnet.data.kitti import KITTIOdometryDataset as cls
     else:
         from fmnet.data.colmap import ColmapDataset as cls
     return cls(path, num_views=num_views, size=size, **kw)

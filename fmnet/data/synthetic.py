@@ -29,12 +29,15 @@ class SyntheticDataset(Dataset):
         preset: generator preset when ``config`` is None: ``"default"``, ``"wide"`` (the training distribution
             of the generalisation work) or ``"heldout"`` (its validation configuration); see
             :class:`~fmnet.data.config.GeneratorConfig`.
+        generator: optional mapping of :class:`~fmnet.data.config.GeneratorConfig` fields changed on top of the
+            preset or ``config`` (lists become tuples; e.g. ``{"motions": ["forward", "forward", "pan"]}``: motions
+            are drawn uniformly from the tuple, so repeating a kind weights it up). Unknown fields are refused.
     """
 
     def __init__(self, length: int = 10000, num_views: int = 2, size: Tuple[int, int] = (320, 256), seed: int = 0,
                  offset: int = 0, config: Optional[GeneratorConfig] = None,
                  transform: Optional[Callable[[Dict[str, object]], Dict[str, object]]] = None,
-                 preset: str = "default"):
+                 preset: str = "default", generator: Optional[Dict[str, object]] = None):
         if length < 1:
             raise ValueError(f"length must be >= 1, got {length}")
         if num_views < 2:
@@ -46,6 +49,17 @@ class SyntheticDataset(Dataset):
         if config is not None and preset != "default":
             raise ValueError("give either config or preset, not both")
         base = GENERATOR_PRESETS[preset]() if config is None else config
+        if generator:
+            if not isinstance(generator, dict):
+                raise ValueError(f"generator must be a mapping of GeneratorConfig fields, got {type(generator).__name__}")
+            reserved = sorted({"size", "num_views"} & set(generator))
+            if reserved:
+                raise ValueError(f"generator: {reserved} are set by the size and num_views arguments, not here")
+            fields = set(base.to_dict()) - {"size", "num_views"}
+            unknown = sorted(set(generator) - fields)
+            if unknown:
+                raise ValueError(f"generator: unknown GeneratorConfig fields {unknown} (known: {sorted(fields)})")
+            base = base.replace(**{k: tuple(v) if isinstance(v, list) else v for k, v in generator.items()})
         self.config = base.replace(num_views=int(num_views), size=(int(size[0]), int(size[1])))
         self.length = int(length)
         self.seed = int(seed)

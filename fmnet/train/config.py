@@ -22,6 +22,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from fmnet.data.factory import DATASET_FORMATS
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -47,7 +49,7 @@ __all__ = [
 
 STAGES = ("flow", "depth", "fusion", "joint")
 SCHEDULES = ("constant", "cosine", "step")
-FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "colmap", "synthetic")
+FORMATS = DATASET_FORMATS
 
 
 class ConfigError(ValueError):
@@ -88,6 +90,8 @@ class ModelSection:
         init_partial: with ``init``, warm-start a network whose config differs from the checkpoint's: tensors of
             the same shape are copied, conv inputs that grew get the old weights in their first channels and zeros
             in the new ones, everything else keeps its fresh initialisation (logged). False = strict keys.
+        pose_refine_steps: Gauss-Newton steps of the Sampson refinement after the essential pose solver
+            (``fmnet.config.FlowMotionConfig.pose_refine_steps``; no parameters, trained through). 0 = off.
     """
 
     preset: str = "small"
@@ -97,6 +101,7 @@ class ModelSection:
     pose_solver: str = "regression"
     depth_anchor: str = "none"
     init_partial: bool = False
+    pose_refine_steps: int = 0
 
 
 @dataclass(frozen=True)
@@ -359,6 +364,10 @@ def _check_values(cfg: TrainConfig) -> None:
     need(cfg.threads >= 0, f"threads must be >= 0, got {cfg.threads}")
     need(cfg.model.preset in ("small", "paper"), f"model.preset: expected 'small' or 'paper', got "
                                                  f"{cfg.model.preset!r}")
+    need(cfg.model.pose_refine_steps >= 0,
+         f"model.pose_refine_steps must be >= 0, got {cfg.model.pose_refine_steps}")
+    need(cfg.model.pose_refine_steps == 0 or cfg.model.pose_solver == "essential",
+         "model.pose_refine_steps needs model.pose_solver = 'essential'")
     need(cfg.model.pose_solver in ("regression", "essential"),
          f"model.pose_solver: expected 'regression' or 'essential', got {cfg.model.pose_solver!r}")
     need(cfg.model.depth_anchor in ("none", "triangulation"),

@@ -77,7 +77,8 @@ def model_from_config(cfg: TrainConfig) -> FMD:
     """The FMD of ``cfg.model`` (preset, ablation switches), initialised from ``cfg.model.init`` if set."""
     base = FMDConfig.small() if cfg.model.preset == "small" else FMDConfig.paper()
     base = base.replace(joint=cfg.model.joint, tri=cfg.model.tri,
-                        flow=dataclasses.replace(base.flow, pose_solver=cfg.model.pose_solver),
+                        flow=dataclasses.replace(base.flow, pose_solver=cfg.model.pose_solver,
+                                                 pose_refine_steps=cfg.model.pose_refine_steps),
                         depth=dataclasses.replace(base.depth, anchor=cfg.model.depth_anchor))
     model = FMD(base)
     if cfg.model.init:

@@ -1,6 +1,8 @@
 import pickle
 
 import pytest
+
+from fmnet.data.config import GeneratorConfig
 import torch
 from torch.utils.data import DataLoader
 
@@ -40,6 +42,17 @@ class TestSyntheticDataset:
     def test_make_dataset(self):
         ds = make_dataset("synthetic", num_views=2, size=(96, 80), length=3, config=SMALL)
         assert isinstance(ds, SyntheticDataset) and len(ds) == 3 and ds.config.size == (96, 80)
+
+    def test_generator_overrides(self):
+        ds = SyntheticDataset(2, preset="wide", generator={"motions": ["forward", "forward", "pan"], "fov_deg": [60, 70]})
+        assert ds.config.motions == ("forward", "forward", "pan") and ds.config.fov_deg == (60, 70)
+        assert ds.config.depth_baseline_ratio == GeneratorConfig.wide().depth_baseline_ratio  # the preset stays
+        with pytest.raises(ValueError, match="unknown GeneratorConfig fields \\['motion'\\]"):
+            SyntheticDataset(2, generator={"motion": ["forward"]})
+        with pytest.raises(ValueError, match="size and num_views arguments"):
+            SyntheticDataset(2, generator={"size": [64, 64]})
+        with pytest.raises(ValueError, match="motions must be"):
+            SyntheticDataset(2, generator={"motions": ["flying"]})
 
     def test_bad(self):
         with pytest.raises(ValueError, match="num_views"):
