@@ -61,7 +61,7 @@ class TestConfigFromDict:
 
     @pytest.mark.parametrize("d, match", [
         ({"data": {"size": "100x64"}}, "multiples of 32"),
-        ({"data": {"format": "kitti"}}, "data.format"),
+        ({"data": {"format": "kitty"}}, "data.format"),
         ({"stages": [{"name": "warp"}]}, r"stages\.0\.name"),
         ({"stages": [{"name": "flow", "max_views": 4}]}, "trains on pairs"),
         ({"stages": [{"name": "fusion", "min_views": 5, "max_views": 3}]}, "min_views <= max_views"),
