@@ -1,9 +1,12 @@
 """fmnet: the Flow-Motion and Depth networks (Wang & Shen, RA-L 2020) with multi-view fusion.
 
 ``fmnet.load()`` returns the shipped model; :class:`FMD` ``.predict(source, targets, K)`` gives depth, poses and
-flow for images of any size. The geometry (cost volumes, epipolar sampling, triangulation) lives in ``fmgeo``.
+flow for images of any size. ``fmnet.run_pipeline(images, out, fmnet.PipelineOptions(...))`` is ``fmd infer`` from
+Python (images or a folder in, depth, flow and poses per source out). The geometry (cost volumes, epipolar sampling,
+triangulation) lives in ``fmgeo``.
 """
 
+from fmgeo._version import __version__
 from fmnet.checkpoint import load_into, read_checkpoint, save_checkpoint
 from fmnet.config import PRESETS, DepthConfig, FlowMotionConfig, FMDConfig
 from fmnet.depth import DepthEncoder, DepthNet, depth_inputs_from_flow
@@ -36,4 +39,27 @@ __all__ = [
     "save_checkpoint",
     "read_checkpoint",
     "load_into",
+    # the inference pipeline (fmnet.pipeline, imported on first use: it needs OpenCV and pycolmap)
+    "run_pipeline",
+    "iter_pipeline",
+    "PipelineOptions",
+    "SourceResult",
+    "make_jobs",
+    "load_model",
+    "predict_views",
 ]
+
+_PIPELINE = ("run_pipeline", "iter_pipeline", "PipelineOptions", "SourceResult", "make_jobs", "load_model",
+             "predict_views")
+
+
+def __getattr__(name: str):
+    if name in _PIPELINE:
+        import fmnet.pipeline
+
+        return getattr(fmnet.pipeline, name)
+    raise AttributeError(f"module 'fmnet' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
