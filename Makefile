@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test test-floors bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -22,8 +22,19 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --durations=15
 
+# The lowest releases pyproject.toml declares (.ci/floors.txt), in their own venv, and the suite on them.
+FLOORS := .venv-floors
+test-floors:
+	test -x $(FLOORS)/bin/python || $(PY) -m venv $(FLOORS)
+	$(FLOORS)/bin/python -m pip install -q --upgrade pip
+	$(FLOORS)/bin/python -m pip install -q -r .ci/floors.txt
+	$(FLOORS)/bin/python -m pip install -q --no-deps -e .
+	$(FLOORS)/bin/python -m pip install -q pytest hypothesis pytest-xdist "onnx==1.15.0" "onnxruntime==1.17.0"
+	$(FLOORS)/bin/python -m pip check
+	$(FLOORS)/bin/python -m pytest -q -n 2
+
 bench: $(STAMP)
 	$(BIN)/python bench/network.py
 
 clean:
-	rm -rf $(VENV) demo_out
+	rm -rf $(VENV) $(FLOORS) demo_out

@@ -2,6 +2,11 @@
 (``baselines.classic``) and COLMAP through pycolmap (``baselines.colmap``, imported lazily because it loads
 pycolmap)."""
 
+from fmnet.extras import require_extra
+
+require_extra("baselines", "baselines")
+
+from fmgeo._version import __version__
 from baselines.classic import ClassicFailure, ClassicMethod, estimate_pose, plane_sweep_sgm
 
 __all__ = ["ClassicMethod", "ClassicFailure", "ColmapMethod", "estimate_pose", "plane_sweep_sgm"]

@@ -5,6 +5,7 @@ Conventions (see docs/conventions.md): pixel centres at integer coordinates, ``T
 ``t`` with 0 = invalid.
 """
 
+from ._version import __version__
 from ._checks import check_intrinsics
 from .camera import normalize_pixels, pixel_grid, project_points, scale_intrinsics, unproject_depth
 from .cost_volume import (cost_volume_from_grid, default_chunk, epipolar_cost_volume, normalize_features,
@@ -18,6 +19,7 @@ from .losses import (berhu, depth_gradient_loss, flow_loss, motion_loss, resampl
 from .metrics import depth_metrics, flow_epe
 from .pose import (axis_angle_to_matrix, invert_pose, matrix_to_axis_angle, matrix_to_quaternion, pose_from_rt,
                    quaternion_to_matrix, relative_pose, rotation_error_deg, rt_from_pose, translation_error_deg)
+from .rotation_only import rotation_from_correspondences, rotation_transfer_error
 from .triangulation import rigid_flow, triangulate_depth, triangulation_layer
 from .kornia_interop import (camera_from_fmgeo, intrinsics_from_camera, pose_from_camera, pose_from_se3,
                              relative_pose_from_cameras, se3_from_pose)
@@ -79,6 +81,8 @@ __all__ = [
     "pose_from_flow",
     "refine_pose_sampson",
     "sampson_distance",
+    "rotation_from_correspondences",
+    "rotation_transfer_error",
     # cost volumes
     "epipolar_cost_volume",
     "window_cost_volume",

@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import Optional, Union
 
 import torch
-from kornia.geometry import create_meshgrid
+from kornia.utils import create_meshgrid
 
 from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 

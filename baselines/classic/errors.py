@@ -5,7 +5,8 @@ class ClassicFailure(RuntimeError):
     """Raised when the classic pipeline cannot give a trustworthy result (too few matches or inliers, no motion).
 
     Attributes:
-        reason: short machine-readable cause (``"matches"``, ``"inliers"``, ``"cheirality"``, ``"refinement"``).
+        reason: short machine-readable cause (``"matches"``, ``"inliers"``, ``"cheirality"``, ``"refinement"``,
+            ``"rotation"``: translation unobservable, a pure rotation explains the matches).
         info: the diagnostics gathered up to the failure (numbers of matches, inliers, ...).
     """
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+import fmgeo
 from baselines.classic._inputs import check_intrinsics_3x3, image_to_gray_tensor
 from baselines.classic.bundle_adjustment import (BundleAdjustmentConfig, refine_relative_pose_colmap, refine_two_view,
                                                  reprojection_error)
@@ -37,6 +38,11 @@ class PoseConfig:
         min_matches: fail with fewer putative matches than this.
         min_inliers: fail with fewer RANSAC inliers than this.
         min_front_ratio: fail when fewer than this fraction of inliers triangulate in front of both cameras.
+        rotation_threshold: transfer error (pixels) within which an inlier fits the pure-rotation model.
+        max_rotation_inlier_ratio: model selection as in COLMAP's two-view geometry (its ``max_H_inlier_ratio``):
+            when at least this fraction of the essential inliers also fits one pure rotation, the translation is
+            unobservable and the estimate fails with reason ``"rotation"`` instead of returning a confident unit
+            translation. 1.0 or more disables the check.
     """
 
     sift: SiftConfig = field(default_factory=SiftConfig)
@@ -48,6 +54,34 @@ class PoseConfig:
     min_matches: int = 30
     min_inliers: int = 20
     min_front_ratio: float = 0.6
+    rotation_threshold: float = 1.0
+    max_rotation_inlier_ratio: float = 0.8
+
+
+def rotation_inlier_ratio(pts_src: torch.Tensor, pts_tgt: torch.Tensor, K: torch.Tensor, threshold_px: float
+                          ) -> tuple[float, torch.Tensor]:
+    """Share of matches explained by the best pure rotation (``x_t ~ K R K^-1 x_s``) within ``threshold_px``.
+
+    Args:
+        pts_src: ``(M, 2)`` source pixels.
+        pts_tgt: ``(M, 2)`` target pixels.
+        K: ``(3, 3)`` intrinsics of both.
+        threshold_px: inlier threshold on the transfer error, pixels.
+
+    Returns:
+        ``(ratio, R)``: the inlier share and the ``(3, 3)`` float64 rotation (robust weighted Kabsch, fmgeo).
+    """
+    Kd = K.to(torch.float64)
+    Kinv = torch.linalg.inv(Kd)
+
+    def calibrated(p: torch.Tensor) -> torch.Tensor:
+        h = torch.cat([p.to(torch.float64), torch.ones(len(p), 1, dtype=torch.float64)], 1) @ Kinv.T
+        return h[None, :, :2]
+
+    x1, x2 = calibrated(pts_src), calibrated(pts_tgt)
+    R = fmgeo.rotation_from_correspondences(x1, x2)
+    err_px = fmgeo.rotation_transfer_error(x1, x2, R)[0] * float(0.5 * (Kd[0, 0] + Kd[1, 1]))
+    return float((err_px < threshold_px).double().mean()), R[0]
 
 
 @dataclass(frozen=True)
@@ -114,6 +148,14 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         raise ClassicFailure(f"too few inliers: {info['num_inliers']} < {max(8, config.min_inliers)}", "inliers",
                              info)
     s_in, t_in = p_src[inl], p_tgt[inl]
+    if config.max_rotation_inlier_ratio < 1.0:
+        ratio, _ = rotation_inlier_ratio(s_in, t_in, Kd, config.rotation_threshold)
+        info["rotation_inlier_ratio"] = ratio
+        if ratio >= config.max_rotation_inlier_ratio:
+            raise ClassicFailure(f"translation unobservable: a pure rotation explains {ratio:.0%} of the "
+                                 f"{len(s_in)} inliers within {config.rotation_threshold:g} px (the views have no "
+                                 f"usable parallax: a rotation about the camera centre, no motion, or a scene far "
+                                 f"away)", "rotation", info)
     E = essential_from_fundamental_k(rs.F, Kd)
     R, t, n_front = pose_from_essential(E, Kd, s_in, t_in)
     info["num_in_front"] = n_front

@@ -11,6 +11,9 @@ import importlib
 import logging
 import sys
 
+from fmgeo._version import __version__
+from fmnet.extras import MissingExtraError, missing_extra_message
+
 # name -> (module, one-line help)
 SUBCOMMANDS = {
     "demo": ("fmnet.cli.demo", "generate a scene, run the shipped weights and the classic baseline, print errors"),
@@ -32,17 +35,31 @@ def _build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="Run 'fmd SUBCOMMAND --help' for the options and examples of each subcommand.",
     )
-    parser.add_argument("--version", action="version", version="fmd 0.1.0")
+    parser.add_argument("--version", action="version", version=f"fmd {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="SUBCOMMAND")
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         try:
             module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:  # a subcommand not built yet
-            if exc.name != module_name:
+        except ModuleNotFoundError as exc:
+            hint = missing_extra_message(exc)
+            if hint is None:
                 raise
+            _add_unavailable(sub, name, help_text, hint)  # fails with the install hint when it is run
             continue
         module.add_parser(sub, name=name, help=help_text)
     return parser
+
+
+def _add_unavailable(sub, name: str, help_text: str, hint: str) -> None:
+    """A subcommand whose optional dependencies are missing: listed, and one line naming the extra when run."""
+    p = sub.add_parser(name, help=f"{help_text} [needs an extra: {hint.split(': pip install ')[-1]}]",
+                       add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+
+    def unavailable(args: argparse.Namespace) -> int:
+        raise MissingExtraError(f"fmd {name}: {hint}")
+
+    p.set_defaults(func=unavailable)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,6 +78,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         log.error("interrupted (Ctrl-C); results completed before the interruption are kept, nothing half-written")
         return 130
+    except ImportError as exc:
+        hint = missing_extra_message(exc)
+        if hint is None:
+            raise
+        log.error("%s", hint)
+        return 2
     except MemoryError:
         log.error("out of memory; try a smaller --size or fewer targets")
         return 2

@@ -15,11 +15,13 @@ log = logging.getLogger("fmd.train")
 
 EXAMPLES = """\
 examples:
+  fmd train --config cpu_small --out runs/small                             # a config installed with fmnet
   fmd train --config fmnet/configs/cpu_small.toml --out runs/small
   fmd train --config fmnet/configs/cpu_small.toml --out runs/small --resume
   fmd train --config fmnet/configs/default.toml --out runs/a --set optim.lr=1e-4 --set stages.flow.steps=500
   fmd train --config fmnet/configs/cpu_small.toml --out runs/x --check      # validate config and data only
-  fmd train --export runs/small --to fmnet/weights/fmd_default.pt           # ship a run's weights
+  fmd train --export runs/small                                             # -> runs/small/export/fmd.pt
+  fmd train --export runs/small --to fmnet/weights/fmd_default.pt           # ship a run's weights (explicitly)
   torchrun --nproc_per_node=2 -m fmnet train --config fmnet/configs/default.toml --out runs/ddp
 """
 
@@ -29,7 +31,8 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "train", help
     p = subparsers.add_parser(name, help=help, description="Train the flow-motion, depth and fusion networks "
                               "stage by stage from a TOML config (see docs/training.md).",
                               epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", type=Path, help="TOML config (default: all defaults)")
+    p.add_argument("--config", type=Path, help="TOML config file, or the name of one installed with fmnet ("
+                   "cpu_small, default, ...; default: all defaults)")
     p.add_argument("--out", type=Path, help="run folder: checkpoints, CSV/TensorBoard logs, PNG panels")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. optim.lr=1e-4, stages.flow.steps=200 (repeatable)")
@@ -42,8 +45,8 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "train", help
                    "config and exit")
     p.add_argument("--export", type=Path, metavar="RUN", help="export RUN's final weights (fp16 .pt + .json "
                    "record + training-curve CSVs) instead of training")
-    p.add_argument("--to", type=Path, default=None, help="destination of --export (default: the shipped "
-                   "weights fmnet/weights/fmd_default.pt)")
+    p.add_argument("--to", type=Path, default=None, help="destination of --export (default: RUN/export/fmd.pt; "
+                   "the shipped weights are replaced only when named here)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
     p.set_defaults(func=run)
 
@@ -52,10 +55,9 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``fmd train``; returns the exit code."""
     command = " ".join(["fmd", *(shlex.quote(a) for a in sys.argv[1:])])
     if args.export is not None:
-        from fmnet.model import DEFAULT_WEIGHTS
         from fmnet.train.export import export_run
 
-        dest = export_run(args.export, args.to or DEFAULT_WEIGHTS, command=command)
+        dest = export_run(args.export, args.to or Path(args.export) / "export" / "fmd.pt", command=command)
         record = json.loads(dest.with_suffix(".json").read_text())
         log.info("exported %s (%s, step %d of %d, sha256 %s)", dest, record["source_checkpoint"],
                  record["exported_step"], record["steps_total"], record["sha256"][:12])

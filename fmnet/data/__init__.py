@@ -7,6 +7,10 @@ Every dataset yields dicts with ``source (3,H,W)``, ``targets (N,3,H,W)``, ``K (
 See docs/datasets.md.
 """
 
+from fmnet.extras import require_extra
+
+require_extra("cli", "fmnet.data")
+
 from fmnet.data.colmap import ColmapDataset, frames_from_colmap
 from fmnet.data.config import MOTION_KINDS, SCENE_KINDS, GeneratorConfig
 from fmnet.data.demon import DeMoNDataset, camera_from_demon, read_lz4half_depth, write_demon_view

@@ -4,6 +4,10 @@ Formats and conventions are described in each module and in docs/api.md; ``write
 ``fmd infer`` produces for one source.
 """
 
+from fmnet.extras import require_extra
+
+require_extra("cli", "fmnet.io")
+
 from fmnet.io.depth import (depth_png16_divisor, read_depth_png16, read_pfm, write_depth_npy, write_depth_png16,
                             write_pfm)
 from fmnet.io.flow import color_from_flow, read_flo, write_flo, write_flow_png

@@ -6,6 +6,10 @@ Example:
     >>> result = train(cfg, "runs/try")
 """
 
+from fmnet.extras import require_extra
+
+require_extra("train", "fmnet.train")
+
 from fmnet.train.checkpoint import (atomic_torch_save, capture_rng_state, latest_checkpoint, load_checkpoint,
                                     restore_rng_state, strip_module_prefix)
 from fmnet.train.config import (STAGES, AugmentSection, ConfigError, DataSection, LogSection, ModelSection,

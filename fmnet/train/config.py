@@ -45,6 +45,8 @@ __all__ = [
     "config_to_dict",
     "load_config",
     "apply_overrides",
+    "packaged_configs",
+    "resolve_config_path",
 ]
 
 STAGES = ("flow", "depth", "fusion", "joint")
@@ -480,18 +482,44 @@ def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
     return plain(dataclasses.asdict(cfg))
 
 
+def packaged_configs() -> dict[str, Path]:
+    """The training configs installed with fmnet (``fmnet/configs/*.toml``): name -> file."""
+    folder = Path(__file__).resolve().parent.parent / "configs"
+    return {p.stem: p for p in sorted(folder.glob("*.toml"))}
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """A config file: an existing path, else the name of a packaged config (``cpu_small`` or ``cpu_small.toml``).
+
+    Raises:
+        FileNotFoundError: neither a file nor a packaged config's name (the message lists the packaged ones).
+    """
+    p = Path(path)
+    if p.is_file():
+        return p
+    packaged = packaged_configs()
+    name = p.name[:-5] if p.name.endswith(".toml") else p.name
+    if p.parent == Path(".") and name in packaged:
+        return packaged[name]
+    raise FileNotFoundError(f"config: file not found: {p} (nor a packaged config; those are: "
+                            f"{', '.join(packaged) or 'none'})")
+
+
 def load_config(path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
     """Reads a TOML config (``None`` = all defaults) and applies ``key=value`` overrides.
 
+    Args:
+        path: a TOML file, or the name of a config installed with fmnet (``"cpu_small"``; see
+            :func:`packaged_configs`), or None.
+        overrides: ``key=value`` strings (``--set``).
+
     Raises:
-        FileNotFoundError: the file does not exist.
+        FileNotFoundError: the file does not exist and is not a packaged config's name.
         ConfigError: the TOML cannot be parsed or fails validation.
     """
     data: dict[str, Any] = {}
     if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise FileNotFoundError(f"config: file not found: {p}")
+        p = resolve_config_path(path)
         try:
             data = tomllib.loads(p.read_text())
         except tomllib.TOMLDecodeError as exc:

@@ -52,6 +52,33 @@ class TestTrainCommand:
         sd = torch.load(dest, weights_only=True)["state_dict"]
         assert all(v.dtype == torch.float16 for v in sd.values() if v.is_floating_point()), "export is not fp16"
         FMD.load(dest)  # loads back (as float32)
+        # without --to the export stays in the run folder: the shipped weights are never replaced unless named
+        from fmnet.model import DEFAULT_WEIGHTS
+
+        before = DEFAULT_WEIGHTS.stat().st_mtime_ns
+        assert main(["train", "--export", str(out), "--quiet"]) == 0
+        assert (out / "export" / "fmd.pt").is_file() and (out / "export" / "fmd.json").is_file()
+        assert DEFAULT_WEIGHTS.stat().st_mtime_ns == before
+
+    def test_packaged_config_by_name(self, tmp_path, monkeypatch, capsys):
+        monkeypatch.chdir(tmp_path)  # not the clone: only the installed package's configs can be found
+        assert main(["train", "--config", "cpu_small", "--check", "--set", "data.options.length=8",
+                     "--set", "val.samples=0"]) == 0
+        resolved = json.loads(capsys.readouterr().out)
+        assert resolved["data"]["format"] == "synthetic"
+        assert main(["train", "--config", "cpu_small.toml", "--check", "--set", "val.samples=0"]) == 0
+
+    def test_unknown_config_name_lists_packaged(self, tmp_path, monkeypatch, caplog):
+        monkeypatch.chdir(tmp_path)
+        assert main(["train", "--config", "cpu_smal", "--check"]) == 2
+        assert "nor a packaged config" in caplog.text and "cpu_small" in caplog.text
+
+    def test_packaged_configs_never_export_into_the_package(self):
+        from fmnet.train.config import load_config, packaged_configs
+
+        for name, path in packaged_configs().items():
+            cfg = load_config(path)
+            assert "fmnet/weights" not in cfg.export_to.replace("\\", "/"), f"{name}: export_to {cfg.export_to}"
 
     def test_check_prints_resolved_config(self, tiny_toml, capsys):
         assert main(["train", "--config", str(tiny_toml), "--check", "--set", "optim.lr=0.002"]) == 0

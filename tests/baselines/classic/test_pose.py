@@ -50,6 +50,29 @@ class TestEstimatePose:
         rel = ((geo.depth[ok] * scale - gt[ok]).abs() / gt[ok]).median()
         assert rel < 0.02, f"median relative error of the sparse depths {rel:.4f}"
 
+    @pytest.mark.parametrize("axis, deg", [((0, 1, 0), 4.0), ((1, 0, 0.2), 3.0), ((0, 0, 1), 5.0)])
+    def test_pure_rotation_is_translation_unobservable(self, room, axis, deg):
+        """A target that is the source turned about the camera centre (an exact homography K R K^-1)."""
+        import cv2
+
+        R = fmgeo.axis_angle_to_matrix(torch.tensor(axis, dtype=torch.float64) / np.linalg.norm(axis)
+                                       * np.radians(deg)).numpy()
+        H = room.K @ R @ np.linalg.inv(room.K)
+        target = cv2.warpPerspective(room.source, H, room.source.shape[1::-1], flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REFLECT)
+        with pytest.raises(ClassicFailure, match="translation unobservable") as e:
+            estimate_pose(room.source, target, room.K)
+        assert e.value.reason == "rotation" and e.value.info["rotation_inlier_ratio"] >= 0.8
+
+    def test_copy_is_translation_unobservable(self, room):
+        with pytest.raises(ClassicFailure, match="translation unobservable") as e:
+            estimate_pose(room.source, room.source.copy(), room.K)
+        assert e.value.reason == "rotation"
+
+    def test_real_translation_passes_model_selection(self, room):
+        _, _, info = estimate_pose(room.source, room.targets[0], room.K)
+        assert info["rotation_inlier_ratio"] < 0.5, info["rotation_inlier_ratio"]
+
     def test_textureless_fails(self):
         img = textureless()
         with pytest.raises(ClassicFailure, match="too few matches") as e:

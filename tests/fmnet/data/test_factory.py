@@ -9,7 +9,7 @@ class TestMakeDataset:
 
     def test_bad(self, tmp_path):
         with pytest.raises(ValueError, match="format must be one of"):
-            make_dataset("kitti", tmp_path)
+            make_dataset("kitty", tmp_path)
         with pytest.raises(ValueError, match="path is required"):
             make_dataset("tum")
         for fmt in ("gta", "demon", "tum", "7scenes", "scannet", "colmap"):

@@ -1,0 +1,129 @@
+"""Packaging: the distribution name, the core/extras split (a missing extra is named), floors, version, typing."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+import fmgeo
+import fmnet
+from fmnet.extras import EXTRAS
+
+REPO = Path(__file__).resolve().parents[1]
+PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
+BLOCK = ("cv2", "PIL", "pycolmap", "h5py", "lz4", "skimage", "scipy", "tensorboard", "onnx", "onnxruntime")
+
+# Runs a snippet with the optional dependencies made unimportable, as in an environment with the core only.
+BLOCKER = f"""
+import importlib.abc, sys
+class _Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in {BLOCK!r} or name.startswith("torch.utils.tensorboard"):
+            raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+sys.meta_path.insert(0, _Block())
+"""
+
+
+def _run(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", BLOCKER + code], capture_output=True, text=True, cwd=REPO,
+                          timeout=300, env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+
+
+def _name(req: str) -> str:
+    return re.split(r"[<>=!~;\[ ]", req, maxsplit=1)[0].lower()
+
+
+def test_distribution_name_and_metadata():
+    project = PYPROJECT["project"]
+    assert project["name"] == "fmd-sfm", "the PyPI name 'fmd' belongs to an unrelated project"
+    assert project["scripts"]["fmd"] == "fmnet.cli:main"
+    assert (REPO / "LICENSE").is_file() and project["classifiers"]
+    for pkg in ("fmgeo", "fmnet", "baselines"):
+        assert (REPO / pkg / "py.typed").is_file(), f"{pkg} has no py.typed marker"
+    assert fmgeo.__version__ == fmnet.__version__
+    assert fmgeo.__version__ in (project["version"], "0+unknown")
+
+
+def test_core_is_torch_kornia_numpy():
+    core = {_name(r) for r in PYPROJECT["project"]["dependencies"]}
+    assert core == {"torch", "kornia", "numpy", "tqdm", "tomli"}, core
+
+
+def test_extras_match_the_runtime_table():
+    """Every distribution that fmnet.extras names for an extra is declared in that extra of pyproject.toml."""
+    declared = PYPROJECT["project"]["optional-dependencies"]
+
+    def expand(extra):
+        out = set()
+        for r in declared[extra]:
+            m = re.match(r"fmd-sfm\[(.*)\]", r)
+            out |= set().union(*(expand(e) for e in m.group(1).split(","))) if m else {_name(r)}
+        return out
+
+    for extra, modules in EXTRAS.items():
+        assert {dist for _, dist in modules} <= expand(extra), extra
+    assert {d for e in EXTRAS for _, d in EXTRAS[e]} <= expand("all")
+
+
+def test_floors_file_pins_every_declared_floor():
+    pins = {}
+    for line in (REPO / ".ci" / "floors.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, version = line.split("==")
+            pins[name.strip().lower()] = version.strip()
+    reqs = PYPROJECT["project"]["dependencies"] + PYPROJECT["project"]["optional-dependencies"]["cli"] + \
+        PYPROJECT["project"]["optional-dependencies"]["train"]
+    for r in reqs:
+        m = re.match(r"([A-Za-z0-9_.-]+)>=([0-9.]+)", r)
+        if m and not r.startswith("fmd-sfm") and ";" not in r:  # markers: other Pythons
+            name, floor = m.group(1).lower(), m.group(2)
+            assert name in pins, f"{name}: declared floor {floor} is not in .ci/floors.txt"
+            assert pins[name].startswith(floor) or pins[name].split(".")[:len(floor.split("."))] == floor.split("."), \
+                f"{name}: pyproject floor {floor}, floors.txt tests {pins[name]}"
+
+
+def test_core_only_environment_runs_the_network():
+    r = _run("""
+import torch, fmgeo, fmnet
+m = fmnet.load()
+K = torch.tensor([[[100., 0, 80], [0, 100, 64], [0, 0, 1]]])
+res = m.predict(torch.rand(1, 3, 128, 160), torch.rand(1, 1, 3, 128, 160), K)
+print("depth", tuple(res.depth.shape))
+""")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "depth (1, 1, 128, 160)" in r.stdout
+
+
+@pytest.mark.parametrize("module, extra", [("fmnet.data", "cli"), ("fmnet.io", "cli"), ("baselines", "baselines"),
+                                           ("fmnet.train", "train")])
+def test_missing_extra_is_named(module, extra):
+    r = _run(f"""
+from fmnet.extras import MissingExtraError
+try:
+    import {module}
+except MissingExtraError as exc:
+    print("MISSING", exc)
+""")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "MISSING" in r.stdout and f"pip install 'fmd-sfm[{extra}]'" in r.stdout, r.stdout
+
+
+def test_cli_without_extras_is_one_line():
+    r = _run("""
+import sys
+from fmnet.cli import main
+print("HELP-RC", main.__module__)
+rc = main(["infer", "a.png", "b.png", "--out", "x"])
+print("RC", rc)
+""")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "RC 2" in r.stdout
+    assert "pip install 'fmd-sfm[cli]'" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len([ln for ln in r.stderr.splitlines() if ln.strip()]) == 1, r.stderr
