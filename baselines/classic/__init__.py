@@ -10,14 +10,15 @@ from baselines.classic.essential import (essential_from_fundamental_k, pose_cand
 from baselines.classic.features import SiftConfig, SiftFeatures, match_descriptors, sift_features, sift_matches
 from baselines.classic.method import ClassicConfig, ClassicMethod
 from baselines.classic.plane_sweep import PlaneSweepConfig, default_depth_range, plane_sweep_cost, plane_sweep_sgm
-from baselines.classic.pose import PoseConfig, TwoViewGeometry, estimate_pose, estimate_two_view
+from baselines.classic.pose import (PoseConfig, TwoViewGeometry, estimate_pose, estimate_two_view, rotation_inlier_ratio,
+                                    translation_observability)
 from baselines.classic.ransac import RansacConfig, RansacResult, fundamental_ransac
 from baselines.classic.sgm import sgm_aggregate
 from baselines.classic.triangulation import triangulate_matches
 
 __all__ = [
     "estimate_pose",
-    "estimate_two_view",
+    "estimate_two_view", "rotation_inlier_ratio", "translation_observability",
     "plane_sweep_sgm",
     "ClassicMethod",
     "ClassicConfig",

@@ -107,6 +107,53 @@ class TwoViewGeometry:
     info: dict
 
 
+def _consensus(img_src, img_tgt, K, config: PoseConfig, features_src: SiftFeatures | None = None):
+    """SIFT matches and the fundamental-matrix RANSAC consensus of two views (the first half of the estimate)."""
+    g_src = image_to_gray_tensor(img_src, "img_src")
+    g_tgt = image_to_gray_tensor(img_tgt, "img_tgt")
+    if g_src.shape != g_tgt.shape:
+        raise ValueError(f"img_src/img_tgt: image sizes differ, {tuple(g_src.shape)} vs {tuple(g_tgt.shape)}")
+    Kd = check_intrinsics_3x3(K, "K")
+    f_src = features_src if features_src is not None else sift_features(g_src, config.sift)
+    f_tgt = sift_features(g_tgt, config.sift)
+    idx = match_descriptors(f_src.descriptors, f_tgt.descriptors, config.sift.ratio, config.sift.mutual)
+    info: dict = {"num_keypoints_src": len(f_src), "num_keypoints_tgt": len(f_tgt), "num_matches": int(len(idx))}
+    if len(idx) < max(8, config.min_matches):
+        raise ClassicFailure(f"too few matches: {len(idx)} < {max(8, config.min_matches)}", "matches", info)
+    p_src = torch.from_numpy(f_src.keypoints[idx[:, 0]])
+    p_tgt = torch.from_numpy(f_tgt.keypoints[idx[:, 1]])
+    # the refinement below continues in the calibrated model, so the RANSAC's own calibrated LO is skipped
+    rs = fundamental_ransac(p_src, p_tgt, config.ransac, K=Kd, calibrated_lo=not config.refine)
+    info.update(num_inliers=int(rs.inliers.sum()), ransac_iterations=rs.iterations)
+    if info["num_inliers"] < max(8, config.min_inliers):
+        raise ClassicFailure(f"too few inliers: {info['num_inliers']} < {max(8, config.min_inliers)}", "inliers",
+                             info)
+    return Kd, p_src, p_tgt, idx, rs, info
+
+
+def translation_observability(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torch.Tensor,
+                              K: np.ndarray | torch.Tensor, config: PoseConfig | None = None) -> dict:
+    """Whether two views observe a translation: the model selection of :func:`estimate_two_view` on its own.
+
+    SIFT matches and the RANSAC consensus, then the share of the consensus that one pure rotation explains within
+    ``config.rotation_threshold`` px (:func:`rotation_inlier_ratio`). Independent of any network: ``fmnet.pipeline``
+    uses it to flag a pure rotation or a copy whose network flow would otherwise triangulate its own noise.
+
+    Returns:
+        ``{"observable": True / False / None, "rotation_inlier_ratio", "num_matches", "num_inliers"}``;
+        ``observable`` is None when there are too few matches or inliers to tell (the ratio is then None).
+    """
+    config = config or PoseConfig()
+    try:
+        Kd, p_src, p_tgt, _, rs, info = _consensus(img_src, img_tgt, K, config)
+    except ClassicFailure as exc:
+        return {"observable": None, "rotation_inlier_ratio": None, "num_matches": exc.info.get("num_matches", 0),
+                "num_inliers": exc.info.get("num_inliers", 0)}
+    ratio, _ = rotation_inlier_ratio(p_src[rs.inliers], p_tgt[rs.inliers], Kd, config.rotation_threshold)
+    return {"observable": ratio < config.max_rotation_inlier_ratio, "rotation_inlier_ratio": ratio,
+            "num_matches": info["num_matches"], "num_inliers": info["num_inliers"]}
+
+
 def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torch.Tensor,
                       K: np.ndarray | torch.Tensor, config: PoseConfig | None = None,
                       features_src: SiftFeatures | None = None) -> TwoViewGeometry:
@@ -127,26 +174,8 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         ClassicFailure: too few matches or inliers, or no motion consistent with cheirality.
     """
     config = config or PoseConfig()
-    g_src = image_to_gray_tensor(img_src, "img_src")
-    g_tgt = image_to_gray_tensor(img_tgt, "img_tgt")
-    if g_src.shape != g_tgt.shape:
-        raise ValueError(f"img_src/img_tgt: image sizes differ, {tuple(g_src.shape)} vs {tuple(g_tgt.shape)}")
-    Kd = check_intrinsics_3x3(K, "K")
-    f_src = features_src if features_src is not None else sift_features(g_src, config.sift)
-    f_tgt = sift_features(g_tgt, config.sift)
-    idx = match_descriptors(f_src.descriptors, f_tgt.descriptors, config.sift.ratio, config.sift.mutual)
-    info: dict = {"num_keypoints_src": len(f_src), "num_keypoints_tgt": len(f_tgt), "num_matches": int(len(idx))}
-    if len(idx) < max(8, config.min_matches):
-        raise ClassicFailure(f"too few matches: {len(idx)} < {max(8, config.min_matches)}", "matches", info)
-    p_src = torch.from_numpy(f_src.keypoints[idx[:, 0]])
-    p_tgt = torch.from_numpy(f_tgt.keypoints[idx[:, 1]])
-    # the refinement below continues in the calibrated model, so the RANSAC's own calibrated LO is skipped
-    rs = fundamental_ransac(p_src, p_tgt, config.ransac, K=Kd, calibrated_lo=not config.refine)
+    Kd, p_src, p_tgt, idx, rs, info = _consensus(img_src, img_tgt, K, config, features_src)
     inl = rs.inliers
-    info.update(num_inliers=int(inl.sum()), ransac_iterations=rs.iterations)
-    if info["num_inliers"] < max(8, config.min_inliers):
-        raise ClassicFailure(f"too few inliers: {info['num_inliers']} < {max(8, config.min_inliers)}", "inliers",
-                             info)
     s_in, t_in = p_src[inl], p_tgt[inl]
     if config.max_rotation_inlier_ratio < 1.0:
         ratio, _ = rotation_inlier_ratio(s_in, t_in, Kd, config.rotation_threshold)

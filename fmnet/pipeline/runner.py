@@ -148,10 +148,13 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
     depth, flows, T = predict_views(plan.model, source_t, targets_t, K_net, baseline=options.baseline or scale,
                                     T_known=T_known, known=known, precision=options.precision)
     names = [p.name for p in tgts]
-    valid, info, warnings = source_validity(flows, K_net, T, names, src.name, source_t, targets_t)
     # full resolution: the source's own size, its K, the targets resized to it where they differ
     W, H = frames.sizes[src]
     K_full = scale_intrinsics(torch.as_tensor(plan.K_disk, dtype=torch.float64), W / W0, H / H0)
+    src_full = tensor_from_image(frames.original(src))
+    tgt_full = tensor_from_image(np.stack([frames.original(p, (W, H)) for p in tgts]))
+    valid, info, warnings = source_validity(flows, K_net, T, names, src.name, source_t, targets_t,
+                                            originals=(src_full, tgt_full, K_full))
     depth_full, flows_full, valid_full = upsample_prediction(depth, flows, valid, (W, H))
     R = T[:, :3, :3]
     angles = rotation_error_deg(R, torch.eye(3, dtype=R.dtype).expand_as(R))
@@ -164,8 +167,6 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
                           unit=unit, depth_unit=depth_unit, poses_from=plan.poses.origin, summary=summary,
                           warnings=list(warnings))
     if plan.out is not None:
-        src_full = tensor_from_image(frames.original(src))
-        tgt_full = tensor_from_image(np.stack([frames.original(p, (W, H)) for p in tgts]))
         result.folder = plan.out / name
         result.files = write_prediction(result.folder, src_full, K_full, depth_full, flows_full, T,
                                         targets=tgt_full, source_name=src.name, target_names=names, unit=unit,

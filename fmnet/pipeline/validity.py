@@ -12,23 +12,57 @@ import torch
 
 from fmnet.model import MIN_PARALLAX_DEG, parallax_validity
 
-__all__ = ["source_validity", "MIN_VALID_FRACTION", "IDENTICAL_MEAN_ABS"]
+__all__ = ["source_validity", "image_detail_ratio", "MIN_VALID_FRACTION", "IDENTICAL_MEAN_ABS", "MIN_DETAIL_RATIO"]
 
 log = logging.getLogger("fmnet.pipeline")
 
 MIN_VALID_FRACTION = 0.05  # below this share of pixels with usable parallax, the depth is flagged as unusable
 IDENTICAL_MEAN_ABS = 0.5 / 255  # a target whose mean absolute difference to the source is below this is a copy
+# Below this detail ratio (image_detail_ratio) an image carries about as little as an 8x8-16x16 picture upscaled:
+# measured at 192x160 and 320x256 (bench/degenerate_inputs.py): real frames of 7-Scenes, TUM, KITTI, Middlebury
+# and a rendered room 0.12-0.43; 8x8 / 16x16 thumbnails of the same frames upscaled bilinearly 0.009-0.042.
+MIN_DETAIL_RATIO = 0.06
+
+
+def image_detail_ratio(image: torch.Tensor, factor: int = 4) -> float:
+    """How much of an image's contrast survives below ``1/factor`` of its resolution.
+
+    ``mean |I - up(down(I))| / mean |I - mean(I)|`` on the grey image, with an area downsampling by ``factor`` and
+    a bilinear upsampling back: about 0.2-0.6 for photographs, near 0 for an upscaled thumbnail or a blank image.
+
+    Args:
+        image: ``(3, H, W)`` RGB in [0, 1].
+    """
+    g = image.float().mean(0, keepdim=True)[None]
+    h, w = g.shape[-2:]
+    small = torch.nn.functional.adaptive_avg_pool2d(g, (max(h // factor, 1), max(w // factor, 1)))
+    back = torch.nn.functional.interpolate(small, size=(h, w), mode="bilinear", align_corners=False)
+    contrast = float((g - g.mean()).abs().mean())
+    return float((g - back).abs().mean()) / contrast if contrast > 1e-6 else 0.0
+
+
+def _observability(source_t: torch.Tensor, target_t: torch.Tensor, K: torch.Tensor) -> dict:
+    """The classic pipeline's pure-rotation model selection on SIFT matches (None fields: cannot tell)."""
+    try:
+        from baselines.classic import translation_observability
+    except ImportError:  # the baselines extra is missing: no independent check
+        return {"observable": None, "rotation_inlier_ratio": None}
+    return translation_observability(source_t, target_t, K.double())
 
 
 def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names: list[str], source: str,
-                    source_t: torch.Tensor | None = None, targets_t: torch.Tensor | None = None
+                    source_t: torch.Tensor | None = None, targets_t: torch.Tensor | None = None,
+                    originals: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
                     ) -> tuple[torch.Tensor, dict, list[str]]:
     """Per-pixel validity (network size) and the summary entries and warnings about the parallax.
 
     A pixel is valid where the flow and pose to at least one usable target triangulate it
     (:func:`fmnet.model.parallax_validity`). A target that is a copy of the source (mean absolute difference below
-    half a grey level) is not usable whatever flow the network returns for it: its baseline is zero. The warnings
-    (a copy of the source, a target or a source with less than 5% of usable pixels) are logged and returned.
+    half a grey level) is not usable whatever flow the network returns for it: its baseline is zero. Nor is a target
+    for which the classic model selection (:func:`baselines.classic.translation_observability`: SIFT matches, one
+    pure rotation explaining at least 80% of the RANSAC consensus) finds the translation unobservable, because the
+    network's flow of a pure rotation triangulates its own noise. The warnings (a copy, an unobservable
+    translation, less than 5% of usable pixels, a source with almost no detail) are logged and returned.
 
     Args:
         flows: ``(N, 2, h, w)`` source -> target flows in pixels of the network size.
@@ -36,11 +70,14 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
         T: ``(N, 4, 4)`` poses ``T_tgt_src``.
         names: the N target names; ``source``: the source's name (for the messages).
         source_t: optional ``(3, h, w)`` source image, ``targets_t``: ``(N, 3, h, w)`` (to detect copies).
+        originals: optional ``(source (3, H, W), targets (N, 3, H, W), K (3, 3))`` at the images' own resolution,
+            where the feature-based observability check runs (default: ``source_t`` / ``targets_t`` / ``K``).
 
     Returns:
         ``(valid (1, h, w) bool, info, warnings)``: ``info`` holds ``valid_fraction_network``, ``usable_parallax``,
         ``min_parallax_deg``, ``median_parallax_deg`` and ``per_target`` (``name``, ``valid_fraction``,
-        ``median_parallax_deg``, ``identical_to_source`` each), the entries of ``summary.json``.
+        ``median_parallax_deg``, ``identical_to_source``, ``translation_observable`` (None: too few matches to tell),
+        ``rotation_inlier_ratio`` each), ``detail_ratio``, ``low_detail``: the entries of ``summary.json``.
     """
     R, t = T[:, :3, :3], T[:, :3, 3]
     f = flows[None].double()
@@ -59,23 +96,43 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
             frac = 0.0
             warnings.append(f"{source} -> {name}: the target is a copy of the source (zero baseline): it gives no "
                             "parallax and is left out of the depth's validity")
+        if same or source_t is None or targets_t is None:
+            obs = {"observable": None}
+        elif originals is not None:
+            obs = _observability(originals[0], originals[1][i], originals[2])
+        else:
+            obs = _observability(source_t, targets_t[i], K)
+        if obs.get("observable") is False:
+            usable[i] = False
+            frac = 0.0
+            warnings.append(f"{source} -> {name}: translation unobservable: one pure rotation explains "
+                            f"{obs['rotation_inlier_ratio']:.0%} of the {obs['num_inliers']} matched features (a "
+                            "rotation about the camera centre, no motion, or a scene far away): this target gives no "
+                            "depth and is left out of the depth's validity")
         elif frac < MIN_VALID_FRACTION:
             warnings.append(f"{source} -> {name}: no usable parallax ({frac:.1%} of pixels reach "
                             f"{MIN_PARALLAX_DEG} deg): a copy of the source, a pure rotation or too short a baseline")
         per_target.append({"name": name, "valid_fraction": frac, "median_parallax_deg": med,
-                           "identical_to_source": bool(same)})
+                           "identical_to_source": bool(same), "translation_observable": obs.get("observable"),
+                           "rotation_inlier_ratio": obs.get("rotation_inlier_ratio")})
     valid = torch.zeros_like(maps[0][0])
     parallax = torch.zeros_like(maps[0][1])
     for ok, (v_i, p_i) in zip(usable.tolist(), maps):  # the union over the usable targets
         if ok:
             valid, parallax = valid | v_i, torch.maximum(parallax, torch.where(v_i, p_i, torch.zeros_like(p_i)))
     frac = float(valid.float().mean())
+    detail = image_detail_ratio(source_t) if source_t is not None else None
+    if detail is not None and detail < MIN_DETAIL_RATIO:
+        warnings.append(f"{source}: the image has almost no detail at the network size (detail ratio {detail:.3f} < "
+                        f"{MIN_DETAIL_RATIO}: an upscaled thumbnail, heavy blur or a blank view): its flow, pose and "
+                        "depth are unreliable")
     if frac < MIN_VALID_FRACTION:
         warnings.append(f"{source}: the motion gives no usable parallax ({frac:.1%} of pixels): its depth is "
                         "marked invalid (0) nearly everywhere; use targets taken from other positions")
     for w in warnings:
         log.warning("%s", w)
     info = {"valid_fraction_network": frac, "usable_parallax": frac >= MIN_VALID_FRACTION,
+            "detail_ratio": detail, "low_detail": detail is not None and detail < MIN_DETAIL_RATIO,
             "min_parallax_deg": MIN_PARALLAX_DEG,
             "median_parallax_deg": float(parallax[valid].median()) if bool(valid.any()) else 0.0,
             "per_target": per_target}

@@ -215,3 +215,61 @@ def test_flat_exports_without_importing_opencv():
     code = ("import sys, fmnet; assert 'cv2' not in sys.modules, 'import fmnet imported OpenCV'; "
             "fmnet.run_pipeline; assert 'cv2' in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+class TestDegenerateMotionFlagged:
+    """Independent of the network (an untrained one here): the feature-based model selection and the detail check."""
+
+    @pytest.fixture(scope="class")
+    def room(self, tmp_path_factory):
+        import cv2
+
+        from tests.baselines._scenes import make_sequence
+
+        seq = make_sequence(320, 256)
+        folder = tmp_path_factory.mktemp("room")
+        R = fmgeo_rotation((0.0, 1.0, 0.15), 4.0)
+        turned = cv2.warpPerspective(seq.source, seq.K @ R @ np.linalg.inv(seq.K), (320, 256),
+                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        thumb = cv2.resize(cv2.resize(seq.source, (8, 8), interpolation=cv2.INTER_AREA), (320, 256),
+                           interpolation=cv2.INTER_LINEAR)
+        paths = {}
+        for name, img in (("source", seq.source), ("moved", seq.targets[0]), ("turned", turned), ("thumb", thumb)):
+            paths[name] = folder / f"{name}.png"
+            cv2.imwrite(str(paths[name]), img[:, :, ::-1])
+        K = seq.K
+        return paths, (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+
+    def _run(self, room, checkpoint, model, target, source="source"):
+        paths, fxfycxcy = room
+        # detail is judged at the network size: at 64x32 an 8x8 thumbnail is barely upscaled
+        opts = PipelineOptions(intrinsics=fxfycxcy, weights=checkpoint, size=(160, 128), device="cpu")
+        (res,) = run_pipeline([paths[source], paths[target]], options=opts, model=model)
+        return res
+
+    def test_pure_rotation_is_unobservable(self, room, checkpoint, model, caplog):
+        with caplog.at_level(logging.WARNING, logger="fmnet.pipeline"):
+            res = self._run(room, checkpoint, model, "turned")
+        entry = res.summary["per_target"][0]
+        assert entry["translation_observable"] is False and entry["rotation_inlier_ratio"] >= 0.8
+        assert "translation unobservable" in caplog.text
+        assert not res.valid.any() and float(res.depth.abs().max()) == 0.0, "a pure rotation gave depth"
+        assert res.summary["usable_parallax"] is False
+
+    def test_real_translation_is_observable(self, room, checkpoint, model):
+        entry = self._run(room, checkpoint, model, "moved").summary["per_target"][0]
+        assert entry["translation_observable"] is True and entry["rotation_inlier_ratio"] < 0.5
+
+    def test_upscaled_thumbnail_is_low_detail(self, room, checkpoint, model, caplog):
+        with caplog.at_level(logging.WARNING, logger="fmnet.pipeline"):
+            res = self._run(room, checkpoint, model, "moved", source="thumb")
+        assert res.summary["low_detail"] is True and res.summary["detail_ratio"] < 0.06
+        assert "almost no detail" in caplog.text
+        assert self._run(room, checkpoint, model, "moved").summary["low_detail"] is False
+
+
+def fmgeo_rotation(axis, deg):
+    import fmgeo
+
+    a = torch.tensor(axis, dtype=torch.float64)
+    return fmgeo.axis_angle_to_matrix(a / a.norm() * np.radians(deg)).numpy()
