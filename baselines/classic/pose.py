@@ -125,6 +125,15 @@ def _consensus(img_src, img_tgt, K, config: PoseConfig, features_src: SiftFeatur
     # the refinement below continues in the calibrated model, so the RANSAC's own calibrated LO is skipped
     rs = fundamental_ransac(p_src, p_tgt, config.ransac, K=Kd, calibrated_lo=not config.refine)
     info.update(num_inliers=int(rs.inliers.sum()), ransac_iterations=rs.iterations)
+    if info["num_inliers"] < max(8, config.min_inliers) and config.max_rotation_inlier_ratio < 1.0:
+        # the fundamental matrix of a pure rotation is degenerate (some OpenCV releases then find no consensus):
+        # the rotation model may still explain the matches themselves
+        ratio, _ = rotation_inlier_ratio(p_src, p_tgt, Kd, config.rotation_threshold)
+        info["rotation_inlier_ratio"] = ratio
+        if ratio >= config.max_rotation_inlier_ratio:
+            raise ClassicFailure(f"translation unobservable: a pure rotation explains {ratio:.0%} of the "
+                                 f"{len(p_src)} matches within {config.rotation_threshold:g} px and no fundamental "
+                                 f"matrix has a consensus", "rotation", info)
     if info["num_inliers"] < max(8, config.min_inliers):
         raise ClassicFailure(f"too few inliers: {info['num_inliers']} < {max(8, config.min_inliers)}", "inliers",
                              info)
@@ -147,6 +156,9 @@ def translation_observability(img_src: np.ndarray | torch.Tensor, img_tgt: np.nd
     try:
         Kd, p_src, p_tgt, _, rs, info = _consensus(img_src, img_tgt, K, config)
     except ClassicFailure as exc:
+        if exc.reason == "rotation":
+            return {"observable": False, "rotation_inlier_ratio": exc.info["rotation_inlier_ratio"],
+                    "num_matches": exc.info["num_matches"], "num_inliers": exc.info["num_matches"]}
         return {"observable": None, "rotation_inlier_ratio": None, "num_matches": exc.info.get("num_matches", 0),
                 "num_inliers": exc.info.get("num_inliers", 0)}
     ratio, _ = rotation_inlier_ratio(p_src[rs.inliers], p_tgt[rs.inliers], Kd, config.rotation_threshold)
@@ -223,7 +235,9 @@ def estimate_two_view(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | 
         depth = torch.where(finite & (X[:, 2] > 0), X[:, 2], torch.zeros_like(X[:, 2]))
     logger.debug("classic pose: %s", info)
     src_index = torch.from_numpy(idx[:, 0])[inl]
-    return TwoViewGeometry(R=R, t=t, pts_src=s_in, pts_tgt=t_in, src_index=src_index, depth=depth, info=info)
+    # plain values out, whatever the refiners tracked for their own gradients (kornia releases differ)
+    return TwoViewGeometry(R=R.detach(), t=t.detach(), pts_src=s_in, pts_tgt=t_in, src_index=src_index,
+                           depth=depth.detach(), info=info)
 
 
 def estimate_pose(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torch.Tensor,

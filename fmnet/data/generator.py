@@ -50,8 +50,8 @@ def scene_seed(seed: int, index: int) -> int:
     """Seed of scene ``index`` of a dataset with base ``seed`` (``numpy.random.SeedSequence([seed, index])``)."""
     if index < 0:
         raise ValueError(f"index must be >= 0, got {index}")
-    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(index)]).generate_state(1, np.uint64)[0]
-               & 0x7FFFFFFFFFFFFFFF)
+    state = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(index)]).generate_state(1, np.uint64)[0]
+    return int(state) & 0x7FFFFFFFFFFFFFFF  # Python ints: numpy 1.x refuses uint64 & int
 
 
 @dataclass(frozen=True)
