@@ -399,8 +399,8 @@ def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optio
 
 
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
-                   iterations: int = 3, sigma_px: float = 1.0,
-                   refine_steps: int = 0) -> Tuple[torch.Tensor, torch.Tensor]:
+                   iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0,
+                   stride: int = 1) -> Tuple[torch.Tensor, torch.Tensor]:
     """Relative pose from a dense flow field and intrinsics (every pixel a correspondence).
 
     Pixels whose target ``x + w`` falls outside the image get weight 0.
@@ -412,6 +412,8 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         iterations: IRLS solves.
         sigma_px: robust scale in pixels (converted with the mean focal length).
         refine_steps: Gauss-Newton steps on the Sampson error after the 8-point.
+        stride: use every ``stride``-th pixel in each direction (1 = all): the solve's cost falls with
+            ``stride**2`` while a dense flow field keeps far more correspondences than the 5 unknowns need.
 
     Returns:
         ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``.
@@ -424,6 +426,8 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         got = tuple(K.shape) if isinstance(K, torch.Tensor) else type(K).__name__
         raise ValueError(f"K must be (B, 3, 3) = ({B}, 3, 3), got {got}")
     check_intrinsics(K, "K")
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ValueError(f"stride must be an int >= 1, got {stride!r}")
     if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != (B, 1, H, W)):
         got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
         raise ValueError(f"weights must be (B, 1, H, W) = ({B}, 1, {H}, {W}), got {got}")
@@ -433,6 +437,10 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         grid = pixel_grid(H, W, device=flow.device, dtype=flow.dtype).expand(B, 2, H, W)
         tgt = grid + flow
         inside = ((tgt[:, 0] >= 0) & (tgt[:, 0] <= W - 1) & (tgt[:, 1] >= 0) & (tgt[:, 1] <= H - 1))
+        if stride > 1:
+            grid, tgt = grid[..., ::stride, ::stride], tgt[..., ::stride, ::stride]
+            inside = inside[..., ::stride, ::stride]
+            weights = None if weights is None else weights[..., ::stride, ::stride]
         Kinv = torch.linalg.inv(K)
         x1 = (_homog(grid.flatten(2).transpose(1, 2)) @ Kinv.transpose(-2, -1))[..., :2]
         x2 = (_homog(tgt.flatten(2).transpose(1, 2)) @ Kinv.transpose(-2, -1))[..., :2]

@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as nnf
 
 from ._amp import autocast_geometry
+from ._ops import vector_norm
 from ._checks import check_tensor
 
 __all__ = [
@@ -142,7 +143,7 @@ def flow_loss(pred_flows: Tensors, gt_flow: Tensors, valid: Optional[torch.Tenso
             v2 = valid.reshape((-1,) + valid.shape[-3:]) if valid.ndim >= 3 else valid
             v2 = _valid_like(v2, g2, "valid")
         g_l, v_l = resample_flow(g2, v2, tuple(p.shape[-2:]))
-        err = (p2 - g_l).norm(dim=1, keepdim=True)
+        err = vector_norm(p2 - g_l, dim=1, keepdim=True)
         n = v_l.sum()
         total = total + wgt * (err * v_l).sum() / n.clamp_min(1)
     return total

@@ -11,6 +11,7 @@ from typing import Dict, Optional
 import torch
 
 from ._amp import autocast_geometry
+from ._ops import vector_norm
 from ._checks import check_tensor
 
 __all__ = ["depth_metrics", "flow_epe"]
@@ -136,7 +137,7 @@ def flow_epe(pred: torch.Tensor, gt: torch.Tensor, mask: Optional[torch.Tensor] 
     check_tensor(gt, "gt", ("...", 2, "H", "W"))
     if pred.shape != gt.shape:
         raise ValueError(f"pred {tuple(pred.shape)} and gt {tuple(gt.shape)} must have the same shape")
-    err = (pred - gt).norm(dim=-3)  # (..., H, W)
+    err = vector_norm(pred - gt, dim=-3)  # (..., H, W)
     if mask is None:
         m = torch.ones_like(err)
     else:

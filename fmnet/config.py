@@ -58,6 +58,11 @@ class FlowMotionConfig:
         pose_refine_steps: with ``pose_solver = "essential"``, Gauss-Newton steps on the robust Sampson error after
             the 8-point solve at every pose level (``fmgeo.refine_pose_sampson``; no parameters, so it can be
             switched on for weights trained without it). 0 = the 8-point solution.
+        pose_max_points: with ``pose_solver = "essential"``, solve each level's pose on at most about this many
+            pixels (a regular stride; ``fmgeo.pose_from_flow(stride=)``), which bounds the solve's cost at large
+            levels (default 4096: at 320x256 level 1 is solved on every third pixel, level 2 on every second; pose
+            errors unchanged within noise on 7-Scenes, KITTI, TUM and held-out scenes, docs/performance.md); 0 =
+            every pixel. Parameter-free, so it can be changed for trained weights.
     """
 
     pyramid_channels: tuple[int, ...] = (16, 32, 64, 96, 128)
@@ -80,8 +85,11 @@ class FlowMotionConfig:
     normalize_features: bool = False
     pose_solver: str = "regression"
     pose_refine_steps: int = 0
+    pose_max_points: int = 4096
 
     def __post_init__(self) -> None:
+        if isinstance(self.pose_max_points, bool) or not isinstance(self.pose_max_points, int) or self.pose_max_points < 0:
+            raise ValueError(f"FlowMotionConfig.pose_max_points must be an int >= 0, got {self.pose_max_points!r}")
         if not isinstance(self.pose_refine_steps, int) or self.pose_refine_steps < 0:
             raise ValueError(f"FlowMotionConfig.pose_refine_steps must be an int >= 0, got {self.pose_refine_steps!r}")
         if self.pose_solver not in POSE_SOLVERS:

@@ -55,7 +55,7 @@ def depth_inputs_from_flow(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor,
         layer = fmgeo.triangulation_layer(flow, K, R, t)
         xw = fmgeo.normalize_pixels(layer[:, 0:2].permute(0, 2, 3, 1), H, W).permute(0, 3, 1, 2)
         a, b = layer[:, 2:5], layer[:, 5:8]
-        inv = 1.0 / a.norm(dim=1, keepdim=True).clamp(min=_NORM_EPS)
+        inv = torch.rsqrt((a * a).sum(dim=1, keepdim=True).clamp(min=_NORM_EPS ** 2))  # = 1 / max(|a|, eps)
         geo = torch.cat([xw, a * inv, b * inv], dim=1)
     else:
         depth, valid = fmgeo.triangulate_depth(flow, K, R, t)

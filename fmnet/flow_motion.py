@@ -86,7 +86,8 @@ class FlowMotionNet(nn.Module):
             self.estimators[str(level)] = est
             if level in self.pose_levels and cfg.pose_solver == "essential":
                 self.pose_heads[str(level)] = EssentialPoseHead(est.out_channels, cfg.pose_feature_channels,
-                                                                slope=slope, refine_steps=cfg.pose_refine_steps)
+                                                                slope=slope, refine_steps=cfg.pose_refine_steps,
+                                                                max_points=cfg.pose_max_points)
             elif level in self.pose_levels:
                 self.pose_heads[str(level)] = PoseHead(est.out_channels, cfg.pose_feature_channels,
                                                        cfg.pose_conv_channels, cfg.pose_fc_channels, slope)

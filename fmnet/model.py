@@ -96,7 +96,7 @@ def parallax_validity(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: 
     Kinv = torch.linalg.inv(Kn)
     src = (Kinv @ torch.cat([grid.expand(B * N, 2, H, W), ones], 1).flatten(2))
     tgt = Rn.transpose(-2, -1) @ Kinv @ torch.cat([grid + f, ones], 1).flatten(2)
-    cos = torch.nn.functional.cosine_similarity(src, tgt, dim=1).clamp(-1.0, 1.0)
+    cos = ((src * tgt).sum(1) * torch.rsqrt(((src * src).sum(1) * (tgt * tgt).sum(1)).clamp_min(1e-16))).clamp(-1.0, 1.0)
     par = torch.rad2deg(torch.acos(cos)).reshape(B * N, 1, H, W)
     par = torch.where(ok & torch.isfinite(par), par, torch.zeros_like(par)).reshape(B, N, 1, H, W)
     ok = ok.reshape(B, N, 1, H, W)

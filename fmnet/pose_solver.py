@@ -11,6 +11,8 @@ flow through the solve.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -30,6 +32,8 @@ class EssentialPoseHead(nn.Module):
         sigma_px: robust scale of the IRLS weights in pixels of the level.
         slope: LeakyReLU negative slope.
         refine_steps: Gauss-Newton steps on the Sampson error after the 8-point (``fmgeo.refine_pose_sampson``).
+        max_points: solve on at most about this many pixels (a regular stride over the level, the confidences of
+            the others unused); 0 = every pixel.
 
     Shape:
         ``features (M, C, h, w)``, ``flow (M, 2, h, w)``, ``K (M, 3, 3)`` -> ``r (M, 3)`` axis-angle,
@@ -37,7 +41,7 @@ class EssentialPoseHead(nn.Module):
     """
 
     def __init__(self, feature_channels: int, hidden_channels: int = 16, iterations: int = 5,
-                 sigma_px: float = 0.5, slope: float = 0.1, refine_steps: int = 0) -> None:
+                 sigma_px: float = 0.5, slope: float = 0.1, refine_steps: int = 0, max_points: int = 0) -> None:
         super().__init__()
         self.hidden = conv(feature_channels + 2, hidden_channels, 3, 1, slope)
         self.logit = nn.Conv2d(hidden_channels, 1, 1)
@@ -46,6 +50,7 @@ class EssentialPoseHead(nn.Module):
         self.iterations = int(iterations)
         self.sigma_px = float(sigma_px)
         self.refine_steps = int(refine_steps)
+        self.max_points = int(max_points)
 
     def forward(self, features: torch.Tensor, flow: torch.Tensor,
                 K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -54,7 +59,8 @@ class EssentialPoseHead(nn.Module):
         x = torch.cat([features, (flow * scale).to(features.dtype)], dim=1)
         geo = torch.float64 if flow.dtype == torch.float64 else torch.float32  # geometry never in half precision
         weights = torch.sigmoid(self.logit(self.hidden(x)).to(geo))
+        stride = max(1, math.ceil(math.sqrt(h * w / self.max_points))) if self.max_points > 0 else 1
         R, t = fmgeo.pose_from_flow(flow.to(geo), K.to(geo), weights, self.iterations, self.sigma_px,
-                                    self.refine_steps)
+                                    self.refine_steps, stride=stride)
         r = fmgeo.matrix_to_axis_angle(R)
         return r, t, R, weights

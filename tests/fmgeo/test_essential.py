@@ -118,6 +118,27 @@ class TestPoseFromFlow:
         R_est, t_est = fmgeo.pose_from_flow(flow, K)
         assert fmgeo.rotation_error_deg(R_est, R).max() < 1e-4
         assert fmgeo.translation_error_deg(t_est, t).max() < 1e-3
+        # every third pixel: the same pose from the pixels at their true coordinates
+        weights = torch.rand(B, 1, H, W, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) + 0.5
+        R_s, t_s = fmgeo.pose_from_flow(flow, K, weights, stride=3)
+        assert fmgeo.rotation_error_deg(R_s, R).max() < 1e-4
+        assert fmgeo.translation_error_deg(t_s, t).max() < 1e-3
+        with pytest.raises(ValueError, match="stride"):
+            fmgeo.pose_from_flow(flow, K, stride=0)
+
+    def test_stride_uses_the_strided_pixels_only(self):
+        """Corrupting every pixel the stride skips changes nothing."""
+        B, H, W = 1, 24, 32
+        K = torch.tensor([[[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]]], dtype=torch.float64)
+        R = fmgeo.axis_angle_to_matrix(torch.tensor([[0.02, -0.05, 0.01]], dtype=torch.float64))
+        t = torch.tensor([[0.3, 0.0, 0.1]], dtype=torch.float64)
+        depth = torch.linspace(3, 6, H * W, dtype=torch.float64).reshape(1, 1, H, W)
+        flow = fmgeo.rigid_flow(depth, K, R, t)
+        bad = flow + 7.0
+        bad[..., ::2, ::2] = flow[..., ::2, ::2]
+        R1, t1 = fmgeo.pose_from_flow(flow, K, stride=2)
+        R2, t2 = fmgeo.pose_from_flow(bad, K, stride=2)
+        assert torch.allclose(R1, R2, atol=1e-9) and torch.allclose(t1, t2, atol=1e-9)
 
     def test_bad_shapes(self):
         K = torch.eye(3)[None]

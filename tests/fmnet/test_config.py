@@ -92,3 +92,18 @@ class TestFMDConfig:
     def test_from_dict_bad(self, d, match):
         with pytest.raises(ValueError, match=match):
             FMDConfig.from_dict(d)  # type: ignore[arg-type]
+
+
+def test_pose_max_points_validated_and_used():
+    import pytest
+
+    from fmnet import FlowMotionConfig, FMDConfig, FlowMotionNet
+
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="pose_max_points"):
+            FlowMotionConfig(pose_max_points=bad)
+    cfg = FMDConfig.small()
+    cfg = cfg.replace(flow=cfg.flow.__class__(**{**cfg.flow.__dict__, "pose_solver": "essential",
+                                                  "pose_max_points": 512}))
+    heads = FlowMotionNet(cfg).pose_heads.values()
+    assert all(h.max_points == 512 for h in heads)
