@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -213,6 +214,28 @@ class TestOneLineFailures:
             with caplog.at_level(logging.ERROR):
                 assert _infer(scene, checkpoint, out) == 2, out
             assert "--out" in caplog.text or "Not a directory" in caplog.text, caplog.text
+
+    def test_unwritable_out(self, scene, checkpoint, tmp_path, caplog):
+        """A folder this process cannot write into: refused before the model runs, one line, exit 2."""
+        import os
+
+        if hasattr(os, "geteuid") and os.geteuid() == 0:  # root ignores permission bits: a kernel folder refuses
+            out = Path("/sys/fmd-unwritable-out")
+            if not Path("/sys").is_dir():
+                pytest.skip("running as root without /sys: no unwritable folder to try")
+        else:
+            ro = tmp_path / "ro"
+            ro.mkdir()
+            ro.chmod(0o555)
+            out = ro / "out"
+        try:
+            with caplog.at_level(logging.ERROR):
+                assert _infer(scene, checkpoint, out) == 2
+            assert "not a writable folder" in caplog.text and len(caplog.records) == 1, caplog.text
+            assert not out.exists()
+        finally:
+            if out.parent != Path("/sys"):
+                out.parent.chmod(0o755)
 
     def test_huge_and_tiny_sizes(self, scene, checkpoint, tmp_path, caplog):
         base = ["infer", *map(str, scene["paths"][:2]), "--intrinsics", scene["K_arg"], "--weights",
