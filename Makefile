@@ -29,7 +29,10 @@ test-floors:
 	$(FLOORS)/bin/python -m pip install -q --upgrade pip
 	$(FLOORS)/bin/python -m pip install -q -r .ci/floors.txt
 	$(FLOORS)/bin/python -m pip install -q --no-deps -e .
-	$(FLOORS)/bin/python -m pip install -q pytest hypothesis pytest-xdist "onnx==1.15.0" "onnxruntime==1.17.0"
+	# the export extra is left out: onnxruntime's releases before 1.32 lack float64 kernels the exported pose
+	# solve uses (Cos, ReduceL2), and 1.32 needs numpy 2, which OpenCV 4.8 does not load; its tests skip here and
+	# run in .venv (make test) at the declared export floors
+	$(FLOORS)/bin/python -m pip install -q pytest hypothesis pytest-xdist
 	$(FLOORS)/bin/python -m pip check
 	$(FLOORS)/bin/python -m pytest -q -n 2
 

@@ -31,6 +31,7 @@ from typing import Optional, Tuple
 import torch
 
 from fmgeo._checks import check_intrinsics
+from fmgeo._ops import vector_norm
 from fmgeo.camera import pixel_grid
 
 __all__ = ["essential_from_correspondences", "motion_from_essential", "pose_from_correspondences",
@@ -94,7 +95,7 @@ def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 12) -> torch.T
     x = [torch.ones_like(M[:, 0, 0]) * (1.0 + 0.1 * i) for i in range(n)]
     for _ in range(iterations):
         v = torch.stack(_cholesky_solve_traceable(L, x), dim=-1)
-        v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+        v = v / vector_norm(v, -1, keepdim=True).clamp_min(1e-300)
         x = list(v.unbind(-1))
     return torch.stack(x, dim=-1)
 
@@ -112,7 +113,7 @@ def _tangent_basis(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     ey[:, 1] = 1.0
     a = torch.where(t[:, :1].abs() < 0.9, ex, ey)
     b1 = _cross(t, a)
-    b1 = b1 / b1.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+    b1 = b1 / vector_norm(b1, -1, keepdim=True).clamp_min(_EPS)
     return b1, _cross(t, b1)
 
 
@@ -182,7 +183,7 @@ def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
                 d = -torch.linalg.solve(A, g[..., None])[..., 0]
             R = _exp_so3(d[:, :3]) @ R
             t = t + d[:, 3:4] * b1 + d[:, 4:5] * b2
-            t = t / t.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+            t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
     return R.to(dtype), t.to(dtype)
 
 
@@ -350,9 +351,9 @@ def motion_from_essential(E: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor,
         c = E.transpose(-2, -1)  # rows = columns of E
         crosses = torch.stack([_cross(c[:, 0], c[:, 1]), _cross(c[:, 1], c[:, 2]),
                                _cross(c[:, 2], c[:, 0])], dim=1)  # (B, 3, 3)
-        k = crosses.norm(dim=-1).argmax(dim=1)
+        k = vector_norm(crosses, -1).argmax(dim=1)
         t = crosses.gather(1, k[:, None, None].expand(-1, 1, 3))[:, 0]
-        t = t / t.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+        t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
         cof = torch.stack([_cross(E[:, 1], E[:, 2]), _cross(E[:, 2], E[:, 0]),
                            _cross(E[:, 0], E[:, 1])], dim=1)
         tx_E = _skew(t) @ E

@@ -19,6 +19,7 @@ from kornia.geometry.liegroup import So3
 from kornia.geometry.linalg import inverse_transformation, relative_transformation
 
 from ._checks import check_tensor
+from ._ops import vector_norm
 
 __all__ = [
     "axis_angle_to_matrix",
@@ -92,7 +93,7 @@ def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
         ValueError: if ``q`` has the wrong shape, non-finite values or a zero-norm quaternion.
     """
     check_tensor(q, "q", ("...", 4))
-    n = q.norm(dim=-1, keepdim=True)
+    n = vector_norm(q, -1, keepdim=True)
     if q.numel() and bool((n < 1e-12).any()):
         raise ValueError("q contains a zero-norm quaternion")
     return quaternion_to_rotation_matrix(_flat(q / n, 1)).reshape(q.shape[:-1] + (3, 3))
@@ -202,7 +203,7 @@ def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor
         raise ValueError(f"R_pred {tuple(R_pred.shape)} and R_gt {tuple(R_gt.shape)} must have the same shape")
     M = R_pred.transpose(-2, -1) @ R_gt
     s = torch.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
-    sin = 0.5 * s.norm(dim=-1)
+    sin = 0.5 * vector_norm(s, -1)
     cos = 0.5 * (M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2] - 1.0)
     return torch.rad2deg(torch.atan2(sin, cos))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -86,8 +87,9 @@ class TestWriteDepthPng16:
         err = np.abs(out - d).max()
         assert err <= 0.5 / div + 1e-6 * top, f"16-bit depth off by {err} with divisor {div}"
         assert out[0, 0] == 0
-        with Image.open(p) as im:
-            assert im.mode.startswith("I;16") and im.text["depth_unit"] == "metre"
+        assert cv2.imread(str(p), cv2.IMREAD_UNCHANGED).dtype == np.uint16, "not a 16-bit PNG"
+        with Image.open(p) as im:  # (Pillow before 10 reports a 16-bit PNG as mode "I", later as "I;16")
+            assert im.text["depth_unit"] == "metre"
             assert im.text["depth_divisor"] == str(div)
 
     def test_clipped_with_warning(self, tmp_path, caplog):
