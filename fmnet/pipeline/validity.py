@@ -10,6 +10,7 @@ import logging
 
 import torch
 
+from fmgeo import scale_intrinsics
 from fmnet.model import MIN_PARALLAX_DEG, parallax_validity
 
 __all__ = ["source_validity", "image_detail_ratio", "MIN_VALID_FRACTION", "IDENTICAL_MEAN_ABS", "MIN_DETAIL_RATIO"]
@@ -22,6 +23,7 @@ IDENTICAL_MEAN_ABS = 0.5 / 255  # a target whose mean absolute difference to the
 # measured at 192x160 and 320x256 (bench/degenerate_inputs.py): real frames of 7-Scenes, TUM, KITTI, Middlebury
 # and a rendered room 0.12-0.43; 8x8 / 16x16 thumbnails of the same frames upscaled bilinearly 0.009-0.042.
 MIN_DETAIL_RATIO = 0.06
+OBSERVABILITY_MAX_SIDE = 1280  # larger images are area-downscaled for the feature-based observability check
 
 
 def image_detail_ratio(image: torch.Tensor, factor: int = 4) -> float:
@@ -47,6 +49,13 @@ def _observability(source_t: torch.Tensor, target_t: torch.Tensor, K: torch.Tens
         from baselines.classic import translation_observability
     except ImportError:  # the baselines extra is missing: no independent check
         return {"observable": None, "rotation_inlier_ratio": None}
+    H, W = source_t.shape[-2:]
+    s = OBSERVABILITY_MAX_SIDE / max(H, W)
+    if s < 1.0:  # large photographs: the check at most OBSERVABILITY_MAX_SIDE px wide, K scaled with the pixels
+        size = (max(round(H * s), 8), max(round(W * s), 8))
+        source_t, target_t = (torch.nn.functional.interpolate(x[None].float(), size=size, mode="area")[0]
+                              for x in (source_t, target_t))
+        K = scale_intrinsics(K.double(), size[1] / W, size[0] / H)
     return translation_observability(source_t, target_t, K.double())
 
 
