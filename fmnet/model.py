@@ -29,7 +29,8 @@ from fmnet.padding import InputPadder
 from fmnet.precision import autocast as precision_autocast
 from fmnet.precision import resolve_precision
 
-__all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES", "parallax_validity", "MIN_PARALLAX_DEG"]
+__all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES", "parallax_validity", "triangulation_scale",
+           "MIN_PARALLAX_DEG"]
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "fmd_default.pt"
 STAGES = ("all", "flow", "depth")
@@ -104,6 +105,41 @@ def parallax_validity(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: 
         m = view_mask.to(ok.device)[:, :, None, None, None]
         ok, par = ok & m, torch.where(m, par, torch.zeros_like(par))
     return ok.any(dim=1), par.amax(dim=1).float()
+
+
+def triangulation_scale(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                        view_mask: torch.Tensor | None = None, min_parallax_deg: float = 1.0,
+                        min_fraction: float = 0.02) -> torch.Tensor:
+    """The factor that puts a depth map on the scale of the flow's triangulation with the first valid target.
+
+    The median over pixels of ``triangulated / depth``, where :func:`fmgeo.triangulate_depth` of the flow and pose
+    to the first valid target (the depth's scale reference) succeeds with at least ``min_parallax_deg``; 1 where
+    fewer than ``min_fraction`` of the pixels qualify (no usable parallax: nothing to take the scale from).
+
+    Args:
+        depth: ``(B, 1, H, W)``; flows ``(B, N, 2, H, W)``; K ``(B, 3, 3)``; R ``(B, N, 3, 3)``; t ``(B, N, 3)``.
+        view_mask: optional ``(B, N)`` bool.
+
+    Returns:
+        ``(B,)`` scale factors (finite, positive).
+    """
+    B, N = flows.shape[:2]
+    first = torch.zeros(B, dtype=torch.long, device=flows.device) if view_mask is None else \
+        view_mask.to(torch.int64).argmax(dim=1).to(flows.device)
+    idx = torch.arange(B, device=flows.device)
+    dt = torch.float64
+    tri, ok = fmgeo.triangulate_depth(flows[idx, first].to(dt), K.to(dt), R[idx, first].to(dt), t[idx, first].to(dt),
+                                      min_parallax_deg=min_parallax_deg)
+    d = depth.to(dt)
+    ok = ok & (d > 0) & torch.isfinite(d) & (tri > 0)
+    scales = torch.ones(B, dtype=depth.dtype, device=depth.device)
+    for b in range(B):
+        m = ok[b, 0]
+        if int(m.sum()) >= max(16, min_fraction * m.numel()):
+            r = (tri[b, 0][m] / d[b, 0][m]).median()
+            if torch.isfinite(r) and r > 0:
+                scales[b] = r.to(depth.dtype)
+    return scales
 
 
 def _check_bool(x: object, name: str, B: int, N: int) -> torch.Tensor:
@@ -272,7 +308,8 @@ class FMD(nn.Module):
     @torch.no_grad()
     def predict(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
-                view_mask: torch.Tensor | None = None, precision: str | None = None) -> FMDResult:
+                view_mask: torch.Tensor | None = None, precision: str | None = None,
+                depth_scale: str = "triangulation") -> FMDResult:
         """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
 
         Args:
@@ -286,6 +323,12 @@ class FMD(nn.Module):
                 float32) or ``"auto"`` (bf16 where the CPU has AMX or the GPU has bf16, else fp32, logged; see
                 fmnet/precision.py); None = :attr:`default_precision` (``"fp32"`` unless set). The outputs are
                 float32 (float64 for a float64 model) in every precision.
+            depth_scale: ``"triangulation"`` (default): the network's depth is multiplied by
+                :func:`triangulation_scale`, the median ratio of its own flow's triangulation (with the pose to the
+                first valid target) to the depth, so the scale comes from the geometry: metric poses give metric
+                depth. Measured: given the true poses, the network's depth alone was 1.8-2.5x the ground truth on
+                7-Scenes while the triangulation of its flow was 1.05-1.35x (docs/results.md). ``"network"``: the
+                network's depth as it is.
 
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
@@ -295,6 +338,8 @@ class FMD(nn.Module):
             ValueError: bad shapes or intrinsics, images with values outside ``[0, 1]`` (e.g. 0..255), a known
                 pose whose translation is zero (depth undetermined).
         """
+        if depth_scale not in ("triangulation", "network"):
+            raise ValueError(f"depth_scale must be 'triangulation' or 'network', got {depth_scale!r}")
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
         _check_predict_inputs(source, targets, T_tgt_src, pose_known)
         H, W = source.shape[-2:]
@@ -319,8 +364,10 @@ class FMD(nn.Module):
         T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
         flows = padder.unpad(flow)
         valid, parallax = parallax_validity(flows, K, R, t, view_mask)
-        return FMDResult(depth=padder.unpad(out["depth"]), R=R, t=t, flows=flows, T_tgt_src=T, valid=valid,
-                         parallax_deg=parallax)
+        depth = padder.unpad(out["depth"])
+        if depth_scale == "triangulation":
+            depth = depth * triangulation_scale(depth, flows, K, R, t, view_mask)[:, None, None, None]
+        return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax)
 
     def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:
         """Write a checkpoint (see :func:`fmnet.checkpoint.save_checkpoint`)."""
