@@ -192,7 +192,9 @@ def compare_with_predict(model: FMD, path: str | os.PathLike, source: torch.Tens
                          targets: torch.Tensor | None = None, K: torch.Tensor | None = None, seed: int = 0) -> dict:
     """Run the exported file with onnxruntime and :meth:`FMD.predict` on the same inputs and compare.
 
-    Missing inputs are random images (seeded) of the graph's size with a plausible ``K``.
+    Missing inputs are random images (seeded) of the graph's size with a plausible ``K``. The exported graph gives
+    the network's own depth scale (``predict(depth_scale="network")``): the data-dependent median of
+    :func:`fmnet.model.triangulation_scale` is applied after it, outside the graph, as the input checks are.
 
     Returns:
         ``depth_log_ratio_median`` (median ``|log(d_onnx / d_predict)|`` over pixels where both are > 0),
@@ -207,7 +209,7 @@ def compare_with_predict(model: FMD, path: str | os.PathLike, source: torch.Tens
     if K is None:
         f = 0.9 * max(W, H)
         K = torch.tensor([[[f, 0.0, (W - 1) / 2], [0.0, f, (H - 1) / 2], [0.0, 0.0, 1.0]]])
-    ref = model.predict(source, targets, K)
+    ref = model.predict(source, targets, K, depth_scale="network")  # the graph holds the network's own scale
     out = run_onnx(session, source, targets, K)
     d_o, d_p = out["depth"].double(), ref.depth.double().cpu()
     ok = (d_o > 0) & (d_p > 0)

@@ -169,9 +169,12 @@ class TestPredict:
         assert res.depth.shape == (2, 1, 40, 70) and res.flows.shape == (2, 2, 2, 40, 70)
 
     def test_matches_forward_on_multiple_of_32(self, model, pair):
-        res = model.predict(pair.source, pair.targets, pair.K)
+        res = model.predict(pair.source, pair.targets, pair.K, depth_scale="network")
         out = model(pair.source, pair.targets, pair.K)
         assert torch.allclose(res.depth, out["depth"]) and torch.allclose(res.R, out["R"])
+        scaled = model.predict(pair.source, pair.targets, pair.K)  # the default: the triangulation's scale
+        ratio = scaled.depth / res.depth
+        assert torch.allclose(ratio, ratio.flatten()[0].expand_as(ratio), rtol=1e-4)
         up = upsample_flow(out["flows"][-1][0])[None]
         assert torch.allclose(res.flows, up, atol=1e-5), "predict's flow is not the upsampled level-1 flow"
 
