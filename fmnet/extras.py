@@ -6,7 +6,8 @@
 - ``cli``: OpenCV, Pillow, pycolmap, h5py, lz4, scikit-image: image and depth files, every dataset loader, the
   scene generator, COLMAP models (``fmnet.io``, ``fmnet.data``, ``fmnet.pipeline``, ``fmd infer / demo / eval``);
 - ``baselines``: OpenCV and pycolmap (the classic pipeline and COLMAP, ``baselines``);
-- ``train``: ``cli`` and TensorBoard (``fmnet.train``, ``fmd train``);
+- ``train``: ``cli`` and TensorBoard (``fmd train``'s TensorBoard logs; ``fmnet.train`` itself, which ``fmd infer``
+  and ``fmd eval`` use to read checkpoints, needs ``cli`` only);
 - ``export``: onnx and onnxruntime (``fmd export --onnx --check``);
 - ``all``: every one of them (what the README's commands install).
 

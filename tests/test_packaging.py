@@ -102,7 +102,7 @@ print("depth", tuple(res.depth.shape))
 
 
 @pytest.mark.parametrize("module, extra", [("fmnet.data", "cli"), ("fmnet.io", "cli"), ("baselines", "baselines"),
-                                           ("fmnet.train", "train")])
+                                           ("fmnet.train", "cli")])
 def test_missing_extra_is_named(module, extra):
     r = _run(f"""
 from fmnet.extras import MissingExtraError
@@ -127,3 +127,24 @@ print("RC", rc)
     assert "RC 2" in r.stdout
     assert "pip install 'fmd-sfm[cli]'" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert len([ln for ln in r.stderr.splitlines() if ln.strip()]) == 1, r.stderr
+
+
+def test_cli_extra_without_tensorboard_runs_infer_code_paths():
+    """With the cli extra but no TensorBoard: fmnet.train (checkpoint reading for infer/eval) imports; only
+    TensorBoard logging asks for the train extra."""
+    code = BLOCKER.replace(repr(BLOCK), repr(("tensorboard",)))
+    r = subprocess.run([sys.executable, "-c", code + """
+import tempfile
+import fmnet.train
+from fmnet.train.export import load_any_model
+from fmnet.extras import MissingExtraError
+from fmnet.train.logger import TrainLogger
+try:
+    TrainLogger(tempfile.mkdtemp(), tensorboard=True)
+except MissingExtraError as exc:
+    print("MISSING", exc)
+TrainLogger(tempfile.mkdtemp(), tensorboard=False)
+print("CSV-ONLY-OK")
+"""], capture_output=True, text=True, cwd=REPO, timeout=300, env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "MISSING" in r.stdout and "fmd-sfm[train]" in r.stdout and "CSV-ONLY-OK" in r.stdout, r.stdout

@@ -8,7 +8,7 @@ Example:
 
 from fmnet.extras import require_extra
 
-require_extra("train", "fmnet.train")
+require_extra("cli", "fmnet.train")  # TensorBoard (the rest of [train]) is checked when logging to it
 
 from fmnet.train.checkpoint import (atomic_torch_save, capture_rng_state, latest_checkpoint, load_checkpoint,
                                     restore_rng_state, strip_module_prefix)

@@ -92,6 +92,9 @@ class TrainLogger:
         self.train_csv = CsvLog(self.out_dir / "train.csv", TRAIN_COLUMNS, fresh=fresh)
         self.val_csv = CsvLog(self.out_dir / "val.csv", VAL_COLUMNS, fresh=fresh)
         if tensorboard:
+            from fmnet.extras import require_extra
+
+            require_extra("train", "TensorBoard logging (log.tensorboard = true; false writes the CSV logs only)")
             from torch.utils.tensorboard import SummaryWriter
 
             self.tb = SummaryWriter(str(self.out_dir / "tb"))
