@@ -21,3 +21,15 @@ def real_data() -> Path:
     if not REAL_DATA.is_dir():
         pytest.skip(f"real sample data not found at {REAL_DATA} (set FMD_REAL_DATA to point at it)")
     return REAL_DATA
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """An untrained small FMD saved as a checkpoint trained at 64x48 (the small preset's size), for the inference
+    tests (``fmd infer``, the pipeline); modules may define their own ``checkpoint`` instead."""
+    import fmnet
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
+    fmnet.FMD(fmnet.FMDConfig.small()).save(path, extra={"size": [64, 48]})
+    return path

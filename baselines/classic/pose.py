@@ -141,12 +141,16 @@ def _consensus(img_src, img_tgt, K, config: PoseConfig, features_src: SiftFeatur
 
 
 def translation_observability(img_src: np.ndarray | torch.Tensor, img_tgt: np.ndarray | torch.Tensor,
-                              K: np.ndarray | torch.Tensor, config: PoseConfig | None = None) -> dict:
+                              K: np.ndarray | torch.Tensor, config: PoseConfig | None = None,
+                              features_src: SiftFeatures | None = None) -> dict:
     """Whether two views observe a translation: the model selection of :func:`estimate_two_view` on its own.
 
     SIFT matches and the RANSAC consensus, then the share of the consensus that one pure rotation explains within
     ``config.rotation_threshold`` px (:func:`rotation_inlier_ratio`). Independent of any network: ``fmnet.pipeline``
     uses it to flag a pure rotation or a copy whose network flow would otherwise triangulate its own noise.
+
+    ``features_src`` (``sift_features(img_src, config.sift)``) skips the source's detection when one source is
+    checked against several targets.
 
     Returns:
         ``{"observable": True / False / None, "rotation_inlier_ratio", "num_matches", "num_inliers"}``;
@@ -154,7 +158,7 @@ def translation_observability(img_src: np.ndarray | torch.Tensor, img_tgt: np.nd
     """
     config = config or PoseConfig()
     try:
-        Kd, p_src, p_tgt, _, rs, info = _consensus(img_src, img_tgt, K, config)
+        Kd, p_src, p_tgt, _, rs, info = _consensus(img_src, img_tgt, K, config, features_src)
     except ClassicFailure as exc:
         if exc.reason == "rotation":
             return {"observable": False, "rotation_inlier_ratio": exc.info["rotation_inlier_ratio"],

@@ -43,20 +43,25 @@ def image_detail_ratio(image: torch.Tensor, factor: int = 4) -> float:
     return float((g - back).abs().mean()) / contrast if contrast > 1e-6 else 0.0
 
 
-def _observability(source_t: torch.Tensor, target_t: torch.Tensor, K: torch.Tensor) -> dict:
-    """The classic pipeline's pure-rotation model selection on SIFT matches (None fields: cannot tell)."""
+def _observability(source_t: torch.Tensor, targets_t: torch.Tensor, K: torch.Tensor) -> list[dict]:
+    """The classic pipeline's pure-rotation model selection on SIFT matches, per target (None fields: cannot tell).
+
+    The source is downscaled and its features detected once for all targets.
+    """
     try:
-        from baselines.classic import translation_observability
+        from baselines.classic import PoseConfig, sift_features, translation_observability
     except ImportError:  # the baselines extra is missing: no independent check
-        return {"observable": None, "rotation_inlier_ratio": None}
+        return [{"observable": None, "rotation_inlier_ratio": None} for _ in range(len(targets_t))]
     H, W = source_t.shape[-2:]
     s = OBSERVABILITY_MAX_SIDE / max(H, W)
     if s < 1.0:  # large photographs: the check at most OBSERVABILITY_MAX_SIDE px wide, K scaled with the pixels
         size = (max(round(H * s), 8), max(round(W * s), 8))
-        source_t, target_t = (torch.nn.functional.interpolate(x[None].float(), size=size, mode="area")[0]
-                              for x in (source_t, target_t))
+        source_t = torch.nn.functional.interpolate(source_t[None].float(), size=size, mode="area")[0]
+        targets_t = torch.nn.functional.interpolate(targets_t.float(), size=size, mode="area")
         K = scale_intrinsics(K.double(), size[1] / W, size[0] / H)
-    return translation_observability(source_t, target_t, K.double())
+    config = PoseConfig()
+    features = sift_features(source_t, config.sift)
+    return [translation_observability(source_t, t, K.double(), config, features_src=features) for t in targets_t]
 
 
 def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names: list[str], source: str,
@@ -93,6 +98,10 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
     n = flows.shape[0]
     usable = torch.ones(n, dtype=torch.bool)
     per_target, warnings, maps = [], [], []
+    observability = None
+    if source_t is not None and targets_t is not None:
+        observability = (_observability(*originals) if originals is not None else
+                         _observability(source_t, targets_t, K))
     for i, name in enumerate(names):
         v_i, p_i = parallax_validity(f[:, i:i + 1], K[None].double(), R[None, i:i + 1], t[None, i:i + 1])
         maps.append((v_i, p_i))
@@ -105,12 +114,7 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
             frac = 0.0
             warnings.append(f"{source} -> {name}: the target is a copy of the source (zero baseline): it gives no "
                             "parallax and is left out of the depth's validity")
-        if same or source_t is None or targets_t is None:
-            obs = {"observable": None}
-        elif originals is not None:
-            obs = _observability(originals[0], originals[1][i], originals[2])
-        else:
-            obs = _observability(source_t, targets_t[i], K)
+        obs = {"observable": None} if same or observability is None else observability[i]
         if obs.get("observable") is False:
             usable[i] = False
             frac = 0.0

@@ -23,14 +23,6 @@ SIZE = (64, 32)  # every model run in this file uses this input shape (one oneDN
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
-    fmnet.FMD(fmnet.FMDConfig.small()).save(path, extra={"size": [64, 48]})  # trained at 64x48 (small default size)
-    return path
-
-
-@pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """Three rendered views written as PNG files, the source first, and their K as 'fx,fy,cx,cy'."""
     folder = tmp_path_factory.mktemp("scene")

@@ -24,14 +24,6 @@ DISK = (128, 64)  # the images on disk: outputs must come back at this size
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
-    fmnet.FMD(fmnet.FMDConfig.small()).save(path, extra={"size": [64, 48]})
-    return path
-
-
-@pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """Three rendered views at 128x64 on disk and their K (pixels of the files) as 'fx,fy,cx,cy'."""
     folder = tmp_path_factory.mktemp("scene")

@@ -25,14 +25,6 @@ SIZE = (64, 32)  # every model run here uses this input shape (one oneDNN warm-u
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
-    fmnet.FMD(fmnet.FMDConfig.small()).save(path, extra={"size": [64, 48]})
-    return path
-
-
-@pytest.fixture(scope="module")
 def model(checkpoint):
     return fmnet.load(checkpoint)
 
