@@ -26,6 +26,7 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 from typing import Optional, Tuple
 
 import torch
@@ -40,8 +41,18 @@ __all__ = ["essential_from_correspondences", "motion_from_essential", "pose_from
 _EPS = 1e-12
 
 
-def _homog(x: torch.Tensor) -> torch.Tensor:
-    return torch.cat([x, torch.ones_like(x[..., :1])], dim=-1)
+def _homog_cf(x: torch.Tensor) -> torch.Tensor:
+    """Points ``(B, N, 2)`` -> homogeneous, channel-first ``(B, 3, N)``: the solver's internal layout (reductions
+    over the 3 coordinates and products with 3x3 matrices run over contiguous rows of N, several times faster on
+    CPU than over a trailing dimension of 3)."""
+    return torch.cat([x.transpose(1, 2), torch.ones_like(x[:, None, :, 0])], dim=1)
+
+
+def _cross_cf(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Cross product along dimension -2 (vectors stored as ``(..., 3, N)``)."""
+    a1, a2, a3 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
+    b1, b2, b3 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
+    return torch.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], dim=-2)
 
 
 def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -119,7 +130,8 @@ def _tangent_basis(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
                         weights: Optional[torch.Tensor] = None, steps: int = 5,
-                        sigma: float | torch.Tensor = 1e-3) -> Tuple[torch.Tensor, torch.Tensor]:
+                        sigma: float | torch.Tensor = 1e-3,
+                        implicit_grad: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
     """Gauss-Newton refinement of ``(R, t)`` on the robustly weighted Sampson error (5 degrees of freedom).
 
     The 8-point solution minimises an algebraic error, which is biased under noise; a few Gauss-Newton steps on the
@@ -136,6 +148,11 @@ def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
         weights: ``(B, N)`` confidences (None = all 1).
         steps: Gauss-Newton steps.
         sigma: least robust scale in calibrated units (float or ``(B,)``).
+        implicit_grad: differentiate only the last step, taken from the detached result of the others: at a
+            converged solution this is the implicit-function gradient of the optimum (``-A^-1 dg/dinput``, the
+            Gauss-Newton Hessian standing in for the true one) and the gradient no longer depends on the initial
+            ``R, t``; the backward pass and the recorded graph are one step instead of ``steps``. False
+            differentiates through every step (unrolled).
 
     Returns:
         refined ``R (B, 3, 3)`` and unit ``t (B, 3)`` (float64 inside, the dtype of ``x1`` out).
@@ -143,48 +160,61 @@ def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
     _check_points(x1, x2, weights)
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
-        h1, h2 = _homog(x1.double()), _homog(x2.double())
-        R, t = R.double(), t.double()
-        w = torch.ones_like(h1[..., 0]) if weights is None else weights.double().clamp_min(0.0)
-        s2 = (sigma.detach().double().reshape(-1, 1) ** 2 if isinstance(sigma, torch.Tensor)
-              else h1.new_full((1, 1), float(sigma) ** 2))
-        eye3 = torch.eye(3, dtype=R.dtype, device=R.device)
-        for _ in range(steps):
-            b1, b2 = _tangent_basis(t)
-            tx = _skew(t)
-            E = tx @ R
-            dEs = [tx @ _skew(eye3[k].expand_as(t)) @ R for k in range(3)] + [_skew(b1) @ R, _skew(b2) @ R]
-            Ex1 = h1 @ E.transpose(-2, -1)  # (B, N, 3)
-            Etx2 = h2 @ E
-            n = (h2 * Ex1).sum(-1)
-            D = (Ex1[..., 0] ** 2 + Ex1[..., 1] ** 2 + Etx2[..., 0] ** 2 + Etx2[..., 1] ** 2).clamp_min(1e-18)
-            sD = D.sqrt()
-            r = n / sD
-            cols = []
-            for dE in dEs:
-                dEx1 = h1 @ dE.transpose(-2, -1)
-                dEtx2 = h2 @ dE
-                dn = (h2 * dEx1).sum(-1)
-                dD = 2 * (Ex1[..., 0] * dEx1[..., 0] + Ex1[..., 1] * dEx1[..., 1] +
-                          Etx2[..., 0] * dEtx2[..., 0] + Etx2[..., 1] * dEtx2[..., 1])
-                cols.append(dn / sD - n * dD / (2 * D * sD))
-            J = torch.stack(cols, dim=-1)  # (B, N, 5)
-            with torch.no_grad():
-                scale = torch.maximum(_weighted_median(r * r, w), s2.expand_as(r[:, :1]))
-                rob = 1.0 / (1.0 + r * r / scale)
-            wr = w * rob
-            A = (J * wr[..., None]).transpose(1, 2) @ J
-            A = A + (1e-9 + 1e-6 * (A * torch.eye(5, dtype=A.dtype, device=A.device)).sum((-2, -1), keepdim=True)
-                     / 5) * torch.eye(5, dtype=A.dtype, device=A.device)
-            g = ((J * wr[..., None]) * r[..., None]).sum(1)  # (B, 5)
-            if torch.jit.is_tracing():
-                d = -_spd_solve_traceable(A, g)
-            else:
-                d = -torch.linalg.solve(A, g[..., None])[..., 0]
-            R = _exp_so3(d[:, :3]) @ R
-            t = t + d[:, 3:4] * b1 + d[:, 4:5] * b2
-            t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
+        h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
+        w = torch.ones_like(h1[:, 0]) if weights is None else weights.double().clamp_min(0.0)
+        R, t = _refine_cf(h1, h2, R.double(), t.double(), w, steps, _robust_s2(sigma, h1), implicit_grad)
     return R.to(dtype), t.to(dtype)
+
+
+def _robust_s2(sigma: float | torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``sigma**2`` as a detached ``(B or 1, 1)`` float64 tensor."""
+    if isinstance(sigma, torch.Tensor):
+        return sigma.detach().double().reshape(-1, 1) ** 2
+    return like.new_full((1, 1), float(sigma) ** 2)
+
+
+def _refine_cf(h1: torch.Tensor, h2: torch.Tensor, R: torch.Tensor, t: torch.Tensor, w: torch.Tensor, steps: int,
+               s2: torch.Tensor, implicit_grad: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
+    """:func:`refine_pose_sampson` on homogeneous points ``(B, 3, N)`` (float64, autocast off)."""
+    if implicit_grad and steps > 1 and torch.is_grad_enabled():
+        with torch.no_grad():
+            R, t = _refine_cf(h1, h2, R, t, w, steps - 1, s2)
+        R, t, steps = R.detach(), t.detach(), 1
+    B = h1.shape[0]
+    eye3 = torch.eye(3, dtype=R.dtype, device=R.device)
+    eye5 = torch.eye(5, dtype=R.dtype, device=R.device)
+    basis = torch.cat([eye3[None], _skew(eye3)], dim=0)  # I and the generators [e_k]_x, (4, 3, 3)
+    # x2^T E x1 is linear in E: one (B, 9, N) outer product serves E and its five derivatives at every step.
+    phi = (h2[:, :, None] * h1[:, None, :]).flatten(1, 2)
+    for _ in range(steps):
+        b1, b2 = _tangent_basis(t)
+        # E = [t]_x R and its derivatives along the 5 dof: [t]_x [e_k]_x R (left rotation increments) and
+        # [b_k]_x R (the unit translation moved in its tangent plane); (B, 6, 3, 3)
+        Es = torch.cat([_skew(t)[:, None] @ basis, _skew(torch.stack([b1, b2], dim=1))], dim=1) @ R[:, None]
+        nk = Es.flatten(2) @ phi  # (B, 6, N): x2^T E_k x1
+        u = (Es[:, :, :2, :].reshape(B, 12, 3) @ h1).unflatten(1, (6, 2))  # (E_k x1)_xy, (B, 6, 2, N)
+        v = (Es[:, :, :, :2].transpose(-2, -1).reshape(B, 12, 3) @ h2).unflatten(1, (6, 2))  # (E_k^T x2)_xy
+        n = nk[:, 0]
+        D = ((u[:, 0] ** 2).sum(1) + (v[:, 0] ** 2).sum(1)).clamp_min(1e-18)  # (B, N)
+        sD = D.sqrt()
+        r = n / sD
+        dD = 2 * ((u[:, :1] * u[:, 1:]).sum(2) + (v[:, :1] * v[:, 1:]).sum(2))  # (B, 5, N)
+        J = nk[:, 1:] / sD[:, None] - (n / (2 * D * sD))[:, None] * dD  # (B, 5, N)
+        with torch.no_grad():
+            scale = torch.maximum(_weighted_median(r * r, w), s2.expand_as(r[:, :1]))
+            rob = 1.0 / (1.0 + r * r / scale)
+        Jw = J * (w * rob)[:, None]
+        A = Jw @ J.transpose(1, 2)
+        A = A + (1e-9 + 1e-6 * (A * eye5).sum((-2, -1), keepdim=True) / 5) * eye5
+        g = (Jw * r[:, None]).sum(2)  # (B, 5)
+        if torch.jit.is_tracing():
+            d = -_spd_solve_traceable(A, g)
+        else:
+            d = -torch.linalg.solve(A, g[..., None])[..., 0]
+        R = _exp_so3(d[:, :3]) @ R
+        t = t + d[:, 3:4] * b1 + d[:, 4:5] * b2
+        t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
+    return R, t
 
 
 def _exp_so3(w: torch.Tensor) -> torch.Tensor:
@@ -219,6 +249,14 @@ def _check_points(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Te
         raise ValueError(f"weights must be (B, N) = {tuple(x1.shape[:2])}, got {got}")
 
 
+def _check_sigma(sigma: float | torch.Tensor, batch: int) -> None:
+    if isinstance(sigma, torch.Tensor):
+        if sigma.numel() not in (1, batch):
+            raise ValueError(f"sigma must be a float or a (B,) tensor, got shape {tuple(sigma.shape)}")
+    elif not sigma > 0:
+        raise ValueError(f"sigma must be > 0, got {sigma}")
+
+
 def sampson_distance(x1: torch.Tensor, x2: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
     """Squared Sampson distance of correspondences to an essential (or fundamental) matrix.
 
@@ -230,11 +268,15 @@ def sampson_distance(x1: torch.Tensor, x2: torch.Tensor, E: torch.Tensor) -> tor
     Returns:
         ``(B, N)`` squared distances in the units of the points.
     """
-    h1, h2 = _homog(x1), _homog(x2)
-    Ex1 = h1 @ E.transpose(-2, -1)
-    Etx2 = h2 @ E
-    num = (h2 * Ex1).sum(-1) ** 2
-    den = Ex1[..., 0] ** 2 + Ex1[..., 1] ** 2 + Etx2[..., 0] ** 2 + Etx2[..., 1] ** 2
+    return _sampson_cf(_homog_cf(x1), _homog_cf(x2), E)
+
+
+def _sampson_cf(h1: torch.Tensor, h2: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
+    """Squared Sampson distances ``(B, N)`` of homogeneous points ``(B, 3, N)``."""
+    Ex1 = E @ h1
+    Etx2 = E.transpose(-2, -1) @ h2
+    num = (h2 * Ex1).sum(1) ** 2
+    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
     return num / den.clamp_min(_EPS)
 
 
@@ -247,22 +289,23 @@ def _weighted_median(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 
 def _normalizer(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """Hartley normalisation ``(B, 3, 3)`` from the weighted centroid and mean distance (differentiable)."""
+    """Hartley normalisation ``(B, 3, 3)`` of points ``x (B, 2, N)`` from the weighted centroid and mean distance
+    (differentiable)."""
     ws = w.sum(1, keepdim=True).clamp_min(_EPS)
-    c = (x * w[..., None]).sum(1) / ws
-    dist = ((x - c[:, None]).pow(2).sum(-1).clamp_min(1e-18).sqrt() * w).sum(1, keepdim=True) / ws
+    c = (x * w[:, None]).sum(2) / ws  # (B, 2)
+    dist = ((x - c[..., None]).pow(2).sum(1).clamp_min(1e-18).sqrt() * w).sum(1, keepdim=True) / ws
     s = (2.0 ** 0.5) / dist.clamp_min(1e-9)
     z, o = torch.zeros_like(s), torch.ones_like(s)
     return torch.cat([s, z, -s * c[:, :1], z, s, -s * c[:, 1:], z, z, o], dim=1).reshape(-1, 3, 3)
 
 
-def _eight_point(x1: torch.Tensor, x2: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    T1, T2 = _normalizer(x1, w), _normalizer(x2, w)
-    p1 = _homog(x1) @ T1.transpose(-2, -1)
-    p2 = _homog(x2) @ T2.transpose(-2, -1)
-    A = (p2[..., :, None] * p1[..., None, :]).flatten(-2)  # (B, N, 9): row-major E
+def _eight_point(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Weighted normalised 8-point on homogeneous points ``(B, 3, N)``."""
+    T1, T2 = _normalizer(h1[:, :2], w), _normalizer(h2[:, :2], w)
+    p1, p2 = T1 @ h1, T2 @ h2
+    A = (p2[:, :, None] * p1[:, None, :]).flatten(1, 2)  # (B, 9, N): row-major E
     wn = w / w.sum(1, keepdim=True).clamp_min(_EPS)
-    M = A.transpose(-2, -1) @ (A * wn[..., None])
+    M = (A * wn[:, None]) @ A.transpose(1, 2)
     # A tiny, distinct ridge keeps the eigenvalues apart in exactly degenerate cases (finite gradients).
     eye = torch.eye(9, dtype=M.dtype, device=M.device)
     tr = (M * eye).sum((-2, -1))[:, None, None]  # the trace (diagonal() exports badly to ONNX in float64)
@@ -297,26 +340,27 @@ def essential_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: 
     _check_points(x1, x2, weights)
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
-    if isinstance(sigma, torch.Tensor):
-        if sigma.numel() not in (1, x1.shape[0]):
-            raise ValueError(f"sigma must be a float or a (B,) tensor, got shape {tuple(sigma.shape)}")
-    elif not sigma > 0:
-        raise ValueError(f"sigma must be > 0, got {sigma}")
+    _check_sigma(sigma, x1.shape[0])
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
-        a, b = x1.double(), x2.double()
-        w = torch.ones_like(a[..., 0]) if weights is None else weights.double().clamp_min(0.0)
-        w = w + 1e-6 * w.detach().mean(1, keepdim=True).clamp_min(_EPS)
-        E = _eight_point(a, b, w)
-        s2 = (sigma.detach().double().reshape(-1, 1) ** 2 if isinstance(sigma, torch.Tensor)
-              else a.new_full((1, 1), float(sigma) ** 2))
-        for _ in range(iterations - 1):
-            with torch.no_grad():  # Cauchy weights; the scale anneals from the median residual down to sigma
-                d2 = sampson_distance(a, b, E)
-                scale = torch.maximum(_weighted_median(d2, w), s2.expand_as(d2[:, :1]))
-                rob = 1.0 / (1.0 + d2 / scale)
-            E = _eight_point(a, b, w * rob)
+        h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
+        w = torch.ones_like(h1[:, 0]) if weights is None else weights.double().clamp_min(0.0)
+        E = _essential_cf(h1, h2, w, iterations, _robust_s2(sigma, h1))
     return E.to(dtype)
+
+
+def _essential_cf(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor, iterations: int,
+                  s2: torch.Tensor) -> torch.Tensor:
+    """:func:`essential_from_correspondences` on homogeneous points ``(B, 3, N)`` (float64, autocast off)."""
+    w = w + 1e-6 * w.detach().mean(1, keepdim=True).clamp_min(_EPS)
+    E = _eight_point(h1, h2, w)
+    for _ in range(iterations - 1):
+        with torch.no_grad():  # Cauchy weights; the scale anneals from the median residual down to sigma
+            d2 = _sampson_cf(h1, h2, E)
+            scale = torch.maximum(_weighted_median(d2, w), s2.expand_as(d2[:, :1]))
+            rob = 1.0 / (1.0 + d2 / scale)
+        E = _eight_point(h1, h2, w * rob)
+    return E
 
 
 def _polar(R: torch.Tensor, steps: int = 6) -> torch.Tensor:
@@ -346,38 +390,45 @@ def motion_from_essential(E: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor,
         raise ValueError(f"E must be (B, 3, 3) with B = {x1.shape[0]}, got {got}")
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
-        E = E.double()
-        E = E / (E.pow(2).sum((-2, -1), keepdim=True) / 2).sqrt().clamp_min(_EPS)
-        c = E.transpose(-2, -1)  # rows = columns of E
-        crosses = torch.stack([_cross(c[:, 0], c[:, 1]), _cross(c[:, 1], c[:, 2]),
-                               _cross(c[:, 2], c[:, 0])], dim=1)  # (B, 3, 3)
-        k = vector_norm(crosses, -1).argmax(dim=1)
-        t = crosses.gather(1, k[:, None, None].expand(-1, 1, 3))[:, 0]
-        t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
-        cof = torch.stack([_cross(E[:, 1], E[:, 2]), _cross(E[:, 2], E[:, 0]),
-                           _cross(E[:, 0], E[:, 1])], dim=1)
-        tx_E = _skew(t) @ E
-        Ra, Rb = _polar(cof - tx_E), _polar(cof + tx_E)
-        Rs = torch.stack([Ra, Ra, Rb, Rb], dim=1)  # (B, 4, 3, 3)
-        ts = torch.stack([t, -t, t, -t], dim=1)  # (B, 4, 3)
-        with torch.no_grad():
-            h1, h2 = _homog(x1.double()), _homog(x2.double())
-            w = torch.ones_like(h1[..., 0]) if weights is None else weights.double()
-            Rx = torch.einsum("bkij,bnj->bkni", Rs, h1)  # (B, 4, N, 3)
-            a = _cross(h2[:, None].expand_as(Rx), Rx)
-            bb = _cross(h2[:, None].expand_as(Rx), ts[:, :, None].expand_as(Rx))
-            d1 = -(a * bb).sum(-1) / (a * a).sum(-1).clamp_min(_EPS)
-            d2 = d1 * Rx[..., 2] + ts[:, :, None, 2]
-            score = (((d1 > 0) & (d2 > 0)).double() * w[:, None]).sum(-1)  # (B, 4)
-            best = score.argmax(dim=1)
-        R = Rs.gather(1, best[:, None, None, None].expand(-1, 1, 3, 3))[:, 0]
-        t = ts.gather(1, best[:, None, None].expand(-1, 1, 3))[:, 0]
+        h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
+        w = torch.ones_like(h1[:, 0]) if weights is None else weights.double()
+        R, t = _motion_cf(E.double(), h1, h2, w)
     return R.to(dtype), t.to(dtype)
 
 
+def _motion_cf(E: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor,
+               w: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """:func:`motion_from_essential` on homogeneous points ``(B, 3, N)`` (float64, autocast off)."""
+    E = E / (E.pow(2).sum((-2, -1), keepdim=True) / 2).sqrt().clamp_min(_EPS)
+    c = E.transpose(-2, -1)  # rows = columns of E
+    crosses = torch.stack([_cross(c[:, 0], c[:, 1]), _cross(c[:, 1], c[:, 2]),
+                           _cross(c[:, 2], c[:, 0])], dim=1)  # (B, 3, 3)
+    k = vector_norm(crosses, -1).argmax(dim=1)
+    t = crosses.gather(1, k[:, None, None].expand(-1, 1, 3))[:, 0]
+    t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
+    cof = torch.stack([_cross(E[:, 1], E[:, 2]), _cross(E[:, 2], E[:, 0]),
+                       _cross(E[:, 0], E[:, 1])], dim=1)
+    tx_E = _skew(t) @ E
+    Ra, Rb = _polar(cof - tx_E), _polar(cof + tx_E)
+    Rs = torch.stack([Ra, Ra, Rb, Rb], dim=1)  # (B, 4, 3, 3)
+    ts = torch.stack([t, -t, t, -t], dim=1)  # (B, 4, 3)
+    with torch.no_grad():
+        Rx = Rs @ h1[:, None]  # (B, 4, 3, N)
+        q = h2[:, None].expand_as(Rx)
+        a = _cross_cf(q, Rx)
+        bb = _cross_cf(q, ts[..., None].expand_as(Rx))
+        d1 = -(a * bb).sum(2) / (a * a).sum(2).clamp_min(_EPS)  # (B, 4, N) depth in the target
+        d2 = d1 * Rx[:, :, 2] + ts[:, :, 2:3]
+        score = (((d1 > 0) & (d2 > 0)).to(w.dtype) * w[:, None]).sum(-1)  # (B, 4)
+        best = score.argmax(dim=1)
+    R = Rs.gather(1, best[:, None, None, None].expand(-1, 1, 3, 3))[:, 0]
+    t = ts.gather(1, best[:, None, None].expand(-1, 1, 3))[:, 0]
+    return R, t
+
+
 def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor] = None,
-                              iterations: int = 3, sigma: float = 1e-2,
-                              refine_steps: int = 0) -> Tuple[torch.Tensor, torch.Tensor]:
+                              iterations: int = 3, sigma: float | torch.Tensor = 1e-2, refine_steps: int = 0,
+                              implicit_grad: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
     """Relative pose ``T_tgt_src`` from calibrated correspondences (weighted 8-point + IRLS + cheirality).
 
     Args:
@@ -387,21 +438,39 @@ def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optio
         iterations: IRLS solves (see :func:`essential_from_correspondences`).
         sigma: robust scale in calibrated units.
         refine_steps: Gauss-Newton steps on the Sampson error after the 8-point (:func:`refine_pose_sampson`).
+        implicit_grad: with ``refine_steps > 0``, the gradient is that of the refined optimum (the last step of
+            :func:`refine_pose_sampson` with ``implicit_grad=True``): the 8-point, IRLS and cheirality solve that
+            starts it run without recording a graph.
 
     Returns:
         ``R (B, 3, 3)`` and unit ``t (B, 3)``. Without translation (pure rotation) ``t`` is undetermined (any unit
         vector) while ``R`` stays finite; the scene must not be planar with all points on one plane.
     """
-    E = essential_from_correspondences(x1, x2, weights, iterations, sigma)
-    R, t = motion_from_essential(E, x1, x2, weights)
+    _check_points(x1, x2, weights)
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    _check_sigma(sigma, x1.shape[0])
+    dtype = x1.dtype
+    with torch.autocast(device_type=x1.device.type, enabled=False):
+        h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
+        w = torch.ones_like(h1[:, 0]) if weights is None else weights.double().clamp_min(0.0)
+        R, t = _pose_cf(h1, h2, w, iterations, _robust_s2(sigma, h1), refine_steps, implicit_grad)
+    return R.to(dtype), t.to(dtype)
+
+
+def _pose_cf(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor, iterations: int, s2: torch.Tensor,
+             refine_steps: int, implicit_grad: bool) -> Tuple[torch.Tensor, torch.Tensor]:
+    implicit = implicit_grad and refine_steps > 0
+    with torch.no_grad() if implicit else contextlib.nullcontext():
+        R, t = _motion_cf(_essential_cf(h1, h2, w, iterations, s2), h1, h2, w)
     if refine_steps > 0:
-        R, t = refine_pose_sampson(x1, x2, R, t, weights, refine_steps, sigma)
+        R, t = _refine_cf(h1, h2, R, t, w, refine_steps, s2, implicit)
     return R, t
 
 
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
                    iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0,
-                   stride: int = 1) -> Tuple[torch.Tensor, torch.Tensor]:
+                   stride: int = 1, implicit_grad: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
     """Relative pose from a dense flow field and intrinsics (every pixel a correspondence).
 
     Pixels whose target ``x + w`` falls outside the image get weight 0.
@@ -415,6 +484,7 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         refine_steps: Gauss-Newton steps on the Sampson error after the 8-point.
         stride: use every ``stride``-th pixel in each direction (1 = all): the solve's cost falls with
             ``stride**2`` while a dense flow field keeps far more correspondences than the 5 unknowns need.
+        implicit_grad: see :func:`pose_from_correspondences` (only with ``refine_steps > 0``).
 
     Returns:
         ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``.
@@ -432,6 +502,12 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
     if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != (B, 1, H, W)):
         got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
         raise ValueError(f"weights must be (B, 1, H, W) = ({B}, 1, {H}, {W}), got {got}")
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    n_points = ((H + stride - 1) // stride) * ((W + stride - 1) // stride)
+    if n_points < 8:
+        raise ValueError(f"the 8-point solve needs at least 8 correspondences, got N = {n_points} "
+                         f"({H}x{W} pixels, stride {stride})")
     with torch.autocast(device_type=flow.device.type, enabled=False):
         flow = flow.float() if flow.dtype in (torch.float16, torch.bfloat16) else flow
         K = K.to(flow.dtype)
@@ -443,10 +519,15 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
             inside = inside[..., ::stride, ::stride]
             weights = None if weights is None else weights[..., ::stride, ::stride]
         Kinv = torch.linalg.inv(K)
-        x1 = (_homog(grid.flatten(2).transpose(1, 2)) @ Kinv.transpose(-2, -1))[..., :2]
-        x2 = (_homog(tgt.flatten(2).transpose(1, 2)) @ Kinv.transpose(-2, -1))[..., :2]
+        ones = grid.new_ones(B, 1, grid.shape[-2] * grid.shape[-1])
+        x1 = (Kinv @ torch.cat([grid.flatten(2), ones], dim=1))[:, :2]  # (B, 2, N) calibrated
+        x2 = (Kinv @ torch.cat([tgt.flatten(2), ones], dim=1))[:, :2]
         w = inside.flatten(1).to(flow.dtype)
         if weights is not None:
             w = w * weights.flatten(1).to(flow.dtype)
         sigma = sigma_px / (0.5 * (K[:, 0, 0] + K[:, 1, 1]).abs()).clamp_min(_EPS)  # (B,) calibrated units
-        return pose_from_correspondences(x1, x2, w, iterations, sigma, refine_steps)
+        ones = ones.double()
+        h1, h2 = torch.cat([x1.double(), ones], dim=1), torch.cat([x2.double(), ones], dim=1)
+        R, t = _pose_cf(h1, h2, w.double().clamp_min(0.0), iterations, _robust_s2(sigma, h1), refine_steps,
+                        implicit_grad)
+    return R.to(flow.dtype), t.to(flow.dtype)

@@ -181,3 +181,36 @@ class TestRefinePoseSampson:
         R1, t1 = fmgeo.pose_from_correspondences(x1, x2n, w, refine_steps=4)
         (R1.sum() + t1.sum()).backward()
         assert torch.isfinite(w.grad).all() and torch.isfinite(x2n.grad).all()
+
+    def test_implicit_grad_same_values_and_the_gradient_of_the_optimum(self):
+        # at a converged solution the one-step (implicit-function) gradient equals the unrolled one
+        x1, x2, R, t = _scene(3, 200, 15, depth=(2.0, 5.0))
+        g = torch.Generator().manual_seed(4)
+        x2n = (x2 + torch.randn(x2.shape, generator=g, dtype=x2.dtype) * 2e-3).requires_grad_()
+        w = torch.rand(3, 200, generator=g, dtype=x1.dtype).add(0.5).requires_grad_()
+        probe_R = torch.randn(3, 3, 3, generator=g, dtype=x1.dtype)
+        probe_t = torch.randn(3, 3, generator=g, dtype=x1.dtype)
+        out = {}
+        for implicit in (False, True):
+            R1, t1 = fmgeo.pose_from_correspondences(x1, x2n, w, refine_steps=12, implicit_grad=implicit)
+            gx, gw = torch.autograd.grad((R1 * probe_R).sum() + (t1 * probe_t).sum(), (x2n, w))
+            out[implicit] = (R1.detach(), t1.detach(), gx, gw)
+        assert torch.allclose(out[False][0], out[True][0], atol=1e-12)
+        assert torch.allclose(out[False][1], out[True][1], atol=1e-12)
+        for a, b in zip(out[False][2:], out[True][2:]):
+            assert torch.isfinite(b).all()
+            assert (a - b).norm() < 0.01 * a.norm(), ((a - b).norm(), a.norm())
+
+    def test_implicit_grad_records_one_step(self):
+        # the implicit gradient does not depend on the starting pose: it is the gradient of the optimum
+        x1, x2, R, t = _scene(2, 100, 16)
+        x2n = (x2 + 1e-3).requires_grad_()
+        Rp = fmgeo.axis_angle_to_matrix(torch.full((2, 3), 0.01, dtype=R.dtype)) @ R
+        grads = []
+        for R0 in (R, Rp):
+            R0 = R0.clone().requires_grad_()
+            R1, t1 = fmgeo.refine_pose_sampson(x1, x2n, R0, t, steps=10, implicit_grad=True)
+            gx, gR0 = torch.autograd.grad(R1.sum() + t1.sum(), (x2n, R0), allow_unused=True)
+            assert gR0 is None or gR0.abs().max() == 0
+            grads.append(gx)
+        assert torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-8)
