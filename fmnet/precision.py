@@ -7,7 +7,8 @@ saying so in a log line:
 
 - CPU: bf16 when oneDNN reports bf16 support (``torch.ops.mkldnn._is_mkldnn_bf16_supported()``) *and* the CPU has
   AMX tiles for bf16 (``amx_bf16`` in ``/proc/cpuinfo``); without AMX, AVX-512-BF16 alone made the small network
-  no faster than fp32 in our measurements, and CPUs without either emulate bf16 slowly;
+  no faster than fp32 in our measurements, and CPUs without either emulate bf16 very slowly (on an AMD EPYC with
+  AVX2 only: predict 41x and a training step 9.7x the fp32 time, docs/performance.md);
 - CUDA: bf16 when ``torch.cuda.is_bf16_supported()`` (Ampere and later), else fp32.
 
 The choice of the defaults is measured in docs/performance.md (bench/precision.py): on an AMX CPU bf16 keeps the
@@ -110,7 +111,8 @@ def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str
     ok, why = bf16_native(device)
     if precision == "bf16":
         if not ok:
-            log.warning("precision bf16 on %s: %s; it runs emulated and may be slower than fp32", device, why)
+            log.warning("precision bf16 on %s: %s; it runs emulated, which was measured 41x slower than fp32 for "
+                        "predict on an AVX2-only CPU (docs/performance.md): use 'auto' or 'fp32'", device, why)
         return "bf16"
     choice = "bf16" if ok else "fp32"
     log.info("precision auto on %s: %s (%s)", torch.device(device).type, choice, why)

@@ -20,7 +20,7 @@ from fmnet.train.data import (StreamSampler, augment_images, build_dataset, chec
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from fmnet.train.export import export_run, load_any_model, sha256_of
 from fmnet.train.logger import TRAIN_COLUMNS, VAL_COLUMNS, CsvLog, TrainLogger
-from fmnet.train.loop import TrainResult, check_data, model_from_config, train
+from fmnet.train.loop import TrainResult, check_data, model_from_config, resolve_amp, train
 from fmnet.train.objective import normalized_depth, stage_loss, step_metrics
 from fmnet.train.schedule import lr_factor, scheduler_from_stage
 from fmnet.train.visualize import colorize_flow, colorize_scalar, training_panel, write_png
@@ -31,7 +31,7 @@ __all__ = [
     "OptimSection", "LogSection", "StageConfig", "parse_size", "config_from_dict", "config_to_dict",
     "load_config", "apply_overrides",
     # loop
-    "train", "TrainResult", "check_data", "model_from_config",
+    "train", "TrainResult", "check_data", "model_from_config", "resolve_amp",
     # data
     "StreamSampler", "check_data_path", "build_dataset", "make_loader", "step_generator", "prepare_batch", "augment_images",
     "perturb_pose",

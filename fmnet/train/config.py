@@ -177,10 +177,12 @@ class OptimSection:
         betas: Adam betas.
         weight_decay: Adam weight decay.
         grad_clip: clip the gradient norm to this value (0 = off).
-        amp: ``"none"``, ``"bf16"`` or ``"fp16"``: the training forward under ``torch.autocast``. ``"bf16"``
-            applies on the CPU (fast where it has AMX units: a training step in about 0.6-0.75x the fp32 time,
-            docs/performance.md; emulated and slower elsewhere, with a warning) and on CUDA; ``"fp16"`` on CUDA
-            only, with the GradScaler (on a CPU it trains in fp32, with a warning). The geometry stays float32
+        amp: ``"none"``, ``"auto"``, ``"bf16"`` or ``"fp16"``: the training forward under ``torch.autocast``.
+            ``"bf16"`` applies on the CPU (faster where it has AMX units: a training step in 0.72-0.87x the
+            fp32 time, docs/performance.md; emulated elsewhere, with a warning: 9.7x *slower* on an AVX2-only CPU)
+            and on CUDA; ``"auto"`` is bf16 where the device runs it natively (AMX CPU, CUDA with bf16) and
+            ``"none"`` elsewhere (``fmnet.train.resolve_amp``); ``"fp16"`` on CUDA only, with the GradScaler (on a
+            CPU it trains in fp32, with a warning). The geometry stays float32
             (fmgeo/_amp.py) and the losses are computed in float32; validation runs in fp32.
         known_pose_prob: share of targets whose ground-truth pose (plus noise) is given to the network.
         pose_noise_rot_deg: std of the rotation noise (degrees) added to known poses.
@@ -403,7 +405,8 @@ def _check_values(cfg: TrainConfig) -> None:
     need(o.lr > 0, f"optim.lr must be > 0, got {o.lr}")
     need(len(o.betas) == 2 and all(isinstance(b, (int, float)) and 0 <= b < 1 for b in o.betas),
          f"optim.betas: expected two numbers in [0, 1), got {list(o.betas)}")
-    need(o.amp in ("none", "bf16", "fp16"), f"optim.amp: expected 'none', 'bf16' or 'fp16', got {o.amp!r}")
+    need(o.amp in ("none", "auto", "bf16", "fp16"),
+         f"optim.amp: expected 'none', 'auto', 'bf16' or 'fp16', got {o.amp!r}")
     need(0.0 <= o.known_pose_prob <= 1.0, f"optim.known_pose_prob must be in [0, 1], got {o.known_pose_prob}")
     need(o.grad_clip >= 0, f"optim.grad_clip must be >= 0, got {o.grad_clip}")
     need(o.pose_noise_rot_deg >= 0 and o.pose_noise_trans_deg >= 0, "optim.pose_noise_*_deg must be >= 0")

@@ -45,7 +45,7 @@ from fmnet.train.objective import stage_loss, step_metrics
 from fmnet.train.schedule import scheduler_from_stage
 from fmnet.train.visualize import training_panel, write_png
 
-__all__ = ["TrainResult", "model_from_config", "check_data", "train"]
+__all__ = ["TrainResult", "model_from_config", "check_data", "resolve_amp", "train"]
 
 log = logging.getLogger(__name__)
 
@@ -228,33 +228,55 @@ def _forward_stage(stage: str) -> str:
     return {"flow": "flow", "depth": "depth", "fusion": "depth", "joint": "all"}[stage]
 
 
+def resolve_amp(amp: str, device: torch.device | str) -> str:
+    """What ``optim.amp`` runs on ``device``: ``"none"``, ``"bf16"`` or ``"fp16"``.
+
+    ``"auto"`` is bf16 where the device runs it natively (:func:`fmnet.precision.bf16_native`: a CPU with AMX bf16
+    units, a CUDA GPU with bf16) and ``"none"`` elsewhere; ``"fp16"`` off CUDA is ``"none"``; an explicit
+    ``"bf16"`` is kept everywhere (emulated, and far slower, where the hardware lacks it).
+    """
+    dev = torch.device(device)
+    if amp == "auto":
+        from fmnet.precision import bf16_native
+
+        return "bf16" if bf16_native(dev)[0] else "none"
+    if amp == "fp16" and dev.type != "cuda":
+        return "none"
+    return amp
+
+
 def _autocast(cfg: TrainConfig, device: torch.device) -> contextlib.AbstractContextManager:
-    """Autocast of the training forward for ``optim.amp``: bf16 on CPU and CUDA, fp16 on CUDA (with the
-    GradScaler); fp16 on a CPU trains in fp32 (warned once by :func:`_check_amp`)."""
-    amp = cfg.optim.amp
-    if amp == "none" or (amp == "fp16" and device.type != "cuda"):
+    """Autocast of the training forward for ``optim.amp`` (:func:`resolve_amp`): bf16 on CPU and CUDA, fp16 on
+    CUDA (with the GradScaler); fp16 on a CPU trains in fp32 (warned once by :func:`_check_amp`)."""
+    amp = resolve_amp(cfg.optim.amp, device)
+    if amp == "none":
         return contextlib.nullcontext()
     dtype = torch.bfloat16 if amp == "bf16" else torch.float16
     return torch.autocast(device_type=device.type, dtype=dtype)
 
 
 def _check_amp(cfg: TrainConfig, device: torch.device) -> None:
-    """Log what ``optim.amp`` does on this device (and warn where it cannot apply)."""
+    """Log what ``optim.amp`` does on this device (and warn where it cannot apply or is slow)."""
     amp = cfg.optim.amp
     if amp == "none":
         return
-    if amp == "fp16" and device.type != "cuda":
-        log.warning("optim.amp = 'fp16' applies on CUDA only; training on %s in fp32 (use 'bf16' on a CPU)",
-                    device.type)
-        return
-    if amp == "bf16":
-        from fmnet.precision import bf16_native
+    from fmnet.precision import bf16_native
 
-        ok, why = bf16_native(device)
-        if not ok:
-            log.warning("optim.amp = 'bf16' on %s: %s; bf16 runs emulated and may be slower than 'none'",
-                        device.type, why)
-            return
+    ok, why = bf16_native(device)
+    if amp == "auto":
+        log.info("optim.amp = 'auto' on %s: %s (%s)", device.type, resolve_amp(amp, device), why)
+        if ok:
+            log.info("optim.amp: training forward under torch.autocast(bfloat16) on %s", device.type)
+        return
+    if amp == "fp16" and device.type != "cuda":
+        log.warning("optim.amp = 'fp16' applies on CUDA only; training on %s in fp32 (use 'bf16' or 'auto' on a "
+                    "CPU)", device.type)
+        return
+    if amp == "bf16" and not ok:
+        log.warning("optim.amp = 'bf16' on %s: %s; bf16 runs emulated, which was measured 9.7x slower per "
+                    "training step than 'none' on an AVX2-only CPU (docs/performance.md): use 'auto' or 'none'",
+                    device.type, why)
+        return
     log.info("optim.amp = %r: training forward under torch.autocast on %s%s", amp, device.type,
              " with the GradScaler" if amp == "fp16" else "")
 
@@ -361,7 +383,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
     total = cfg.total_steps
     bar = tqdm(total=total, initial=state["step"], desc="train", disable=quiet or not info.is_main,
                dynamic_ncols=True)
-    scaler = torch.amp.GradScaler("cuda", enabled=dev.type == "cuda" and cfg.optim.amp == "fp16")
+    scaler = torch.amp.GradScaler("cuda", enabled=resolve_amp(cfg.optim.amp, dev) == "fp16")
     _check_amp(cfg, dev)
     bare: FMD = model
 

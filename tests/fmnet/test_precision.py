@@ -79,7 +79,7 @@ def test_predict_precision_argument(pair):
 
 def test_auto_falls_back_without_amx(monkeypatch, caplog):
     caps = dict(precision.cpu_capabilities())
-    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": False})
+    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": False, "mkldnn_bf16": True})
     with caplog.at_level(logging.INFO, logger="fmnet.precision"):
         assert precision.resolve_precision("auto", "cpu") == "fp32"
     assert "no AMX bf16" in caplog.text
@@ -109,3 +109,33 @@ def test_training_loop_autocast_on_cpu():
             assert torch.is_autocast_enabled("cpu") is enabled, amp
             if enabled:
                 assert torch.get_autocast_dtype("cpu") == torch.bfloat16
+
+
+def test_training_amp_auto_follows_the_hardware(monkeypatch, caplog):
+    import dataclasses
+
+    from fmnet.train import TrainConfig, resolve_amp
+    from fmnet.train.loop import _autocast, _check_amp
+
+    caps = dict(precision.cpu_capabilities())
+    cpu = torch.device("cpu")
+    cfg = TrainConfig()
+    auto = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, amp="auto"))
+    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": False, "mkldnn_bf16": False})
+    assert resolve_amp("auto", cpu) == "none"
+    with _autocast(auto, cpu):
+        assert not torch.is_autocast_enabled("cpu")
+    with caplog.at_level(logging.INFO, logger="fmnet.train.loop"):
+        _check_amp(auto, cpu)
+    assert "'auto' on cpu: none" in caplog.text
+    caplog.clear()
+    bf16 = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, amp="bf16"))
+    with caplog.at_level(logging.WARNING, logger="fmnet.train.loop"):
+        _check_amp(bf16, cpu)
+    assert "emulated" in caplog.text and "'auto'" in caplog.text
+    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": True, "mkldnn_bf16": True})
+    assert resolve_amp("auto", cpu) == "bf16"
+    with _autocast(auto, cpu):
+        assert torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+    assert resolve_amp("fp16", cpu) == "none" and resolve_amp("none", cpu) == "none"
+    assert resolve_amp("bf16", cpu) == "bf16"
