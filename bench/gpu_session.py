@@ -60,7 +60,11 @@ def _amp(kind: str, dev: torch.device):
 
 
 def _kinds(dev: torch.device) -> list[str]:
-    return ["fp32", "bf16", "fp16"] if dev.type == "cuda" else ["fp32", "bf16"]
+    """Precisions timed: fp16 on CUDA only; bf16 only where the device runs it natively (an emulated bf16 took
+    41x the fp32 predict on an AVX2-only CPU, which would eat a rehearsal's budget)."""
+    from fmnet.precision import bf16_native
+
+    return ["fp32"] + (["bf16"] if bf16_native(dev)[0] else []) + (["fp16"] if dev.type == "cuda" else [])
 
 
 def time_predict(dev: torch.device, reps: int) -> dict[str, float]:
@@ -96,7 +100,7 @@ def time_predict(dev: torch.device, reps: int) -> dict[str, float]:
 def time_training(dev: torch.device, batch: int, size: tuple[int, int], steps: int) -> dict[str, float]:
     W, H = size
     out = {}
-    for kind in ["none", "bf16", "fp16"] if dev.type == "cuda" else ["none", "bf16"]:
+    for kind in [{"fp32": "none"}.get(k, k) for k in _kinds(dev)]:
         torch.manual_seed(0)
         model = FMD(PRESETS["small"]()).to(dev).train()
         opt = torch.optim.Adam(model.parameters(), lr=1e-4)
@@ -256,7 +260,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--train-size", type=_size, default=(256, 192))
     ap.add_argument("--timing-steps", type=int, default=10)
-    ap.add_argument("--amp", default="bf16", choices=("none", "bf16", "fp16"))
+    ap.add_argument("--amp", default="auto", choices=("none", "auto", "bf16", "fp16"),
+                    help="optim.amp of the training run (default auto: bf16 where native, else none)")
     ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 2))
     ap.add_argument("--val-every", type=int, default=200)
     ap.add_argument("--run-dir", default="/tmp/fmd_gpu_run")
@@ -283,6 +288,9 @@ def main(argv=None) -> int:
     log.info("training: %s", {k: round(v, 3) for k, v in res.items() if k.startswith("train")})
     (out / "timings.json").write_text(json.dumps(res, indent=2))
     left = args.minutes * 60 - (time.time() - t0) - args.reserve
+    from fmnet.train import resolve_amp
+
+    args.amp = resolve_amp(args.amp, dev)
     key = f"train_samples_per_s_{args.amp}"
     if max(left, args.min_train) > 20:
         res.update(train_for(args, dev, max(left, args.min_train), res.get(key, res["train_samples_per_s_none"])))

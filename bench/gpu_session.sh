@@ -9,7 +9,7 @@
 #    docs/performance.md); on a CPU with them installed already, skipped;
 # 2. runs the CUDA-marked tests (`pytest -m cuda`, tests/test_cuda.py; they skip without a GPU);
 # 3. bench/gpu_session.py: predict at 320x256 in fp32 / bf16 / fp16 autocast, training samples/s with
-#    amp none / bf16 / fp16, then `fmd train` from the shipped weights with optim.amp = bf16 for the minutes left;
+#    amp none / bf16 / fp16, then `fmd train` from the shipped weights with optim.amp = auto (bf16 on the GPU) for the minutes left;
 # 4. leaves in $OUT exactly 8 files (at most 8 come back from a device run): session.log (everything printed,
 #    the timing table and the training config included), pytest.log, timings.json, train.log, train.csv, val.csv,
 #    val.md (the validation table) and fmd_gpu.pt (the best weights of the run).

@@ -160,8 +160,7 @@ def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
     _check_points(x1, x2, weights)
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
-        h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
-        w = torch.ones_like(h1[:, 0]) if weights is None else weights.double().clamp_min(0.0)
+        h1, h2, w = _points_cf(x1, x2, weights)
         R, t = _refine_cf(h1, h2, R.double(), t.double(), w, steps, _robust_s2(sigma, h1), implicit_grad)
     return R.to(dtype), t.to(dtype)
 
@@ -247,6 +246,22 @@ def _check_points(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Te
     if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != tuple(x1.shape[:2])):
         got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
         raise ValueError(f"weights must be (B, N) = {tuple(x1.shape[:2])}, got {got}")
+
+
+def _points_cf(x1: torch.Tensor, x2: torch.Tensor,
+               weights: Optional[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """float64 homogeneous ``(B, 3, N)`` points and non-negative ``(B, N)`` weights (all 1 when None)."""
+    h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
+    w = torch.ones_like(h1[:, 0]) if weights is None else weights.double().clamp_min(0.0)
+    return h1, h2, w
+
+
+def _check_solve(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor], iterations: int,
+                 sigma: float | torch.Tensor) -> None:
+    _check_points(x1, x2, weights)
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    _check_sigma(sigma, x1.shape[0])
 
 
 def _check_sigma(sigma: float | torch.Tensor, batch: int) -> None:
@@ -337,14 +352,10 @@ def essential_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: 
         ``(B, 3, 3)`` essential matrix with ``x2^T E x1 = 0``, scaled so its non-zero singular values are about 1
         (float64 inside; the dtype of ``x1`` out).
     """
-    _check_points(x1, x2, weights)
-    if iterations < 1:
-        raise ValueError(f"iterations must be >= 1, got {iterations}")
-    _check_sigma(sigma, x1.shape[0])
+    _check_solve(x1, x2, weights, iterations, sigma)
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
-        h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
-        w = torch.ones_like(h1[:, 0]) if weights is None else weights.double().clamp_min(0.0)
+        h1, h2, w = _points_cf(x1, x2, weights)
         E = _essential_cf(h1, h2, w, iterations, _robust_s2(sigma, h1))
     return E.to(dtype)
 
@@ -446,14 +457,10 @@ def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optio
         ``R (B, 3, 3)`` and unit ``t (B, 3)``. Without translation (pure rotation) ``t`` is undetermined (any unit
         vector) while ``R`` stays finite; the scene must not be planar with all points on one plane.
     """
-    _check_points(x1, x2, weights)
-    if iterations < 1:
-        raise ValueError(f"iterations must be >= 1, got {iterations}")
-    _check_sigma(sigma, x1.shape[0])
+    _check_solve(x1, x2, weights, iterations, sigma)
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
-        h1, h2 = _homog_cf(x1.double()), _homog_cf(x2.double())
-        w = torch.ones_like(h1[:, 0]) if weights is None else weights.double().clamp_min(0.0)
+        h1, h2, w = _points_cf(x1, x2, weights)
         R, t = _pose_cf(h1, h2, w, iterations, _robust_s2(sigma, h1), refine_steps, implicit_grad)
     return R.to(dtype), t.to(dtype)
 
