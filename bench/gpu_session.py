@@ -39,8 +39,6 @@ import torch
 
 import fmgeo
 import fmnet
-from fmnet.config import PRESETS
-from fmnet.model import FMD
 from fmnet.precision import cpu_capabilities
 
 from _profiling import random_training_batch  # bench/ is the script folder, first on sys.path
@@ -102,7 +100,7 @@ def time_training(dev: torch.device, batch: int, size: tuple[int, int], steps: i
     out = {}
     for kind in [{"fp32": "none"}.get(k, k) for k in _kinds(dev)]:
         torch.manual_seed(0)
-        model = FMD(PRESETS["small"]()).to(dev).train()
+        model = fmnet.load(device=dev).train()  # the shipped network: its pose solver and depth anchor included
         opt = torch.optim.Adam(model.parameters(), lr=1e-4)
         scaler = torch.amp.GradScaler("cuda", enabled=kind == "fp16")
         b = random_training_batch(batch, H, W, dev)
@@ -143,18 +141,22 @@ threads = {threads}
 [model]
 preset = "small"
 init = "{init}"
+pose_solver = "{pose_solver}"
+depth_anchor = "{depth_anchor}"
+pose_refine_steps = {pose_refine_steps}
 
 [data]
 format = "synthetic"
 size = "{size}"
 num_workers = {workers}
-options = {{ length = 1000000, seed = 3 }}
+# the data distribution of the shipped runs 7 and 8 (fmnet/configs/cpu_small_wide_forward_run8.toml)
+options = {{ length = 1000000, seed = 3, preset = "wide", generator = {{ fov_deg = [30, 100], scene_kinds = ["room", "street", "street"], motions = ["forward", "forward", "forward", "sideways", "orbit", "roll", "random", "pan"] }} }}
 
 [val]
 format = "synthetic"
 samples = 12
 every = {val_every}
-options = {{ length = 12, seed = 1000 }}
+options = {{ length = 12, seed = 2000, preset = "heldout" }}
 
 [optim]
 batch_size = {batch}
@@ -194,8 +196,12 @@ def train_for(args, dev: torch.device, seconds: float, samples_per_s: float) -> 
     depth_steps = max(2, steps - flow_steps)
     cfg_path = Path(args.run_dir + ".toml")  # printed into the log: at most 8 files come back from a device run
     init = Path(fmnet.__file__).resolve().parent / "weights" / "fmd_default.pt"
+    from fmnet.checkpoint import read_checkpoint
+
+    shipped = read_checkpoint(init)["config"]  # the model settings the shipped weights were trained with
     cfg_path.write_text(_CONFIG.format(
-        threads=0 if dev.type == "cuda" else 1, init=init, size=f"{args.train_size[0]}x{args.train_size[1]}",
+        threads=0 if dev.type == "cuda" else 1, init=init, pose_solver=shipped["flow"]["pose_solver"],
+        depth_anchor=shipped["depth"]["anchor"], pose_refine_steps=shipped["flow"]["pose_refine_steps"], size=f"{args.train_size[0]}x{args.train_size[1]}",
         workers=args.workers, val_every=max(2, min(args.val_every, flow_steps)), batch=args.batch, amp=args.amp,
         ckpt_every=max(2, min(200, steps // 4)), flow_steps=flow_steps, depth_steps=depth_steps,
         flow_warmup=min(20, flow_steps // 4), depth_warmup=min(10, depth_steps // 4)))
