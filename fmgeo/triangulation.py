@@ -13,7 +13,7 @@ import math
 import torch
 
 from ._amp import autocast_geometry
-from ._ops import vector_norm
+from ._ops import cross, vector_norm
 from ._checks import check_batch, check_intrinsics, check_same_dtype, check_tensor
 from .camera import _homogeneous_grid, pixel_grid
 
@@ -100,7 +100,7 @@ def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: t
     X = d * rays.reshape(-1, 3, H, W)
     C_t = -(R.transpose(-2, -1) @ t.unsqueeze(-1)).reshape(-1, 3, 1, 1)
     Y = X - C_t
-    sin = vector_norm(torch.linalg.cross(X, Y, dim=1), dim=1, keepdim=True)
+    sin = vector_norm(cross(X, Y, dim=1), dim=1, keepdim=True)
     cos = (X * Y).sum(1, keepdim=True)
     parallax = torch.atan2(sin, cos) * (180.0 / math.pi)  # (rad2deg has no ONNX op)
     z_t = a[:, 2:3] * d + b[:, 2:3]

@@ -68,9 +68,23 @@ class FMDResult:
     parallax_deg: torch.Tensor | None = None
 
 
+def _triangulate_targets(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                         min_parallax_deg: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`fmgeo.triangulate_depth` of every target (float32, float64 for float64 flows): depth, valid and
+    parallax, each ``(B, N, 1, H, W)``."""
+    B, N = flows.shape[:2]
+    H, W = flows.shape[-2:]
+    dt = torch.float64 if flows.dtype == torch.float64 else torch.float32
+    d, ok, par = fmgeo.triangulate_depth(flows.reshape(B * N, 2, H, W).to(dt),
+                                         K.to(dt)[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3),
+                                         R.reshape(B * N, 3, 3).to(dt), t.reshape(B * N, 3).to(dt),
+                                         min_parallax_deg=min_parallax_deg, return_parallax=True)
+    return d.reshape(B, N, 1, H, W), ok.reshape(B, N, 1, H, W), par.reshape(B, N, 1, H, W)
+
+
 def parallax_validity(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
-                      view_mask: torch.Tensor | None = None, min_parallax_deg: float = MIN_PARALLAX_DEG
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+                      view_mask: torch.Tensor | None = None, min_parallax_deg: float = MIN_PARALLAX_DEG,
+                      triangulated: tuple[torch.Tensor, ...] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Which source pixels the motion determines: :func:`fmgeo.triangulate_depth` per target, any target.
 
     Args:
@@ -79,6 +93,8 @@ def parallax_validity(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: 
         R: ``(B, N, 3, 3)``, ``t``: ``(B, N, 3)`` poses ``T_tgt_src`` (any translation length).
         view_mask: optional ``(B, N)`` bool: targets to use (default all).
         min_parallax_deg: the smallest parallax angle of a valid pixel.
+        triangulated: the ``(depth, valid, parallax)`` of every target from an earlier triangulation with the same
+            ``min_parallax_deg`` (``FMD.predict`` shares one between the validity and the depth scale).
 
     Returns:
         ``(valid (B, 1, H, W) bool, parallax_deg (B, 1, H, W) float)``: valid where at least one target
@@ -89,8 +105,10 @@ def parallax_validity(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: 
     dt = torch.float64 if flows.dtype == torch.float64 else torch.float32
     f = flows.reshape(B * N, 2, H, W).to(dt)
     Kn = K.to(dt)[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3)
-    Rn, tn = R.reshape(B * N, 3, 3).to(dt), t.reshape(B * N, 3).to(dt)
-    _, ok = fmgeo.triangulate_depth(f, Kn, Rn, tn, min_parallax_deg=min_parallax_deg)
+    Rn = R.reshape(B * N, 3, 3).to(dt)
+    if triangulated is None:
+        triangulated = _triangulate_targets(flows, K, R, t, min_parallax_deg)
+    ok = triangulated[1].reshape(B * N, 1, H, W)
     # parallax = angle between the source ray and the target ray, both in the source frame
     grid = fmgeo.pixel_grid(H, W, device=f.device, dtype=dt)
     ones = torch.ones(B * N, 1, H, W, device=f.device, dtype=dt)
@@ -109,7 +127,8 @@ def parallax_validity(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: 
 
 def triangulation_scale(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
                         view_mask: torch.Tensor | None = None, min_parallax_deg: float = 1.0,
-                        min_fraction: float = 0.02) -> torch.Tensor:
+                        min_fraction: float = 0.02, triangulated: tuple[torch.Tensor, ...] | None = None
+                        ) -> torch.Tensor:
     """The factor that puts a depth map on the scale of the flow's triangulation with the first valid target.
 
     The median over pixels of ``triangulated / depth``, where :func:`fmgeo.triangulate_depth` of the flow and pose
@@ -119,6 +138,9 @@ def triangulation_scale(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tenso
     Args:
         depth: ``(B, 1, H, W)``; flows ``(B, N, 2, H, W)``; K ``(B, 3, 3)``; R ``(B, N, 3, 3)``; t ``(B, N, 3)``.
         view_mask: optional ``(B, N)`` bool.
+        triangulated: the ``(depth, valid, parallax)`` of every target, ``(B, N, 1, H, W)`` each, from a
+            triangulation with a ``min_parallax_deg`` no larger than this one (its pixels are then selected by
+            ``parallax >= min_parallax_deg``); None triangulates the first valid target here, in float64.
 
     Returns:
         ``(B,)`` scale factors (finite, positive).
@@ -127,9 +149,14 @@ def triangulation_scale(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tenso
     first = torch.zeros(B, dtype=torch.long, device=flows.device) if view_mask is None else \
         view_mask.to(torch.int64).argmax(dim=1).to(flows.device)
     idx = torch.arange(B, device=flows.device)
-    dt = torch.float64
-    tri, ok = fmgeo.triangulate_depth(flows[idx, first].to(dt), K.to(dt), R[idx, first].to(dt), t[idx, first].to(dt),
-                                      min_parallax_deg=min_parallax_deg)
+    if triangulated is None:
+        dt = torch.float64
+        tri, ok = fmgeo.triangulate_depth(flows[idx, first].to(dt), K.to(dt), R[idx, first].to(dt),
+                                          t[idx, first].to(dt), min_parallax_deg=min_parallax_deg)
+    else:
+        tri, ok, par = (x[idx, first] for x in triangulated)
+        dt = tri.dtype
+        ok = ok & (par >= min_parallax_deg)
     d = depth.to(dt)
     ok = ok & (d > 0) & torch.isfinite(d) & (tri > 0)
     scales = torch.ones(B, dtype=depth.dtype, device=depth.device)
@@ -363,10 +390,11 @@ class FMD(nn.Module):
         R, t = out["R"], out["t"]
         T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
         flows = padder.unpad(flow)
-        valid, parallax = parallax_validity(flows, K, R, t, view_mask)
+        tri = _triangulate_targets(flows, K, R, t, MIN_PARALLAX_DEG)  # one triangulation for both uses
+        valid, parallax = parallax_validity(flows, K, R, t, view_mask, triangulated=tri)
         depth = padder.unpad(out["depth"])
         if depth_scale == "triangulation":
-            depth = depth * triangulation_scale(depth, flows, K, R, t, view_mask)[:, None, None, None]
+            depth = depth * triangulation_scale(depth, flows, K, R, t, view_mask, triangulated=tri)[:, None, None, None]
         return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax)
 
     def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:

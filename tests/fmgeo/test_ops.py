@@ -1,8 +1,8 @@
-"""fmgeo._ops.vector_norm: the values of torch's norm, finite (zero) gradients at the zero vector."""
+"""fmgeo._ops: vector_norm (the values of torch's norm, zero gradients at the zero vector) and cross."""
 
 import torch
 
-from fmgeo._ops import vector_norm
+from fmgeo._ops import cross, vector_norm
 
 
 def test_matches_torch_norm():
@@ -18,3 +18,13 @@ def test_gradients():
     z = torch.zeros(1, 3, 2, 2, dtype=torch.float64, requires_grad=True)
     vector_norm(z, 1).sum().backward()
     assert torch.isfinite(z.grad).all() and float(z.grad.abs().max()) == 0.0
+
+
+def test_cross_matches_torch_and_gradcheck():
+    a = torch.randn(2, 3, 4, 5, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(2, 3, 4, 5, dtype=torch.float64, requires_grad=True)
+    assert torch.allclose(cross(a, b, 1), torch.linalg.cross(a, b, dim=1), rtol=1e-12, atol=1e-14)
+    v = torch.randn(6, 3, dtype=torch.float64)
+    w = torch.randn(6, 3, dtype=torch.float64)
+    assert torch.allclose(cross(v, w, -1), torch.linalg.cross(v, w, dim=-1), rtol=1e-12, atol=1e-14)
+    assert torch.autograd.gradcheck(lambda x, y: cross(x, y, 1), (a, b))

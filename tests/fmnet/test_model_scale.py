@@ -52,3 +52,22 @@ def test_predict_depth_scale_option():
     b = m.predict(src, tgt, K)
     ratio = b.depth / a.depth
     assert torch.isfinite(b.depth).all() and torch.allclose(ratio, ratio.flatten()[0].expand_as(ratio), rtol=1e-4)
+
+
+def test_shared_triangulation_gives_the_same_scale():
+    from fmnet.model import MIN_PARALLAX_DEG, _triangulate_targets, parallax_validity
+
+    depth, flows, K, R, t = _scene()
+    flows2, R2, t2 = torch.cat([torch.zeros_like(flows), flows], 1), torch.cat([R, R], 1), torch.cat([t * 0, t], 1)
+    mask = torch.tensor([[False, True], [True, True]])
+    biased = depth * torch.tensor([2.7, 0.4], dtype=torch.float64)[:, None, None, None]
+    for f, r, tt, m in ((flows, R, t, None), (flows2, R2, t2, mask)):
+        tri = _triangulate_targets(f, K, r, tt, MIN_PARALLAX_DEG)
+        assert torch.allclose(triangulation_scale(biased, f, K, r, tt, m, triangulated=tri),
+                              triangulation_scale(biased, f, K, r, tt, m), rtol=1e-9)
+        for a, b in zip(parallax_validity(f, K, r, tt, m, triangulated=tri), parallax_validity(f, K, r, tt, m)):
+            assert torch.equal(a, b)
+    # the pixels are selected by the scale's own threshold: none qualify at 60 deg, so the depth keeps its scale
+    tri = _triangulate_targets(flows, K, R, t, MIN_PARALLAX_DEG)
+    assert torch.equal(triangulation_scale(biased, flows, K, R, t, min_parallax_deg=60.0, triangulated=tri),
+                       torch.ones(2, dtype=torch.float64))
