@@ -115,3 +115,23 @@ class TestCostVolumesUnderAutocast:
         out.sum().backward()
         assert float(out.detach().abs().max()) == 0.0 and bool(torch.isfinite(z.grad).all())
         assert fmgeo.normalize_features(f.detach().to(BF16)).dtype == BF16
+
+
+def test_pose_from_flow_under_autocast_is_the_float32_solve():
+    # a bf16 flow (as the estimators produce under autocast): the solve runs in float64 with autocast off and
+    # returns float32, equal to the float32 solve of the same (bf16-rounded) flow; gradients reach flow and weights
+    g = torch.Generator().manual_seed(5)
+    H, W = 24, 32
+    K = torch.tensor([[[28.0, 0, 15.5], [0, 28.0, 11.5], [0, 0, 1]]])
+    depth = 2 + torch.rand(1, 1, H, W, generator=g)
+    R = fmgeo.axis_angle_to_matrix(torch.tensor([[0.02, -0.01, 0.03]]))
+    t = torch.tensor([[0.3, 0.05, 0.1]])
+    flow = fmgeo.rigid_flow(depth, K, R, t).to(BF16).requires_grad_()
+    w = torch.rand(1, 1, H, W, generator=g).requires_grad_()
+    with _autocast():
+        R1, t1 = fmgeo.pose_from_flow(flow, K, w, 3, 0.5, refine_steps=4, stride=2)
+    assert R1.dtype == torch.float32 and t1.dtype == torch.float32
+    R0, t0 = fmgeo.pose_from_flow(flow.detach().float(), K, w.detach(), 3, 0.5, refine_steps=4, stride=2)
+    assert torch.allclose(R1, R0, atol=1e-6) and torch.allclose(t1, t0, atol=1e-6)
+    (R1.sum() + t1.sum()).backward()
+    assert torch.isfinite(flow.grad.float()).all() and torch.isfinite(w.grad).all() and bool(w.grad.abs().sum() > 0)

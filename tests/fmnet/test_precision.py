@@ -42,10 +42,20 @@ def _run(model, p, amp: bool, known: bool):
     return out, loss.detach(), grads
 
 
-@pytest.mark.parametrize("known", [False, True])
-def test_fmd_forward_backward_bf16_autocast_matches_float32(pair, known):
+def _shipped_like_config():
+    """tiny_config with the shipped network's geometric settings: essential pose solver, 8 Sampson steps, the
+    triangulation depth anchor."""
+    import dataclasses
+
+    c = tiny_config()
+    return c.replace(flow=dataclasses.replace(c.flow, pose_solver="essential", pose_refine_steps=8),
+                     depth=dataclasses.replace(c.depth, anchor="triangulation"))
+
+
+@pytest.mark.parametrize("known,config", [(False, tiny_config), (True, tiny_config), (False, _shipped_like_config)])
+def test_fmd_forward_backward_bf16_autocast_matches_float32(pair, known, config):
     torch.manual_seed(0)
-    model = FMD(tiny_config()).train()
+    model = FMD(config()).train()
     out32, loss32, g32 = _run(model, pair, amp=False, known=known)
     out16, loss16, g16 = _run(model, pair, amp=True, known=known)
     # dtypes: the geometry outputs are float32
@@ -60,7 +70,10 @@ def test_fmd_forward_backward_bf16_autocast_matches_float32(pair, known):
     # gradients: finite, every parameter reached, and pointing the same way as in float32
     assert g16.numel() == g32.numel() and bool(torch.isfinite(g16).all())
     cos = torch.nn.functional.cosine_similarity(g16, g32, dim=0)
-    assert float(cos) > 0.95, f"cosine of bf16 and fp32 gradients {float(cos):.3f}"
+    # the essential solve + 8 Gauss-Newton steps take the bf16-rounded flow (8 significant bits) through a
+    # float64 solve: measured cosine 0.945 for that config, 0.95+ for the regression head
+    bar = 0.9 if config is _shipped_like_config else 0.95
+    assert float(cos) > bar, f"cosine of bf16 and fp32 gradients {float(cos):.3f}"
 
 
 def test_predict_precision_argument(pair):
