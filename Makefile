@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --durations=15
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
 
 # The lowest releases pyproject.toml declares (.ci/floors.txt), in their own venv, and the suite on them.
 FLOORS := .venv-floors
@@ -34,7 +34,7 @@ test-floors:
 	# run in .venv (make test) at the declared export floors
 	$(FLOORS)/bin/python -m pip install -q pytest hypothesis pytest-xdist
 	$(FLOORS)/bin/python -m pip check
-	$(FLOORS)/bin/python -m pytest -q -n 2
+	$(FLOORS)/bin/python -m pytest -q -n 2 --dist worksteal
 
 bench: $(STAMP)
 	$(BIN)/python bench/network.py
