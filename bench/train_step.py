@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     from fmnet.precision import cpu_capabilities
     from fmnet.train.config import load_config
     from fmnet.train.data import prepare_batch, step_generator
-    from fmnet.train.loop import _set_stage_trainable, check_data, model_from_config
+    from fmnet.train.loop import _forward_stage, _set_stage_trainable, check_data, model_from_config
     from fmnet.train.objective import stage_loss
 
     caps = cpu_capabilities()
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         optim_cfg = (cfg.optim if stage.known_pose_prob < 0 else
                      dataclasses.replace(cfg.optim, known_pose_prob=stage.known_pose_prob))
         prep = prepare_batch(batch, stage, optim_cfg, cfg.augment, step_generator(cfg.seed, 0), device="cpu")
-        fwd_stage = "flow" if name == "flow" else ("joint" if name == "joint" else "depth")
+        fwd_stage = _forward_stage(name)
         for prec in args.precisions:
             torch.manual_seed(0)
             model = model_from_config(cfg).train()

@@ -32,7 +32,7 @@ from typing import Optional, Tuple
 import torch
 
 from fmgeo._checks import check_intrinsics
-from fmgeo._ops import vector_norm
+from fmgeo._ops import cross, vector_norm
 from fmgeo.camera import pixel_grid
 
 __all__ = ["essential_from_correspondences", "motion_from_essential", "pose_from_correspondences",
@@ -46,20 +46,6 @@ def _homog_cf(x: torch.Tensor) -> torch.Tensor:
     over the 3 coordinates and products with 3x3 matrices run over contiguous rows of N, several times faster on
     CPU than over a trailing dimension of 3)."""
     return torch.cat([x.transpose(1, 2), torch.ones_like(x[:, None, :, 0])], dim=1)
-
-
-def _cross_cf(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Cross product along dimension -2 (vectors stored as ``(..., 3, N)``)."""
-    a1, a2, a3 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
-    b1, b2, b3 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
-    return torch.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], dim=-2)
-
-
-def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Cross product along the last dimension (plain ops, so it also exports to ONNX)."""
-    a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
-    b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
-    return torch.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], dim=-1)
 
 
 def _cholesky_traceable(A: torch.Tensor) -> list:
@@ -123,9 +109,9 @@ def _tangent_basis(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     ey = torch.zeros_like(t)
     ey[:, 1] = 1.0
     a = torch.where(t[:, :1].abs() < 0.9, ex, ey)
-    b1 = _cross(t, a)
+    b1 = cross(t, a, dim=-1)
     b1 = b1 / vector_norm(b1, -1, keepdim=True).clamp_min(_EPS)
-    return b1, _cross(t, b1)
+    return b1, cross(t, b1, dim=-1)
 
 
 def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
@@ -412,13 +398,13 @@ def _motion_cf(E: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor,
     """:func:`motion_from_essential` on homogeneous points ``(B, 3, N)`` (float64, autocast off)."""
     E = E / (E.pow(2).sum((-2, -1), keepdim=True) / 2).sqrt().clamp_min(_EPS)
     c = E.transpose(-2, -1)  # rows = columns of E
-    crosses = torch.stack([_cross(c[:, 0], c[:, 1]), _cross(c[:, 1], c[:, 2]),
-                           _cross(c[:, 2], c[:, 0])], dim=1)  # (B, 3, 3)
+    crosses = torch.stack([cross(c[:, 0], c[:, 1], dim=-1), cross(c[:, 1], c[:, 2], dim=-1),
+                           cross(c[:, 2], c[:, 0], dim=-1)], dim=1)  # (B, 3, 3)
     k = vector_norm(crosses, -1).argmax(dim=1)
     t = crosses.gather(1, k[:, None, None].expand(-1, 1, 3))[:, 0]
     t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
-    cof = torch.stack([_cross(E[:, 1], E[:, 2]), _cross(E[:, 2], E[:, 0]),
-                       _cross(E[:, 0], E[:, 1])], dim=1)
+    cof = torch.stack([cross(E[:, 1], E[:, 2], dim=-1), cross(E[:, 2], E[:, 0], dim=-1),
+                       cross(E[:, 0], E[:, 1], dim=-1)], dim=1)
     tx_E = _skew(t) @ E
     Ra, Rb = _polar(cof - tx_E), _polar(cof + tx_E)
     Rs = torch.stack([Ra, Ra, Rb, Rb], dim=1)  # (B, 4, 3, 3)
@@ -426,8 +412,8 @@ def _motion_cf(E: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor,
     with torch.no_grad():
         Rx = Rs @ h1[:, None]  # (B, 4, 3, N)
         q = h2[:, None].expand_as(Rx)
-        a = _cross_cf(q, Rx)
-        bb = _cross_cf(q, ts[..., None].expand_as(Rx))
+        a = cross(q, Rx, dim=-2)
+        bb = cross(q, ts[..., None].expand_as(Rx), dim=-2)
         d1 = -(a * bb).sum(2) / (a * a).sum(2).clamp_min(_EPS)  # (B, 4, N) depth in the target
         d2 = d1 * Rx[:, :, 2] + ts[:, :, 2:3]
         score = (((d1 > 0) & (d2 > 0)).to(w.dtype) * w[:, None]).sum(-1)  # (B, 4)
