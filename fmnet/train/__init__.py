@@ -14,7 +14,7 @@ from fmnet.train.checkpoint import (atomic_torch_save, capture_rng_state, latest
                                     restore_rng_state, strip_module_prefix)
 from fmnet.train.config import (STAGES, AugmentSection, ConfigError, DataSection, LogSection, ModelSection,
                                 OptimSection, StageConfig, TrainConfig, ValSection, apply_overrides,
-                                config_from_dict, config_to_dict, load_config, parse_size)
+                                config_from_dict, config_to_dict, load_config, parse_size, stage_optim_section)
 from fmnet.train.data import (StreamSampler, augment_images, build_dataset, check_data_path, make_loader,
                               perturb_pose, prepare_batch, step_generator)
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
@@ -29,7 +29,7 @@ __all__ = [
     # config
     "STAGES", "ConfigError", "TrainConfig", "ModelSection", "DataSection", "ValSection", "AugmentSection",
     "OptimSection", "LogSection", "StageConfig", "parse_size", "config_from_dict", "config_to_dict",
-    "load_config", "apply_overrides",
+    "load_config", "apply_overrides", "stage_optim_section",
     # loop
     "train", "TrainResult", "check_data", "model_from_config", "resolve_amp",
     # data

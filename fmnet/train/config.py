@@ -16,6 +16,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import typing
 from dataclasses import dataclass, field, fields
@@ -38,6 +39,7 @@ __all__ = [
     "OptimSection",
     "LogSection",
     "StageConfig",
+    "stage_optim_section",
     "TrainConfig",
     "STAGES",
     "parse_size",
@@ -247,6 +249,9 @@ class StageConfig:
         known_pose_prob: share of targets given their ground-truth pose (plus noise) in this stage; negative =
             ``optim.known_pose_prob``. A high share early in the ``flow`` stage keeps the epipolar levels sampling
             along the right lines while the pose heads are still untrained.
+        pose_noise_rot_deg, pose_noise_trans_deg: noise of the known poses in this stage (degrees); negative =
+            ``optim.pose_noise_*_deg``. A large translation noise in the ``flow`` stage trains the epipolar levels
+            to correct a wrong coarser pose instead of following it (docs/results.md, run 9).
     """
 
     name: str = "flow"
@@ -263,6 +268,15 @@ class StageConfig:
     mix_views: bool = False
     val_metric: str = ""
     known_pose_prob: float = -1.0
+    pose_noise_rot_deg: float = -1.0
+    pose_noise_trans_deg: float = -1.0
+
+
+def stage_optim_section(optim: "OptimSection", stage: StageConfig) -> "OptimSection":
+    """``optim`` with the stage's overrides (``known_pose_prob``, ``pose_noise_*_deg`` where not negative)."""
+    names = ("known_pose_prob", "pose_noise_rot_deg", "pose_noise_trans_deg")
+    changes = {name: getattr(stage, name) for name in names if getattr(stage, name) >= 0}
+    return dataclasses.replace(optim, **changes) if changes else optim
 
 
 @dataclass(frozen=True)
@@ -420,6 +434,10 @@ def _check_values(cfg: TrainConfig) -> None:
         need(s.steps >= 1, f"{key}.steps must be >= 1, got {s.steps}")
         need(s.known_pose_prob <= 1.0, f"{key}.known_pose_prob must be <= 1 (negative = optim's), got "
              f"{s.known_pose_prob}")
+        for name in ("pose_noise_rot_deg", "pose_noise_trans_deg"):
+            v = getattr(s, name)
+            need(math.isfinite(v) and v <= 180.0, f"{key}.{name} must be <= 180 degrees (negative = optim's), "
+                 f"got {v}")
         need(s.lr >= 0 and s.batch_size >= 0, f"{key}: lr and batch_size must be >= 0")
         need(s.schedule in SCHEDULES, f"{key}.schedule: expected one of {', '.join(SCHEDULES)}, got {s.schedule!r}")
         need(0 <= s.warmup <= s.steps, f"{key}.warmup must be in [0, steps={s.steps}], got {s.warmup}")

@@ -36,7 +36,8 @@ from fmnet.model import FMD
 from fmnet.train.checkpoint import (CHECKPOINT_VERSION, capture_rng_state, latest_checkpoint,
                                     load_latest_checkpoint, restore_rng_state, save_training_checkpoint,
                                     strip_module_prefix)
-from fmnet.train.config import ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict
+from fmnet.train.config import (ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict,
+                                stage_optim_section)
 from fmnet.train.data import StreamSampler, build_dataset, check_data_path, make_loader, prepare_batch, step_generator
 from fmnet.train.export import export_run
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
@@ -473,8 +474,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
         log.info("stage %d/%d '%s': %d steps, lr %.3g, batch %d, %d-%d views", stage_i + 1, len(cfg.stages),
                  stage.name, stage.steps, cfg.stage_lr(stage), batch_size, stage.min_views, stage.max_views)
         fwd_stage = _forward_stage(stage.name)
-        stage_optim = (cfg.optim if stage.known_pose_prob < 0 else
-                       dataclasses.replace(cfg.optim, known_pose_prob=stage.known_pose_prob))
+        stage_optim = stage_optim_section(cfg.optim, stage)
         window: dict[str, list[float]] = {}
         t_window = time.perf_counter()
         while state["stage_step"] < stage.steps:

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from fmnet.train import (ConfigError, StageConfig, TrainConfig, apply_overrides, config_from_dict, config_to_dict,
-                         load_config, parse_size)
+                         load_config, parse_size, stage_optim_section)
 
 CONFIGS = Path(__file__).resolve().parents[3] / "fmnet" / "configs"
 
@@ -70,10 +70,22 @@ class TestConfigFromDict:
         ({"stages": []}, "at least one"),
         ({"optim": {"known_pose_prob": 1.5}}, "known_pose_prob"),
         ({"optim": {"amp": "int8"}}, "optim.amp"),
+        ({"stages": [{"name": "flow", "pose_noise_trans_deg": 200.0}]}, r"stages\.0\.pose_noise_trans_deg"),
+        ({"stages": [{"name": "flow", "pose_noise_rot_deg": float("nan")}]}, r"stages\.0\.pose_noise_rot_deg"),
     ])
     def test_bad_values(self, d, match):
         with pytest.raises(ConfigError, match=match):
             config_from_dict(d)
+
+
+class TestStageOptim:
+    def test_stage_overrides_known_poses_and_their_noise(self):
+        cfg = config_from_dict({"optim": {"known_pose_prob": 0.25, "pose_noise_trans_deg": 3.0},
+                                "stages": [{"name": "flow", "known_pose_prob": 0.5, "pose_noise_trans_deg": 15.0},
+                                           {"name": "depth"}]})
+        flow, depth = (stage_optim_section(cfg.optim, s) for s in cfg.stages)
+        assert (flow.known_pose_prob, flow.pose_noise_trans_deg, flow.pose_noise_rot_deg) == (0.5, 15.0, 1.0)
+        assert depth == cfg.optim and cfg.optim.pose_noise_trans_deg == 3.0, "the run's optim section was changed"
 
 
 class TestApplyOverrides:
