@@ -63,6 +63,12 @@ class FlowMotionConfig:
             levels (default 4096: at 320x256 level 1 is solved on every third pixel, level 2 on every second; pose
             errors unchanged within noise on 7-Scenes, KITTI, TUM and held-out scenes, docs/performance.md); 0 =
             every pixel. Parameter-free, so it can be changed for trained weights.
+        project_flow: at the epipolar levels, project the upsampled coarser flow onto the epipolar lines of the
+            coarser pose (``fmgeo.regularize_flow``, the paper) before searching around it. With it, levels 2 and 1
+            return the pose they are given (docs/results.md, "Where the pose is decided"); ``False`` searches the
+            same lattice (along and across the lines' direction) around the unprojected flow, so the finer flow,
+            and the pose solved from it, can leave a wrong coarser pose. Parameter-free (weights load either way;
+            trained weights expect the setting they were trained with).
     """
 
     pyramid_channels: tuple[int, ...] = (16, 32, 64, 96, 128)
@@ -86,8 +92,11 @@ class FlowMotionConfig:
     pose_solver: str = "regression"
     pose_refine_steps: int = 0
     pose_max_points: int = 4096
+    project_flow: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.project_flow, bool):
+            raise ValueError(f"FlowMotionConfig.project_flow must be a bool, got {self.project_flow!r}")
         if isinstance(self.pose_max_points, bool) or not isinstance(self.pose_max_points, int) or self.pose_max_points < 0:
             raise ValueError(f"FlowMotionConfig.pose_max_points must be an int >= 0, got {self.pose_max_points!r}")
         if not isinstance(self.pose_refine_steps, int) or self.pose_refine_steps < 0:

@@ -164,7 +164,8 @@ class FlowMotionNet(nn.Module):
                 assert pose is not None
                 with record_function(f"fmd.cost_volume.epipolar.l{level}"):
                     F_l = fmgeo.fundamental_from_pose(K_l, K_l, pose[0], pose[1])
-                    flow_init = fmgeo.regularize_flow(flow_init, F_l)
+                    if self.config.flow.project_flow:
+                        flow_init = fmgeo.regularize_flow(flow_init, F_l)
                     i = 5 - level
                     cost = fmgeo.epipolar_cost_volume(fs_c, ft_c, flow_init, F_l, self.config.flow.h_max[i],
                                                       self.config.flow.v_max[i])

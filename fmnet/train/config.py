@@ -96,6 +96,8 @@ class ModelSection:
             in the new ones, everything else keeps its fresh initialisation (logged). False = strict keys.
         pose_refine_steps: Gauss-Newton steps of the Sampson refinement after the essential pose solver
             (``fmnet.config.FlowMotionConfig.pose_refine_steps``; no parameters, trained through). 0 = off.
+        project_flow: project the upsampled flow onto the epipolar lines at levels 2 and 1 (the paper, True) or
+            search around it unprojected (``fmnet.config.FlowMotionConfig.project_flow``).
     """
 
     preset: str = "small"
@@ -106,6 +108,7 @@ class ModelSection:
     depth_anchor: str = "none"
     init_partial: bool = False
     pose_refine_steps: int = 0
+    project_flow: bool = True
 
 
 @dataclass(frozen=True)

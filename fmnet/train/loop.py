@@ -79,7 +79,8 @@ def model_from_config(cfg: TrainConfig) -> FMD:
     base = FMDConfig.small() if cfg.model.preset == "small" else FMDConfig.paper()
     base = base.replace(joint=cfg.model.joint, tri=cfg.model.tri,
                         flow=dataclasses.replace(base.flow, pose_solver=cfg.model.pose_solver,
-                                                 pose_refine_steps=cfg.model.pose_refine_steps),
+                                                 pose_refine_steps=cfg.model.pose_refine_steps,
+                                                 project_flow=cfg.model.project_flow),
                         depth=dataclasses.replace(base.depth, anchor=cfg.model.depth_anchor))
     model = FMD(base)
     if cfg.model.init:

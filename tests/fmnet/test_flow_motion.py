@@ -76,6 +76,26 @@ class TestFlowMotionNet:
         assert spies["epipolar_cost_volume"].calls == [] and spies["regularize_flow"].calls == []
         assert len(out["rotations"]) == 1 and out["rotations"][0].shape == (1, 2, 3)
 
+    def test_project_flow_false_searches_the_unprojected_flow(self, monkeypatch):
+        import dataclasses
+
+        cfg = tiny_config()
+        torch.manual_seed(0)
+        net = FlowMotionNet(cfg)
+        free = FlowMotionNet(cfg.replace(flow=dataclasses.replace(cfg.flow, project_flow=False)))
+        free.load_state_dict(net.state_dict(), strict=True)  # parameter-free: the same weights fit
+        x = _inputs(1, 2)
+        spies = _spy(monkeypatch)
+        a, b = net(*x), free(*x)
+        assert len(spies["regularize_flow"].calls) == 2, "only the projecting network projects (levels 2 and 1)"
+        assert [d for _, d in spies["epipolar_cost_volume"].calls] == [45, 21, 45, 21]
+        for lv in range(3):  # levels 5..3 do not use a pose
+            assert torch.equal(a["flows"][lv], b["flows"][lv])
+        d = (a["flows"][-1] - b["flows"][-1]).abs().max().item()
+        assert d > 1e-6, "without the projection the level-1 flow must differ"
+        with pytest.raises(ValueError, match="project_flow"):
+            dataclasses.replace(cfg.flow, project_flow="no")
+
     @pytest.mark.parametrize("normalize", [False, True])
     def test_normalize_features(self, monkeypatch, normalize):
         """With normalize_features the cost volumes correlate per-pixel unit features times sqrt(C)."""

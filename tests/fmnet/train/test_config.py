@@ -88,6 +88,14 @@ class TestStageOptim:
         assert depth == cfg.optim and cfg.optim.pose_noise_trans_deg == 3.0, "the run's optim section was changed"
 
 
+def test_model_project_flow_reaches_the_network():
+    from fmnet.train import model_from_config
+
+    assert model_from_config(config_from_dict({})).config.flow.project_flow is True
+    model = model_from_config(config_from_dict({"model": {"project_flow": False}}))
+    assert model.config.flow.project_flow is False
+
+
 class TestApplyOverrides:
     def test_typed_by_schema(self):
         cfg = apply_overrides(config_from_dict({"stages": [{"name": "flow"}, {"name": "depth"}]}),
