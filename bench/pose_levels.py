@@ -25,6 +25,7 @@ import torch.nn.functional as F
 import fmgeo
 import fmnet
 from fmnet.data import make_dataset
+from fmnet.pipeline.weights import load_model
 from fmnet.train import parse_size
 
 LEVELS = (3, 2, 1)
@@ -36,14 +37,14 @@ def _terr(t: torch.Tensor, T: torch.Tensor) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
+    ap.add_argument("--weights", default=None, help="weights file, training checkpoint or run folder (default: the shipped weights)")
     ap.add_argument("--scenes", type=int, default=24, help="held-out scenes (the first ones)")
     ap.add_argument("--size", default="192x160", type=parse_size, help="network size WxH (default: training size)")
     ap.add_argument("--noise", default="0.5,1,2,4", help="comma-separated noise std of the ground-truth flow (px)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     noises = [float(x) for x in args.noise.split(",")]
-    net = fmnet.load(args.weights).eval()
+    net, _ = load_model(args.weights)  # a weights file, a training checkpoint or a run folder, as fmd eval
     ds = make_dataset("synthetic", None, num_views=2, size=args.size, seed=2000, preset="heldout", length=10000)
     g = torch.Generator().manual_seed(0)
     rows: dict[tuple, list[float]] = {}

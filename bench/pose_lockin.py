@@ -35,6 +35,7 @@ import torch
 import fmgeo
 import fmnet
 from fmnet.data import make_dataset
+from fmnet.pipeline.weights import load_model
 from fmnet.train import parse_size
 
 log = logging.getLogger("bench.pose_lockin")
@@ -90,7 +91,7 @@ def level_errors(net: fmnet.FMD, sample: dict, turns: list[float], g: torch.Gene
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
+    ap.add_argument("--weights", default=None, help="weights file, training checkpoint or run folder (default: the shipped weights)")
     ap.add_argument("--pairs", type=int, default=12, help="pairs per set (the first ones)")
     ap.add_argument("--sets", default="heldout,7scenes,kitti", help=f"comma-separated, of {', '.join(SETS)}")
     ap.add_argument("--turn", default="5,10,20,40", help="comma-separated turns of the given translation (deg)")
@@ -108,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     for item in args.size:
         key, _, value = item.partition("=")
         sizes[key] = parse_size(value)
-    net = fmnet.load(args.weights).eval()
+    net, _ = load_model(args.weights)  # a weights file, a training checkpoint or a run folder, as fmd eval
     if args.no_projection:
         fmgeo.regularize_flow = lambda flow, F, *a, **k: flow  # looked up at call time by fmnet.flow_motion
     g = torch.Generator().manual_seed(0)
