@@ -12,6 +12,7 @@ made of tensors, numbers, strings, lists and dicts. Keys never carry DDP's ``mod
 
 from __future__ import annotations
 
+import logging
 import os
 import pickle
 import tempfile
@@ -23,12 +24,15 @@ from typing import Any
 import torch
 from torch import nn
 
-__all__ = ["FORMAT", "VERSION", "save_checkpoint", "read_checkpoint", "load_into", "config_differences",
-           "unwrap_model", "torch_load_file"]
+__all__ = ["FORMAT", "VERSION", "PARAMETER_FREE_FIELDS", "save_checkpoint", "read_checkpoint", "load_into",
+           "config_differences", "unwrap_model", "torch_load_file"]
 
 FORMAT = "fmd-checkpoint"
 VERSION = 1
 _PREFIXES = ("module.", "_orig_mod.")
+log = logging.getLogger(__name__)
+# Config fields that add no parameters: weights trained with one value load into a network with another.
+PARAMETER_FREE_FIELDS = ("flow.pose_refine_steps", "flow.pose_max_points", "flow.project_flow")
 
 
 def unwrap_model(model: nn.Module) -> nn.Module:
@@ -181,13 +185,16 @@ def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def load_into(model: nn.Module, checkpoint: str | os.PathLike | dict, strict_config: bool = True) -> dict:
+def load_into(model: nn.Module, checkpoint: str | os.PathLike | dict, strict_config: bool = True,
+              ignore_fields: tuple[str, ...] = ()) -> dict:
     """Load a checkpoint's weights into an existing model, with a strict key and shape check.
 
     Args:
         model: the (possibly wrapped) FMD.
         checkpoint: a path or a dict from :func:`read_checkpoint`.
         strict_config: the checkpoint's config must equal the model's (ignoring the informational ``preset``).
+        ignore_fields: dotted config fields allowed to differ (e.g. :data:`PARAMETER_FREE_FIELDS`: the model's
+            value is kept); the differences are logged.
 
     Returns:
         The checkpoint dict (``extra`` etc.).
@@ -205,6 +212,11 @@ def load_into(model: nn.Module, checkpoint: str | os.PathLike | dict, strict_con
         theirs_cfg = type(bare.config).from_dict(ckpt["config"]).to_dict()
         theirs = {k: v for k, v in theirs_cfg.items() if k != "preset"}
         diff = config_differences(theirs, mine)
+        allowed = [d for d in diff if d.split(":", 1)[0] in ignore_fields]
+        if allowed:
+            log.info("checkpoint config differs in settings without parameters (checkpoint != model, the model's "
+                     "kept): %s", "; ".join(allowed))
+        diff = [d for d in diff if d not in allowed]
         if diff:
             raise ValueError("checkpoint config differs from the model's (checkpoint != model): " + "; ".join(diff))
     state = ckpt["state_dict"]

@@ -86,7 +86,9 @@ class ModelSection:
         preset: ``"small"`` (CPU-trainable widths) or ``"paper"`` (the paper's widths); see ``fmnet.FMDConfig``.
         joint: joint flow and pose estimation (False = the window-cost-volume ablation).
         tri: triangulation layer input to the depth net (False = directly triangulated depth ablation).
-        init: optional checkpoint (``FMD.save`` file or a training checkpoint) whose weights start the run.
+        init: optional checkpoint (``FMD.save`` file or a training checkpoint) whose weights start the run. Its
+            config must match the run's except for settings without parameters
+            (``fmnet.checkpoint.PARAMETER_FREE_FIELDS``: the run's are used, the differences logged).
         pose_solver: ``"regression"`` (the paper's pose heads) or ``"essential"`` (poses solved from the flow with
             learned confidences); see ``fmnet.config.FlowMotionConfig``.
         depth_anchor: ``"none"`` (the paper) or ``"triangulation"`` (depth as a residual over the triangulated

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from fmnet.checkpoint import load_into, read_checkpoint, torch_load_file
+from fmnet.checkpoint import PARAMETER_FREE_FIELDS, load_into, read_checkpoint, torch_load_file
 from fmnet.config import FMDConfig
 from fmnet.evaluate import FMDMethod, evaluate
 from fmnet.model import FMD
@@ -100,8 +100,8 @@ def model_from_config(cfg: TrainConfig) -> FMD:
                 model.depth_net.decoder.reset_outputs()  # residual outputs start at 0 (= the anchor)
         elif isinstance(ckpt, dict) and ckpt.get("kind") == "fmd-train":
             model.load_state_dict(state, strict=True)
-        else:
-            load_into(model, ckpt)
+        else:  # the run's settings without parameters (e.g. project_flow) may differ from the init's
+            load_into(model, ckpt, ignore_fields=PARAMETER_FREE_FIELDS)
     return model
 
 

@@ -96,6 +96,24 @@ def test_model_project_flow_reaches_the_network():
     assert model.config.flow.project_flow is False
 
 
+def test_model_init_accepts_other_parameter_free_settings(tmp_path, caplog):
+    """model.init loads a checkpoint that differs only in settings without parameters; the run's are kept."""
+    import logging
+
+    from fmnet.train import model_from_config
+
+    base = {"pose_solver": "essential", "depth_anchor": "triangulation", "pose_refine_steps": 8}
+    path = tmp_path / "init.pt"
+    model_from_config(config_from_dict({"model": base})).save(path)
+    with caplog.at_level(logging.INFO, logger="fmnet.checkpoint"):
+        model = model_from_config(config_from_dict({"model": {**base, "init": str(path), "project_flow": False,
+                                                              "pose_refine_steps": 2}}))
+    assert model.config.flow.project_flow is False and model.config.flow.pose_refine_steps == 2
+    assert "flow.project_flow: True != False" in caplog.text and "flow.pose_refine_steps: 8 != 2" in caplog.text
+    with pytest.raises(ValueError, match="depth.anchor"):  # a setting with parameters still has to match
+        model_from_config(config_from_dict({"model": {**base, "init": str(path), "depth_anchor": "none"}}))
+
+
 class TestApplyOverrides:
     def test_typed_by_schema(self):
         cfg = apply_overrides(config_from_dict({"stages": [{"name": "flow"}, {"name": "depth"}]}),
