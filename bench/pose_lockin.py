@@ -13,8 +13,8 @@ it per set (the first ``--pairs`` pairs, at the network's default size for each)
   epipolar levels sample along. A level that corrects the pose returns less than the turn; one that follows it
   returns the turn.
 
-``--no-projection`` switches off ``fmgeo.regularize_flow`` (the projection of the upsampled flow onto the epipolar
-lines) in this process, to see whether it is what makes the finer levels follow.
+``--no-projection`` runs the same weights with ``FlowMotionConfig.project_flow = False`` (no projection of the
+upsampled flow onto the epipolar lines), to see whether it is what makes the finer levels follow.
 
 Command (one thread)::
 
@@ -24,6 +24,7 @@ Command (one thread)::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import statistics
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="network size of a set instead of its default (repeatable)")
     ap.add_argument("--ransac", action="store_true", help="also OpenCV RANSAC on the level-3 flow")
     ap.add_argument("--no-projection", action="store_true",
-                    help="switch off fmgeo.regularize_flow (the projection onto the epipolar lines) in this process")
+                    help="the same weights with flow.project_flow = False (no projection onto the epipolar lines)")
     ap.add_argument("--quiet", action="store_true", help="only the table")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
@@ -111,7 +112,9 @@ def main(argv: list[str] | None = None) -> int:
         sizes[key] = parse_size(value)
     net, _ = load_model(args.weights)  # a weights file, a training checkpoint or a run folder, as fmd eval
     if args.no_projection:
-        fmgeo.regularize_flow = lambda flow, F, *a, **k: flow  # looked up at call time by fmnet.flow_motion
+        free = fmnet.FMD(net.config.replace(flow=dataclasses.replace(net.config.flow, project_flow=False)))
+        free.load_state_dict(net.state_dict(), strict=True)  # parameter-free: the same tensors
+        net = free.eval()
     g = torch.Generator().manual_seed(0)
     print(f"weights: {args.weights or 'shipped'}; median translation error (deg) over the pairs"
           + ("; projection onto the epipolar lines switched off" if args.no_projection else ""))

@@ -214,7 +214,7 @@ def load_into(model: nn.Module, checkpoint: str | os.PathLike | dict, strict_con
         diff = config_differences(theirs, mine)
         allowed = [d for d in diff if d.split(":", 1)[0] in ignore_fields]
         if allowed:
-            log.info("checkpoint config differs in settings without parameters (checkpoint != model, the model's "
+            log.info("checkpoint config differs in fields allowed to differ (checkpoint != model, the model's "
                      "kept): %s", "; ".join(allowed))
         diff = [d for d in diff if d not in allowed]
         if diff:
