@@ -1,7 +1,8 @@
 """The ``fmd`` console entry point: one module per subcommand.
 
 Each subcommand module exposes ``add_parser(subparsers)`` (registers its parser and sets
-``func`` to its runner) and is imported lazily so ``fmd --help`` stays fast.
+``func`` to its runner) and is imported lazily so ``fmd --help`` stays fast; ``fmd --version`` is answered before
+any subcommand module (or torch) is imported.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import importlib
 import logging
 import sys
 
-from fmgeo._version import __version__
+from fmnet._version import __version__
 from fmnet.extras import MissingExtraError, missing_extra_message
 
 # name -> (module, one-line help)
@@ -52,8 +53,11 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def _add_unavailable(sub, name: str, help_text: str, hint: str) -> None:
     """A subcommand whose optional dependencies are missing: listed, and one line naming the extra when run."""
+    # Every argument, options and --help included, goes to ``rest``: with no prefix character ("\0" never starts
+    # a command-line argument) nothing is an option to this parser, so 'fmd demo --out DIR' names the extra too
+    # (a plain REMAINDER cannot start with an option: argparse said 'unrecognized arguments: --out').
     p = sub.add_parser(name, help=f"{help_text} [needs an extra: {hint.split(': pip install ')[-1]}]",
-                       add_help=False)
+                       add_help=False, prefix_chars="\0")
     p.add_argument("rest", nargs=argparse.REMAINDER)
 
     def unavailable(args: argparse.Namespace) -> int:
@@ -62,7 +66,21 @@ def _add_unavailable(sub, name: str, help_text: str, hint: str) -> None:
     p.set_defaults(func=unavailable)
 
 
+def _wants_version(argv: list[str]) -> bool:
+    """Whether ``--version`` comes before any subcommand (``fmd --version``)."""
+    for token in argv:
+        if token == "--version":
+            return True
+        if not token.startswith("-"):
+            return False
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if _wants_version(argv):  # without building the parser: that imports every subcommand, and torch with them
+        print(f"fmd {__version__}")
+        return 0
     parser = _build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
@@ -74,10 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     log = logging.getLogger("fmd")
     try:
-        rc = args.func(args)
-    except KeyboardInterrupt:
-        log.error("interrupted (Ctrl-C); results completed before the interruption are kept, nothing half-written")
-        return 130
+        with _sigterm_as_interrupt():  # SIGTERM cleans up as Ctrl-C does (no half-written folder is left)
+            rc = args.func(args)
+    except KeyboardInterrupt as exc:
+        how = "terminated (SIGTERM)" if type(exc).__name__ == "Terminated" else "interrupted (Ctrl-C)"
+        log.error("%s; results completed before the interruption are kept, nothing half-written", how)
+        return 143 if type(exc).__name__ == "Terminated" else 130
     except ImportError as exc:
         hint = missing_extra_message(exc)
         if hint is None:
@@ -94,6 +114,13 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", _one_line(exc))
         return 2
     return int(rc or 0)
+
+
+def _sigterm_as_interrupt():
+    """:func:`fmnet.interrupt.sigterm_as_interrupt`, imported when a subcommand runs."""
+    from fmnet.interrupt import sigterm_as_interrupt
+
+    return sigterm_as_interrupt()
 
 
 def _one_line(exc: BaseException) -> str:

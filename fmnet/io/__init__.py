@@ -14,7 +14,9 @@ from fmnet.io.flow import color_from_flow, read_flo, write_flo, write_flow_png
 from fmnet.io.images import (IMAGE_EXTENSIONS, default_size, image_from_tensor, list_images, parse_size, read_image,
                              read_image_size, read_images, resize_image, tensor_from_image, write_image)
 from fmnet.io.intrinsics import intrinsics_from_colmap, intrinsics_from_text, intrinsics_from_values, read_intrinsics
-from fmnet.io.outputs import atomic_folder, target_tag, upsample_prediction, write_prediction
+from fmnet.interrupt import Terminated, sigterm_as_interrupt
+from fmnet.io.outputs import (atomic_folder, is_result_folder, recover_interrupted, safe_stem, target_tag,
+                              upsample_prediction, write_prediction)
 from fmnet.io.pointcloud import points_from_depth, read_ply, write_ply
 from fmnet.io.poses import (check_colmap_camera_size, colmap_relative_poses, read_colmap_model, read_poses_txt,
                             read_tum, write_colmap_model, write_poses_txt, write_tum)
@@ -72,5 +74,10 @@ __all__ = [
     "write_prediction",
     "upsample_prediction",
     "atomic_folder",
+    "is_result_folder",
+    "recover_interrupted",
+    "safe_stem",
     "target_tag",
+    "Terminated",
+    "sigterm_as_interrupt",
 ]

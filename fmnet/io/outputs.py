@@ -31,7 +31,6 @@ import logging
 import os
 import re
 import shutil
-import tempfile
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -42,26 +41,55 @@ import torch
 from fmnet.io.depth import depth_png16_divisor, squeeze_leading, write_depth_npy, write_depth_png16, write_pfm
 from fmnet.io.flow import write_flo, write_flow_png
 from fmnet.io.images import image_from_tensor, write_image
+from fmnet.interrupt import sigterm_as_interrupt
 from fmnet.io.pointcloud import points_from_depth, write_ply
 from fmnet.io.poses import write_colmap_model, write_poses_txt, write_tum
 from fmnet.io.visualize import color_from_inverse_depth, write_summary
 
-__all__ = ["write_prediction", "upsample_prediction", "atomic_folder", "target_tag", "SUMMARY_NAME"]
+__all__ = ["write_prediction", "upsample_prediction", "atomic_folder", "is_result_folder", "recover_interrupted",
+           "target_tag", "safe_stem", "SUMMARY_NAME"]
 
 log = logging.getLogger(__name__)
 
 SUMMARY_NAME = "summary.json"
-_RESULT_MARKERS = (SUMMARY_NAME, "depth.npy", "poses.txt")
+RESULT_FORMAT = "fmd-infer"
+_RESULT_KEYS = ("format", "version", "complete", "source", "files")  # every summary.json fmd writes has these
+_MAX_SUMMARY_BYTES = 16 * 2**20
+_STALE = re.compile(r"^\.(?P<name>.+)\.(?P<kind>partial|old)-(?:(?P<pid>\d+)-)?[A-Za-z0-9_]+$")
+_NAME_MAX = 100  # characters of a stem kept in file and folder names (file systems allow 255 bytes in all)
 
 
 def _np(x) -> np.ndarray:
     return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
 
 
+def safe_stem(name: str, default: str = "image") -> str:
+    """A file name's stem made safe as a file or folder name: only ``A-Za-z0-9._-`` (others, control characters
+    included, become ``_``), no leading dot (never hidden, ``.`` or ``..``), at most 100 characters, never empty
+    (``default``)."""
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(str(name)).stem).lstrip(".")[:_NAME_MAX].rstrip(".")
+    return stem or default
+
+
 def target_tag(index: int, name: str) -> str:
-    """File-name tag of target ``index`` (1-based): ``"<index>_<stem>"`` with unsafe characters replaced."""
-    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", Path(name).stem) or "target"
-    return f"{index}_{stem}"
+    """File-name tag of target ``index`` (1-based): ``"<index>_<stem>"`` with :func:`safe_stem`'s rules."""
+    return f"{index}_{safe_stem(name, 'target')}"
+
+
+def is_result_folder(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a complete fmd result: a ``summary.json`` (a regular file) that parses as the JSON
+    object :func:`write_prediction` writes (``format`` ``"fmd-infer"``, ``version``, ``complete``, ``source``,
+    ``files``). Only such a folder (or an empty one) is ever replaced by :func:`atomic_folder`."""
+    path = Path(folder) / SUMMARY_NAME
+    try:
+        if path.is_symlink() or not path.is_file() or path.stat().st_size > _MAX_SUMMARY_BYTES:
+            return False
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return (isinstance(record, dict) and all(k in record for k in _RESULT_KEYS)
+            and record["format"] == RESULT_FORMAT and record["complete"] is True
+            and isinstance(record["files"], list))
 
 
 def _umask() -> int:
@@ -70,38 +98,121 @@ def _umask() -> int:
     return mask
 
 
+def _pid_alive(pid: int | None) -> bool:
+    if pid is None:
+        return False  # written by an older fmd without a pid in the name: stale
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except PermissionError:
+        return True  # another user's live process
+    except (OSError, OverflowError):
+        return False  # no such process (or not a process number)
+    return True
+
+
+def recover_interrupted(parent: str | Path, name: str | None = None) -> list[Path]:
+    """Clean up after runs killed while writing into ``parent`` (SIGKILL, power loss, a concurrent run's crash).
+
+    :func:`atomic_folder` leaves hidden ``.<name>.partial-<pid>-*`` (an unfinished result) and
+    ``.<name>.old-<pid>-*`` (the earlier result, between its two renames) folders only when its process dies.
+    For those whose process is no longer alive: an ``.old-*`` holding a result is renamed back to ``<name>`` when
+    no ``<name>`` exists (the earlier result is restored), and removed when ``<name>`` holds a newer result;
+    ``.partial-*`` folders are removed. Folders of live processes (a concurrent run) are left alone.
+
+    Args:
+        parent: the folder holding the results (``--out``).
+        name: only the leftovers of this result folder name (default: all).
+
+    Returns:
+        The result folders restored.
+    """
+    parent = Path(parent)
+    try:
+        entries = [p for p in parent.iterdir() if p.name.startswith(".")]
+    except OSError:
+        return []
+    stale: dict[str, list[tuple[str, Path]]] = {}
+    for p in entries:
+        m = _STALE.match(p.name)
+        if m is None or (name is not None and m["name"] != name) or p.is_symlink() or not p.is_dir():
+            continue
+        if _pid_alive(int(m["pid"]) if m["pid"] else None):
+            continue
+        stale.setdefault(m["name"], []).append((m["kind"], p))
+    restored = []
+    for dest_name, items in stale.items():
+        dest = parent / dest_name
+        olds = sorted((p for k, p in items if k == "old" and is_result_folder(p)),
+                      key=lambda p: p.stat().st_mtime, reverse=True)
+        if olds and not os.path.lexists(dest):
+            os.rename(olds[0], dest)
+            log.warning("%s: restored the earlier result that an interrupted run had moved aside", dest)
+            restored.append(dest)
+            olds = olds[1:]
+        for p in olds if is_result_folder(dest) else []:
+            shutil.rmtree(p, ignore_errors=True)  # superseded by the complete result in dest
+        for k, p in items:
+            if k == "partial":
+                shutil.rmtree(p, ignore_errors=True)
+    return restored
+
+
+def _check_replaceable(dest: Path) -> None:
+    if dest.name in ("", ".", "..") or dest.name.startswith("."):
+        raise ValueError(f"output folder {str(dest)!r}: not a usable result folder name")
+    if dest.is_symlink():
+        raise ValueError(f"output {str(dest)!r} is a symbolic link; not replacing it: choose another --out")
+    if dest.exists() and not dest.is_dir():
+        raise ValueError(f"output {str(dest)!r} exists and is not a folder")
+    if dest.is_dir() and any(dest.iterdir()) and not is_result_folder(dest):
+        raise ValueError(f"output folder {str(dest)!r} exists and is not an fmd result (no valid {SUMMARY_NAME}); "
+                         "not replacing it: choose another --out")
+
+
 @contextlib.contextmanager
 def atomic_folder(dest: str | Path) -> Iterator[Path]:
     """A temporary folder beside ``dest`` that replaces ``dest`` when the ``with`` block completes.
 
-    On an exception (including KeyboardInterrupt) the temporary folder is removed and ``dest`` is left as it was.
-    An existing ``dest`` is replaced only when it is empty or holds an earlier result (``summary.json``,
-    ``depth.npy`` or ``poses.txt``); anything else is refused rather than deleted.
+    On an exception (including KeyboardInterrupt, and SIGTERM, which raises :class:`fmnet.io.Terminated` here)
+    the temporary folder is removed and ``dest`` is left as it was. An existing ``dest`` is replaced only when it
+    is empty or holds a complete earlier result (:func:`is_result_folder`: a valid fmd ``summary.json``); anything
+    else (a user's folder, a symbolic link, a file) is refused rather than deleted, before the block runs and
+    again just before the replacement. Leftovers of killed runs are cleaned up first (:func:`recover_interrupted`).
 
     Raises:
-        ValueError: ``dest`` is a file, or a folder that is not an earlier result.
+        ValueError: ``dest`` is a file, a link, a hidden / ``.`` / ``..`` name, or a folder that is not a result.
     """
     dest = Path(dest)
-    if dest.exists() and not dest.is_dir():
-        raise ValueError(f"output {str(dest)!r} exists and is not a folder")
-    if dest.is_dir() and any(dest.iterdir()) and not any((dest / m).exists() for m in _RESULT_MARKERS):
-        raise ValueError(f"output folder {str(dest)!r} exists and is not an fmd result (no {SUMMARY_NAME}); not "
-                         "replacing it: choose another --out")
+    _check_replaceable(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=dest.parent))
-    try:
-        yield tmp
-        os.chmod(tmp, 0o777 & ~_umask())
+    recover_interrupted(dest.parent, dest.name)
+    _check_replaceable(dest)
+    tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    with sigterm_as_interrupt():
+        tmp = dest.parent / f".{dest.name}.partial-{tag}"
+        tmp.mkdir(mode=0o700)
         old = None
-        if dest.exists():
-            old = dest.parent / f".{dest.name}.old-{uuid.uuid4().hex[:8]}"
-            os.rename(dest, old)
-        os.rename(tmp, dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        try:
+            yield tmp
+            os.chmod(tmp, 0o777 & ~_umask())
+            _check_replaceable(dest)  # the folder may have changed while the block ran
+            if dest.exists():
+                old = dest.parent / f".{dest.name}.old-{tag}"
+                os.rename(dest, old)
+            try:
+                os.rename(tmp, dest)
+            except BaseException:
+                if old is not None and not os.path.lexists(dest):
+                    os.rename(old, dest)  # put the earlier result back
+                old = None
+                raise
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
 
 
 def upsample_prediction(depth: torch.Tensor, flows: torch.Tensor, valid: torch.Tensor | None,

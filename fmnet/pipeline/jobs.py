@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmnet.io import IMAGE_EXTENSIONS, default_size, list_images, read_image, resize_image
+from fmnet.io import IMAGE_EXTENSIONS, default_size, list_images, read_image, resize_image, safe_stem
 from fmnet.pipeline.options import DEFAULT_NEIGHBOURS, MIN_IMAGE_SIDE
 
 __all__ = ["make_jobs", "folder_names", "FrameCache", "Job"]
@@ -98,13 +98,43 @@ def make_jobs(images: str | os.PathLike | Sequence[str | os.PathLike], source: s
     return [(paths[0], paths[1:])]
 
 
-def folder_names(jobs: list[Job]) -> list[str]:
-    """The output folder name of each job: the source's stem, numbered (``_2``, ...) when stems repeat."""
-    names, seen = [], {}
-    for src, _ in jobs:
-        stem = src.stem
-        seen[stem] = seen.get(stem, 0) + 1
-        names.append(stem if seen[stem] == 1 else f"{stem}_{seen[stem]}")
+def folder_names(jobs: list[Job], out: str | os.PathLike | None = None) -> list[str]:
+    """The output folder name of each job: the source's stem made safe, unique within the run.
+
+    A stem becomes a name as target files do (:func:`fmnet.io.safe_stem`: only ``A-Za-z0-9._-``, no leading dot,
+    so never ``.``, ``..``, empty or hidden); a name already taken (compared case-insensitively, for file systems
+    that ignore case) is numbered ``_2``, ``_3``, ... with the first free number, so ``x.png``, ``x.jpg`` and
+    ``x_2.png`` give ``x``, ``x_3`` and ``x_2``.
+
+    Args:
+        jobs: the jobs of :func:`make_jobs`.
+        out: optional output folder: every ``out / name`` is checked to resolve to a direct child of ``out``.
+
+    Raises:
+        ValueError: a name that would leave ``out`` (a symbolic link inside ``out`` pointing elsewhere).
+    """
+    stems = [safe_stem(src.name, "source") for src, _ in jobs]
+    names: list[str] = [""] * len(stems)
+    taken: set[str] = set()
+    for k, stem in enumerate(stems):  # first pass: the first of each stem keeps it, unless another's number
+        if stem.lower() not in taken:
+            names[k] = stem
+            taken.add(stem.lower())
+    for k, stem in enumerate(stems):
+        if names[k]:
+            continue
+        n = 2
+        while f"{stem}_{n}".lower() in taken:
+            n += 1
+        names[k] = f"{stem}_{n}"
+        taken.add(names[k].lower())
+    if out is not None:
+        root = Path(out).resolve()
+        for name in names:
+            where = (root / name).resolve()
+            if where.parent != root:
+                raise ValueError(f"output folder {str(Path(out) / name)!r} resolves to {str(where)!r}, outside "
+                                 f"--out {str(out)!r} (a symbolic link?); not writing there")
     return names
 
 

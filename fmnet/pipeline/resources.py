@@ -85,7 +85,9 @@ def check_memory(net_size: tuple[int, int], image_size: tuple[int, int], targets
 
 
 def check_output_folder(out: str | Path) -> Path:
-    """Create ``out`` if needed and check that this process can create files in it.
+    """Create ``out`` if needed, check that this process can create files in it, and recover what killed runs
+    left there (:func:`fmnet.io.recover_interrupted`: an earlier result moved aside is restored, unfinished
+    temporary folders are removed).
 
     Returns:
         ``out`` as a Path.
@@ -102,4 +104,7 @@ def check_output_folder(out: str | Path) -> Path:
         probe.rmdir()
     except OSError as exc:
         raise ValueError(f"--out {str(out)!r} is not a writable folder ({exc.strerror or exc})") from None
+    from fmnet.io import recover_interrupted
+
+    recover_interrupted(out)
     return out

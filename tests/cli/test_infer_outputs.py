@@ -149,7 +149,7 @@ class TestAtomicOutputs:
         assert "not an fmd result" in caplog.text
         assert (tmp_path / "frame00" / "holiday.jpg").read_bytes() == b"precious"
 
-    @pytest.mark.parametrize("fault", ["disk full", "ctrl-c"])
+    @pytest.mark.parametrize("fault", ["disk full", "ctrl-c", "sigterm"])
     def test_fault_while_writing_leaves_the_old_result(self, scene, checkpoint, tmp_path, monkeypatch, caplog, fault):
         assert _infer(scene, checkpoint, tmp_path) == 0
         before = (tmp_path / "frame00" / "depth.npy").read_bytes()
@@ -160,18 +160,63 @@ class TestAtomicOutputs:
                 fh.write(b"Pf\n" + b"\0" * 100)  # a truncated file, as a full disk leaves it
             if fault == "ctrl-c":
                 raise KeyboardInterrupt
+            if fault == "sigterm":
+                import os
+                import signal
+
+                os.kill(os.getpid(), signal.SIGTERM)
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
         monkeypatch.setattr(outputs, "write_pfm", broken)
         with caplog.at_level(logging.ERROR):
             rc = _infer(scene, checkpoint, tmp_path, images=scene["paths"][:2])
-        assert rc == (130 if fault == "ctrl-c" else 2)
+        assert rc == {"ctrl-c": 130, "sigterm": 143}.get(fault, 2)
         errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
         assert len(errors) == 1 and "\n" not in errors[0].getMessage(), caplog.text
-        assert ("disk is full" in caplog.text) if fault == "disk full" else ("interrupted" in caplog.text)
+        assert {"disk full": "disk is full", "ctrl-c": "interrupted", "sigterm": "SIGTERM"}[fault] in caplog.text
         assert (tmp_path / "frame00" / "depth.npy").read_bytes() == before, "the earlier result was damaged"
         assert (tmp_path / "frame00" / "flow_2_frame02.flo").is_file(), "the earlier result is incomplete"
         assert _hidden(tmp_path) == [], "a half-written folder was left behind"
+
+    def test_dot_stems_never_replace_the_out_folder(self, scene, checkpoint, tmp_path, caplog):
+        """A source named '..png' (stem '.') or '...png' (stem '..') with --out its own folder (issue 23)."""
+        images = tmp_path / "images"
+        images.mkdir()
+        dot = images / "..png"
+        dot.write_bytes(scene["paths"][0].read_bytes())
+        other = images / "b.png"
+        other.write_bytes(scene["paths"][1].read_bytes())
+        (images / "notes_important.txt").write_text("precious")
+        (images / "raw").mkdir()
+        (images / "raw" / "poses.txt").write_text("mine")
+        (images / "depth.npy").write_text("mine too")  # a marker file does not make a folder a result
+        assert _infer(scene, checkpoint, images, images=[dot, other]) == 0
+        assert (images / "notes_important.txt").read_text() == "precious"
+        assert (images / "raw" / "poses.txt").read_text() == "mine" and dot.is_file() and other.is_file()
+        assert json.loads((images / "source" / "summary.json").read_text())["source"] == "..png"
+        (images / "...png").write_bytes(dot.read_bytes())
+        assert _infer(scene, checkpoint, images / "raw", images=[images / "...png", other]) == 0
+        assert (images / "raw" / "source" / "summary.json").is_file() and (images / "b.png").is_file()
+        assert sorted(_hidden(images)) == ["...png", "..png"] and _hidden(images / "raw") == []
+
+    def test_repeated_stems_get_one_folder_each(self, scene, checkpoint, tmp_path):
+        frames = tmp_path / "frames"
+        frames.mkdir()
+        for name, src in (("x.png", 0), ("x.jpg", 1), ("x_2.png", 2)):
+            (frames / name).write_bytes(scene["paths"][src].read_bytes() if name.endswith(".png") else
+                                        cv2.imencode(".jpg", cv2.imread(str(scene["paths"][src])))[1].tobytes())
+        assert _infer(scene, checkpoint, tmp_path / "o", "--sequence", images=[frames]) == 0
+        sources = {p.name: json.loads((p / "summary.json").read_text())["source"] for p in (tmp_path / "o").iterdir()}
+        assert sources == {"x": "x.jpg", "x_3": "x.png", "x_2": "x_2.png"}, sources  # natural order: x.jpg first
+
+    def test_a_folder_with_only_a_depth_npy_is_not_replaced(self, scene, checkpoint, tmp_path, caplog):
+        (tmp_path / "frame00" / "raw").mkdir(parents=True)
+        (tmp_path / "frame00" / "depth.npy").write_bytes(b"mine")
+        (tmp_path / "frame00" / "raw" / "scan.bin").write_bytes(b"precious")
+        with caplog.at_level(logging.ERROR):
+            assert _infer(scene, checkpoint, tmp_path) == 2
+        assert "not an fmd result" in caplog.text
+        assert (tmp_path / "frame00" / "raw" / "scan.bin").read_bytes() == b"precious"
 
     def test_bad_frame_refused_before_anything_is_written(self, scene, checkpoint, tmp_path, caplog):
         frames = tmp_path / "frames"
