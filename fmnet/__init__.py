@@ -6,16 +6,37 @@ Python (images or a folder in, depth, flow and poses per source out). The geomet
 triangulation) lives in ``fmgeo``.
 """
 
-from fmgeo._version import __version__
-from fmnet.checkpoint import load_into, read_checkpoint, save_checkpoint
-from fmnet.config import PRESETS, DepthConfig, FlowMotionConfig, FMDConfig
-from fmnet.depth import DepthEncoder, DepthNet, depth_inputs_from_flow
-from fmnet.flow_motion import FlowMotionNet, calibrated_correspondences
-from fmnet.fusion import FusionDecoder, mean_pool_views
-from fmnet.model import DEFAULT_WEIGHTS, FMD, FMDResult, load
-from fmnet.padding import InputPadder
-from fmnet.pose_head import PoseHead
-from fmnet.pyramid import FeaturePyramid
+from typing import TYPE_CHECKING
+
+from fmnet._version import __version__
+
+if TYPE_CHECKING:  # the names as type checkers and IDEs see them
+    from fmnet.checkpoint import load_into, read_checkpoint, save_checkpoint
+    from fmnet.config import PRESETS, DepthConfig, FlowMotionConfig, FMDConfig
+    from fmnet.depth import DepthEncoder, DepthNet, depth_inputs_from_flow
+    from fmnet.flow_motion import FlowMotionNet, calibrated_correspondences
+    from fmnet.fusion import FusionDecoder, mean_pool_views
+    from fmnet.model import DEFAULT_WEIGHTS, FMD, FMDResult, load
+    from fmnet.padding import InputPadder
+    from fmnet.pose_head import PoseHead
+    from fmnet.pyramid import FeaturePyramid
+    from fmnet.pipeline import (PipelineOptions, SourceResult, iter_pipeline, load_model, make_jobs, predict_views,
+                                run_pipeline)
+
+# Every public name is imported on first use (PEP 562), so ``import fmnet`` (and ``fmd --version``) does not import
+# torch; ``fmnet.FMD`` / ``from fmnet import load`` import the module that defines it.
+_LAZY = {
+    "load_into": "fmnet.checkpoint", "read_checkpoint": "fmnet.checkpoint", "save_checkpoint": "fmnet.checkpoint",
+    "PRESETS": "fmnet.config", "DepthConfig": "fmnet.config", "FlowMotionConfig": "fmnet.config",
+    "FMDConfig": "fmnet.config",
+    "DepthEncoder": "fmnet.depth", "DepthNet": "fmnet.depth", "depth_inputs_from_flow": "fmnet.depth",
+    "FlowMotionNet": "fmnet.flow_motion", "calibrated_correspondences": "fmnet.flow_motion",
+    "FusionDecoder": "fmnet.fusion", "mean_pool_views": "fmnet.fusion",
+    "DEFAULT_WEIGHTS": "fmnet.model", "FMD": "fmnet.model", "FMDResult": "fmnet.model", "load": "fmnet.model",
+    "InputPadder": "fmnet.padding",
+    "PoseHead": "fmnet.pose_head",
+    "FeaturePyramid": "fmnet.pyramid",
+}
 
 __all__ = [
     "FMD",
@@ -39,7 +60,7 @@ __all__ = [
     "save_checkpoint",
     "read_checkpoint",
     "load_into",
-    # the inference pipeline (fmnet.pipeline, imported on first use: it needs OpenCV and pycolmap)
+    # the inference pipeline (fmnet.pipeline: it needs OpenCV and pycolmap)
     "run_pipeline",
     "iter_pipeline",
     "PipelineOptions",
@@ -54,10 +75,12 @@ _PIPELINE = ("run_pipeline", "iter_pipeline", "PipelineOptions", "SourceResult",
 
 
 def __getattr__(name: str):
-    if name in _PIPELINE:
-        import fmnet.pipeline
+    if name in _LAZY or name in _PIPELINE:
+        import importlib
 
-        return getattr(fmnet.pipeline, name)
+        value = getattr(importlib.import_module(_LAZY.get(name, "fmnet.pipeline")), name)
+        globals()[name] = value  # later look-ups skip this function
+        return value
     raise AttributeError(f"module 'fmnet' has no attribute {name!r}")
 
 
