@@ -4,8 +4,8 @@ A *method* is a callable ``method(source (3,H,W), targets (N,3,H,W), K (3,3)) ->
 "depth": (H,W), "failed": bool, "info": dict}`` (docs/architecture.md); ``info["flow"] (N,2,H,W)``, when present,
 is scored against ground-truth flow. :func:`evaluate` runs every method on the same samples and returns::
 
-    {method: {views: {metric: {"median": x, "mean": x, ...}, "failures": n, "samples": n,
-                      "seconds_per_sample": x, "completeness": {...}, "intersection": {...}, "filled": {...},
+    {method: {views: {metric: {"median": x, "mean": x, ...}, "failures": n, "failure_reasons": {cause: n},
+                      "samples": n, "seconds_per_sample": x, "completeness": {...}, "intersection": {...}, "filled": {...},
                       "penalized": {...}, "bootstrap": {...}}}}
 
 with ``views`` a string (``"2"`` = source + 1 target) and metric keys ``rot_deg``, ``trans_deg`` (one value per
@@ -36,8 +36,16 @@ Beside them (the fields added for fair comparisons; docs/cli.md, ``fmd eval``, d
 
 A method whose attribute ``uses_gt_pose`` is true (e.g. ``FMDMethod(model, gt_pose=True)``, the ``fmd-gtpose``
 method of the CLI) is also given the sample's ground-truth ``T_tgt_src (N,4,4)`` as a keyword argument, like the
-paper's depth table (methods given the true poses); its pose metrics are not reported (they would be zero), and
-samples without a ground-truth pose count as failures.
+paper's depth table (methods given the true poses); its pose metrics are not reported (they would be zero), it
+need not return ``R`` and ``t`` (a depth-only method is scored on its depth), and samples without a ground-truth
+pose count as failures.
+
+Every output is checked by :func:`check_method_output` (numpy arrays are converted; a ``(1,H,W)`` depth and a
+``(N,3,1)`` translation are squeezed); what it refuses fails the sample with a reason naming the problem. Each
+entry counts its failures by cause in ``failure_reasons`` (``{cause: samples}``), and :func:`evaluate` logs a
+warning the first time a method fails for a cause. The method protocol, with an example of a user's own method,
+is in docs/api.md ("Your own method"); :func:`load_method` imports one from ``"module:callable"`` or the
+``fmd.methods`` entry-point group.
 
 Example:
     >>> results = evaluate({"fmd": FMDMethod(fmnet.load())}, make_dataset("synthetic", None, num_views=2))
@@ -47,6 +55,8 @@ Example:
 from __future__ import annotations
 
 import csv
+import importlib
+import inspect
 import io
 import logging
 import math
@@ -66,7 +76,13 @@ __all__ = [
     "DEPTH_METRICS",
     "POSE_METRICS",
     "PENALTY_DEG",
+    "ENTRY_POINT_GROUP",
     "FMDMethod",
+    "TrivialMethod",
+    "check_method_output",
+    "check_method_signature",
+    "load_method",
+    "method_entry_points",
     "sample_metrics",
     "coverage_metrics",
     "intersection_metrics",
@@ -174,6 +190,229 @@ class FMDMethod:
         failed = not (bool(torch.isfinite(R).all()) and bool(torch.isfinite(t).all()))
         return {"R": R, "t": t, "depth": depth, "failed": failed, "info": {"flow": flows, **pose_info},
                 "pose_given": self.uses_gt_pose}
+
+
+class TrivialMethod:
+    """The baseline that knows nothing: no rotation, a forward step, a constant depth.
+
+    ``R = I``, ``t = (0, 0, -1)`` for every target and ``depth = depth`` at every pixel. In ``X_t = R X_s + t``
+    (docs/conventions.md) ``t = (0, 0, -1)`` is a target camera one unit *forward* along the source's optical
+    axis (its centre ``-R^T t = (0, 0, 1)`` in the source frame); ``(0, 0, +1)`` would be a step backwards. It
+    uses no image and no ground truth: the constant depth's value does not matter, since the protocol scales every
+    depth map by its least-squares factor (the best constant, the score a failed sample gets in ``filled``); the
+    rotation error is the true rotation's angle, the translation error the angle of the true motion to the
+    optical axis. What a method scores no better than this, the metric does not separate from knowing nothing.
+
+    Args:
+        depth: the constant depth (> 0).
+
+    Example:
+        >>> out = TrivialMethod()(source, targets, K)
+        >>> out["t"]  # (N, 3), every row (0, 0, -1)
+    """
+
+    uses_gt_pose = False
+
+    def __init__(self, depth: float = 1.0) -> None:
+        if not isinstance(depth, (int, float)) or not math.isfinite(depth) or depth <= 0:
+            raise ValueError(f"TrivialMethod: depth must be a finite number > 0, got {depth!r}")
+        self.depth = float(depth)
+
+    def __call__(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor) -> dict:
+        if source.ndim != 3 or source.shape[0] != 3:
+            raise ValueError(f"source must be (3, H, W), got {tuple(source.shape)}")
+        if targets.ndim != 4 or targets.shape[1:] != source.shape:
+            raise ValueError(f"targets must be (N, 3, H, W) matching source {tuple(source.shape)}, got "
+                             f"{tuple(targets.shape)}")
+        n, (H, W) = int(targets.shape[0]), source.shape[-2:]
+        return {"R": torch.eye(3).repeat(n, 1, 1), "t": torch.tensor([0.0, 0.0, -1.0]).repeat(n, 1),
+                "depth": torch.full((H, W), self.depth), "failed": False, "info": {}}
+
+
+ENTRY_POINT_GROUP = "fmd.methods"  # importlib.metadata entry points naming methods for fmd eval / fmd compare
+
+
+def method_entry_points() -> dict[str, Any]:
+    """The methods other installed packages register: entry-point name -> ``importlib.metadata.EntryPoint``.
+
+    A package declares them in its ``pyproject.toml``::
+
+        [project.entry-points."fmd.methods"]
+        my-method = "mypkg.methods:MyMethod"
+    """
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _method_from_object(obj: Any, spec: str) -> Method:
+    """A class is instantiated with no arguments; any other callable is the method itself."""
+    if inspect.isclass(obj):
+        try:
+            obj = obj()
+        except Exception as exc:
+            raise ValueError(f"method {spec!r}: the class {obj.__name__} is instantiated with no arguments, which "
+                             f"raised {type(exc).__name__}: {exc} (give defaults to its arguments, or name a "
+                             "function that builds it)") from exc
+    if not callable(obj):
+        raise ValueError(f"method {spec!r} is a {type(obj).__name__}, not callable as "
+                         "method(source, targets, K)")
+    return obj
+
+
+def load_method(spec: str) -> Method:
+    """A method from ``"module:callable"`` (``"pkg.mod:Class"``, ``"pkg.mod:function"``, ``"pkg.mod:obj.attr"``)
+    or the name of an entry point of the :data:`ENTRY_POINT_GROUP` group.
+
+    A class is instantiated with no arguments, a function (or any other callable) is used as it is. The module
+    must be importable: installed, or its folder on ``PYTHONPATH``.
+
+    Raises:
+        ValueError: the module cannot be imported, has no such attribute, the class cannot be built without
+            arguments, the object is not callable, or the name is no entry point (the message lists them).
+    """
+    spec = str(spec).strip()
+    if ":" not in spec:
+        eps = method_entry_points()
+        if spec not in eps:
+            known = ", ".join(sorted(eps)) or "none installed"
+            raise ValueError(f"method {spec!r}: not 'module:callable' and no entry point of the "
+                             f"{ENTRY_POINT_GROUP!r} group (entry points: {known})")
+        try:
+            obj = eps[spec].load()
+        except Exception as exc:
+            raise ValueError(f"method {spec!r}: loading entry point {eps[spec].value!r} raised "
+                             f"{type(exc).__name__}: {exc}") from exc
+        return _method_from_object(obj, spec)
+    module_name, _, attr = spec.partition(":")
+    module_name, attr = module_name.strip(), attr.strip()
+    if not module_name or not attr:
+        raise ValueError(f"method {spec!r}: expected 'module:callable', e.g. 'mypkg.methods:MyMethod'")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"method {spec!r}: cannot import module {module_name!r} ({exc}); it must be installed "
+                         "or its folder on PYTHONPATH") from exc
+    except Exception as exc:
+        raise ValueError(f"method {spec!r}: importing {module_name!r} raised {type(exc).__name__}: {exc}") from exc
+    obj: Any = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"method {spec!r}: {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return _method_from_object(obj, spec)
+
+
+def check_method_signature(method: Method, name: str = "method") -> None:
+    """Raises a ``ValueError`` naming ``name`` when ``method`` cannot be called as ``method(source, targets, K)``
+    (``method(source, targets, K, T_tgt_src=...)`` when it has a true ``uses_gt_pose``); callables whose
+    signature Python cannot read are let through."""
+    if not callable(method):
+        raise ValueError(f"method {name!r} is a {type(method).__name__}, not callable")
+    gt = bool(getattr(method, "uses_gt_pose", False))
+    try:
+        sig = inspect.signature(method)
+    except (TypeError, ValueError):
+        return
+    try:
+        if gt:
+            sig.bind(None, None, None, T_tgt_src=None)
+        else:
+            sig.bind(None, None, None)
+    except TypeError as exc:
+        call = "method(source, targets, K, T_tgt_src=...)" if gt else "method(source, targets, K)"
+        raise ValueError(f"method {name!r} cannot be called as {call}: {exc}") from None
+
+
+def _as_tensor(value: Any, key: str) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        return value
+    if isinstance(value, np.ndarray):
+        if value.dtype == object or not (np.issubdtype(value.dtype, np.number) or value.dtype == np.bool_):
+            raise ValueError(f"{key} is a numpy array of dtype {value.dtype}, not numbers")
+        return torch.from_numpy(np.ascontiguousarray(value))
+    raise ValueError(f"{key} is a {type(value).__name__}, expected a torch.Tensor (or numpy array)")
+
+
+def _shaped(v: torch.Tensor, key: str, shape: tuple[int, ...], label: str,
+            squeezable: tuple[tuple[int, ...], ...] = ()) -> torch.Tensor:
+    if tuple(v.shape) == shape:
+        return v
+    for alt in squeezable:
+        if tuple(v.shape) == alt:
+            return v.reshape(shape)
+    also = "".join(f" or {alt}" for alt in squeezable)
+    raise ValueError(f"{key} shaped {tuple(v.shape)}, expected {label} = {shape}{also}")
+
+
+def check_method_output(pred: Any, num_targets: int, size: tuple[int, int], pose_given: bool = False) -> dict:
+    """Checks one output of a method against the protocol (docs/api.md, "Your own method") and returns it
+    normalised for scoring.
+
+    numpy arrays become tensors; a ``(1,H,W)`` / ``(1,1,H,W)`` depth becomes ``(H,W)``, an ``(N,3,1)`` ``t``
+    becomes ``(N,3)``; ``pose_given`` is set in the returned dict when the method was given the true poses.
+
+    Args:
+        pred: what the method returned.
+        num_targets: ``N``, the sample's targets.
+        size: ``(H, W)`` of the source.
+        pose_given: the method was handed the ground-truth poses (``uses_gt_pose``): ``R`` and ``t`` may be
+            missing, and are not scored.
+
+    Returns:
+        a new dict: ``R (N,3,3)``, ``t (N,3)`` (``None`` when absent and ``pose_given``), ``depth (H,W)``,
+        ``failed``, ``info`` (with ``flow (N,2,H,W)`` when given) and the other keys of ``pred``. A method that
+        says ``failed`` is returned as it is (``failed`` True), unchecked.
+
+    Raises:
+        ValueError: naming the problem (not a dict, a missing or misshapen key, a type that is neither a tensor
+            nor a numpy array, non-finite values).
+    """
+    n, (H, W) = int(num_targets), (int(size[0]), int(size[1]))
+    if not isinstance(pred, Mapping):
+        raise ValueError(f"returned {type(pred).__name__}, not a dict with R, t, depth, failed, info")
+    out = dict(pred)
+    failed = pred.get("failed", False)
+    if isinstance(failed, torch.Tensor):
+        failed = bool(failed.any()) if failed.numel() else False
+    elif isinstance(failed, np.ndarray):
+        failed = bool(failed.any())
+    out["failed"] = bool(failed)
+    if out["failed"]:
+        return out
+    info = pred.get("info")
+    if info is None:
+        info = {}
+    if not isinstance(info, Mapping):
+        raise ValueError(f"info is a {type(info).__name__}, expected a dict")
+    out["info"] = dict(info)
+    checks = (("R", (n, 3, 3), "(N, 3, 3)", ()), ("t", (n, 3), "(N, 3)", ((n, 3, 1),)),
+              ("depth", (H, W), "(H, W)", ((1, H, W), (1, 1, H, W))))
+    for key, shape, label, alt in checks:
+        v = pred.get(key)
+        if v is None:
+            if key != "depth" and pose_given:
+                out[key] = None
+                continue
+            need = "depth (H, W)" if key == "depth" else "R (N, 3, 3) and t (N, 3) (only a method with " \
+                "uses_gt_pose = True may leave them out)"
+            raise ValueError(f"{key} missing: a method must return {need}")
+        v = _shaped(_as_tensor(v, key), key, shape, label, alt)
+        if v.dtype == torch.bool or v.is_complex():
+            raise ValueError(f"{key} has dtype {v.dtype}, expected real numbers")
+        if not bool(torch.isfinite(v).all()):
+            raise ValueError(f"non-finite {key}" + (" (invalid depth is 0, never NaN or inf)"
+                                                    if key == "depth" else ""))
+        out[key] = v
+    if (out["R"] is None) != (out["t"] is None):
+        raise ValueError("R and t: give both or neither")
+    flow = info.get("flow")
+    if flow is not None:
+        out["info"]["flow"] = _shaped(_as_tensor(flow, "info['flow']"), "info['flow']", (n, 2, H, W),
+                                      "(N, 2, H, W)")
+    if pose_given:
+        out["pose_given"] = True
+    return out
 
 
 def _finite(values: torch.Tensor) -> list[float]:
@@ -329,7 +568,8 @@ def _stat(values: Any, resamples: int = RESAMPLES, seed: int = SEED,
 
 
 def aggregate(values: Mapping[str, Any], failures: int, samples: int, seconds: float,
-              resamples: int = RESAMPLES, seed: int = SEED, confidence: float = CONFIDENCE) -> dict:
+              resamples: int = RESAMPLES, seed: int = SEED, confidence: float = CONFIDENCE,
+              failure_reasons: Mapping[str, int] | None = None) -> dict:
     """One result entry (see the module docstring) from the values of a method on a set of samples.
 
     Args:
@@ -339,6 +579,8 @@ def aggregate(values: Mapping[str, Any], failures: int, samples: int, seconds: f
             ``"intersection.completeness"`` (missing keys give empty figures).
         failures, samples, seconds: failed samples, all samples, total seconds.
         resamples, seed, confidence: the bootstrap of the intervals (:func:`fmnet.stats.bootstrap_interval`).
+        failure_reasons: cause -> failed samples (the entry's ``failure_reasons``, most frequent first; ``{}``
+            when not given).
     """
     def stat(key: str) -> dict[str, Any]:
         return _stat(values.get(key, []), resamples, seed, confidence)
@@ -346,6 +588,8 @@ def aggregate(values: Mapping[str, Any], failures: int, samples: int, seconds: f
     entry: dict[str, Any] = {k: stat(k) for k in METRICS}
     entry.update(failures=int(failures), samples=int(samples),
                  seconds_per_sample=float(seconds / samples) if samples else None)
+    entry["failure_reasons"] = {str(k): int(v) for k, v in sorted((failure_reasons or {}).items(),
+                                                                   key=lambda kv: (-kv[1], kv[0]))}
     entry["completeness"] = stat("completeness")
     inter = {k: stat(f"intersection.{k}") for k in DEPTH_METRICS}
     entry["intersection"] = {"samples": max(v["n_samples"] for v in inter.values()),
@@ -357,18 +601,26 @@ def aggregate(values: Mapping[str, Any], failures: int, samples: int, seconds: f
     return entry
 
 
-def _is_failure(pred: Any, n: int, hw: tuple[int, int]) -> str | None:
-    if not isinstance(pred, Mapping):
-        return f"returned {type(pred).__name__}, not a dict"
-    if pred.get("failed"):
-        return "reported failure"
-    for key, shape in (("R", (n, 3, 3)), ("t", (n, 3)), ("depth", hw)):
-        v = pred.get(key)
-        if not isinstance(v, torch.Tensor) or tuple(v.shape) != shape:
-            return f"{key} missing or not shaped {shape}"
-        if not bool(torch.isfinite(v).all()):
-            return f"non-finite {key}"
-    return None
+def _reported_cause(pred: Mapping[str, Any]) -> tuple[str, str]:
+    """``(cause, detail)`` of a failure the method reports: ``info["reason"]`` (a short, stable cause) when given,
+    else the ``reason`` of each failed target in ``info["targets"]`` (the classic pipeline's)."""
+    info = pred.get("info") if isinstance(pred.get("info"), Mapping) else {}
+    detail = str(info.get("failure") or info.get("message") or "")
+    reason = info.get("reason")
+    if isinstance(reason, str) and reason:
+        return f"reported failure: {reason}", detail or reason
+    targets = info.get("targets")
+    if isinstance(targets, (list, tuple)):
+        causes = sorted({str(d["reason"]) for d in targets if isinstance(d, Mapping) and d.get("failed")
+                         and d.get("reason")})
+        if causes:
+            return f"reported failure: {', '.join(causes)}", detail
+    return "reported failure", detail
+
+
+def _raised_cause(exc: BaseException) -> str:
+    reason = getattr(exc, "reason", None)
+    return f"raised {type(exc).__name__}" + (f" ({reason})" if isinstance(reason, str) and reason else "")
 
 
 def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]], limit: int | None = None,
@@ -386,8 +638,9 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
         resamples: bootstrap draws of the 95% intervals (0: no intervals).
         seed: seed of the bootstrap.
         records: if a list, one record per sample and method is appended to it: ``{"method", "views", "index"
-            (position in the dataset), "sample" (its name), "failed", "reason", "seconds", "values": {figure key:
-            [values]}}`` with the keys of :func:`aggregate`; :func:`results_from_records` turns them back into
+            (position in the dataset), "sample" (its name), "failed", "reason" (with the sample's details), "cause"
+            (the kind of failure that ``failure_reasons`` counts), "seconds", "values": {figure key: [values]}}``
+            with the keys of :func:`aggregate`; :func:`results_from_records` turns them back into
             the results (e.g. with other bootstrap settings, or for a paired comparison of two methods).
 
     Returns:
@@ -395,7 +648,10 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
         ``N`` targets.
 
     Raises:
-        ValueError: ``methods`` is empty or ``limit`` < 1.
+        ValueError: ``methods`` is empty, ``limit`` < 1, or a method cannot be called with the protocol's
+            arguments (:func:`check_method_signature`).
+        RuntimeError: a method raised anything but a RuntimeError, ValueError, ArithmeticError (or OpenCV /
+            LinAlg error), which count as failures of the sample: a bug of the method, named in the message.
     """
     if not methods:
         raise ValueError("methods: at least one method is needed")
@@ -414,7 +670,10 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
                     return
                 yield s
 
+    for name, method in methods.items():
+        check_method_signature(method, name)
     recs: list[dict] = []
+    warned: set[tuple[str, str]] = set()
     for index, sample in enumerate(tqdm(samples(), total=n_total, desc=desc, disable=not progress, leave=False)):
         targets = sample["targets"]
         n = int(targets.shape[0])
@@ -423,27 +682,50 @@ def evaluate(methods: Mapping[str, Method], dataset: Iterable[Mapping[str, Any]]
         preds: dict[str, Mapping[str, Any] | None] = {}
         per_method: dict[str, dict] = {}
         for name, method in methods.items():
+            gt_pose = bool(getattr(method, "uses_gt_pose", False))
+            sample_name = str(sample.get("name", index))
+            cause: str | None = None  # the stable kind of failure, counted in failure_reasons
+            reason: str | None = None  # the same with this sample's details
             start = time.perf_counter()
             try:
-                if getattr(method, "uses_gt_pose", False):
-                    if not bool(sample["has_pose"]):
-                        raise ValueError("the sample has no ground-truth pose for a method that uses it")
-                    pred = method(sample["source"], targets, sample["K"], T_tgt_src=sample["T_tgt_src"])
+                if gt_pose and not bool(sample["has_pose"]):
+                    pred, cause = None, "no ground-truth pose for a method that uses it"
+                    reason = f"{cause} (uses_gt_pose)"
                 else:
-                    pred = method(sample["source"], targets, sample["K"])
-                reason = _is_failure(pred, n, hw)
+                    if gt_pose:
+                        out = method(sample["source"], targets, sample["K"], T_tgt_src=sample["T_tgt_src"])
+                    else:
+                        out = method(sample["source"], targets, sample["K"])
+                    try:
+                        pred = check_method_output(out, n, hw, pose_given=gt_pose)
+                    except ValueError as exc:
+                        pred, cause = None, f"invalid output: {exc}"
+                        reason = cause
+                    else:
+                        if pred["failed"]:
+                            cause, reason = _reported_cause(pred)
+                            reason = cause + (f" ({reason})" if reason else "")
+                            pred = None
             except _METHOD_ERRORS as exc:
-                pred, reason = None, f"raised {type(exc).__name__}: {exc}"
-            rec: dict[str, Any] = {"method": name, "views": views, "index": index,
-                                   "sample": str(sample.get("name", index)), "failed": reason is not None,
-                                   "reason": reason, "seconds": time.perf_counter() - start, "values": {}}
-            if reason is not None:
-                log.debug("%s failed on %s: %s", name, sample.get("name", "?"), reason)
-                pred = None
+                pred, cause, reason = None, _raised_cause(exc), f"raised {type(exc).__name__}: {exc}"
+            except Exception as exc:  # a bug of the method, not a hard sample: stop with its name, not a traceback
+                raise RuntimeError(f"method {name!r} raised {type(exc).__name__} on sample {sample_name}: {exc} "
+                                   "(RuntimeError, ValueError and ArithmeticError count as a failure of the "
+                                   "sample; other exceptions stop the evaluation)") from exc
+            rec: dict[str, Any] = {"method": name, "views": views, "index": index, "sample": sample_name,
+                                   "failed": cause is not None, "reason": reason if cause is not None else None,
+                                   "cause": cause, "seconds": time.perf_counter() - start, "values": {}}
+            if cause is not None:
+                if (name, cause) not in warned:
+                    warned.add((name, cause))
+                    log.warning("%s failed on sample %s: %s (counted in failure_reasons; warned once per method "
+                                "and cause)", name, sample_name, reason)
+                else:
+                    log.debug("%s failed on %s: %s", name, sample_name, reason)
             else:
                 rec["values"].update(sample_metrics(pred, sample))
             preds[name] = pred
-            rec["values"].update(coverage_metrics(pred, sample, pose=not getattr(method, "uses_gt_pose", False)))
+            rec["values"].update(coverage_metrics(pred, sample, pose=not gt_pose))
             per_method[name] = rec
         for name, per in intersection_metrics(preds, sample).items():
             per_method[name]["values"].update(per)
@@ -475,8 +757,13 @@ def results_from_records(records: Iterable[Mapping[str, Any]], resamples: int = 
         for r in rs:
             for k, v in r["values"].items():
                 values.setdefault(k, []).append(list(v))
+        causes: dict[str, int] = {}
+        for r in rs:
+            if r["failed"]:
+                cause = str(r.get("cause") or r.get("reason") or "failed")
+                causes[cause] = causes.get(cause, 0) + 1
         entry = aggregate(values, sum(bool(r["failed"]) for r in rs), len(rs), sum(float(r["seconds"]) for r in rs),
-                          resamples=resamples, seed=seed)
+                          resamples=resamples, seed=seed, failure_reasons=causes)
         entry["intersection"]["methods"] = list(names)
         results.setdefault(name, {})[views] = entry
     return {name: dict(sorted(v.items(), key=lambda kv: int(kv[0]))) for name, v in results.items()}
@@ -598,6 +885,20 @@ def _overlap_block(results: Mapping[str, Mapping[str, dict]], views: str) -> str
     return "\n\n" + head + "\n\n" + "\n".join(lines)
 
 
+def _reasons_text(entry: Mapping[str, Any]) -> str:
+    """``cause (n); cause (n)`` of an entry's ``failure_reasons`` (``-`` when none), safe in a table cell."""
+    reasons = entry.get("failure_reasons") or {}
+    if not reasons:
+        return "-"
+    return "; ".join(f"{k} ({v})" for k, v in reasons.items()).replace("|", "/").replace("\n", " ")
+
+
+def _reasons_block(results: Mapping[str, Mapping[str, dict]]) -> str:
+    lines = [f"- {name}, {views} views: {_reasons_text(e)}" for name, per in results.items()
+             for views, e in per.items() if e.get("failure_reasons")]
+    return "\n\nFailure reasons (samples):\n\n" + "\n".join(lines) if lines else ""
+
+
 def _samples_note(results: Mapping[str, Mapping[str, dict]]) -> str:
     e = next((e for v in results.values() for e in v.values()), {})
     b = e.get("bootstrap") if isinstance(e, Mapping) else None
@@ -631,6 +932,7 @@ def results_markdown(results: Mapping[str, Mapping[str, dict]]) -> str:
     note = _samples_note(results)
     if note:
         text += "\n\n" + note
+    text += _reasons_block(results)
     for views in _views(results):
         text += _overlap_block(results, views)
     return text + "\n"
@@ -653,7 +955,8 @@ def comparison_markdown(results: Mapping[str, Mapping[str, dict]]) -> str:
                 e = results[name].get(views)
                 cells.append("n/a" if e is None else _cell(_figure(e, path)))
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
-        counts = (("failures", lambda e: str(e["failures"])), ("samples", lambda e: str(e["samples"])),
+        counts = (("failures", lambda e: str(e["failures"])), ("failure reasons (samples)", _reasons_text),
+                  ("samples", lambda e: str(e["samples"])),
                   ("samples with common pixels", lambda e: str((e.get("intersection") or {}).get("samples", "-"))),
                   ("common pixels (share of GT)", lambda e: _cell(_figure(e, ("intersection", "completeness")))),
                   ("seconds per sample", lambda e: _fmt(e["seconds_per_sample"])))
@@ -672,7 +975,8 @@ def results_csv(results: Mapping[str, Mapping[str, dict]]) -> str:
     ``<metric>_median_lo/_hi``, ``<metric>_mean_lo/_hi`` (95% intervals), the same four plus ``_median`` /
     ``_mean`` for ``completeness``, ``penalized_<pose metric>``, ``intersection_<depth metric>``,
     ``intersection_completeness``, ``filled_<depth metric>``, and ``intersection_samples``, ``penalty_deg``,
-    ``bootstrap_resamples``, ``bootstrap_seed``.
+    ``bootstrap_resamples``, ``bootstrap_seed``, ``failure_reasons`` (``cause (n); cause (n)``, empty when
+    none).
     """
     def num(x: Any) -> str:
         return "" if x is None else f"{x:.6g}"
@@ -690,7 +994,7 @@ def results_csv(results: Mapping[str, Mapping[str, dict]]) -> str:
         ["failures", "samples", "seconds_per_sample"]
     cols += [f"{k}_{b}" for k in METRICS for b in bound_cols]
     cols += [f"{name}_{s}" for name, _ in _CSV_BLOCKS for s in ("median", "mean") + bound_cols]
-    cols += ["intersection_samples", "penalty_deg", "bootstrap_resamples", "bootstrap_seed"]
+    cols += ["intersection_samples", "penalty_deg", "bootstrap_resamples", "bootstrap_seed", "failure_reasons"]
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for name, per_views in results.items():
@@ -705,7 +1009,8 @@ def results_csv(results: Mapping[str, Mapping[str, dict]]) -> str:
                 row += bounds(fig)
             inter, boot = e.get("intersection") or {}, e.get("bootstrap") or {}
             row += [inter.get("samples", ""), (e.get("penalized") or {}).get("penalty_deg", ""),
-                    boot.get("resamples", ""), boot.get("seed", "")]
+                    boot.get("resamples", ""), boot.get("seed", ""),
+                    "; ".join(f"{k} ({v})" for k, v in (e.get("failure_reasons") or {}).items())]
             w.writerow(row)
     return buf.getvalue()
 

@@ -9,9 +9,10 @@ import pytest
 import torch
 
 import fmgeo
-from fmnet.evaluate import (METRICS, FMDMethod, comparison_markdown, evaluate, merge_results, overlap_statements,
-                            paired_difference, results_csv, results_from_records, results_markdown,
-                            sample_metrics)
+from fmnet.evaluate import (ENTRY_POINT_GROUP, METRICS, FMDMethod, TrivialMethod, check_method_output,
+                            comparison_markdown, evaluate, load_method, merge_results, method_entry_points,
+                            overlap_statements, paired_difference, results_csv, results_from_records,
+                            results_markdown, sample_metrics)
 from tests.fmnet.train.standin import PlaneDataset
 
 
@@ -69,7 +70,7 @@ class TestEvaluate:
         assert list(res) == ["oracle", "bad", "boom"] and list(res["oracle"]) == ["2"]
         e = res["oracle"]["2"]
         old_keys = set(METRICS) | {"failures", "samples", "seconds_per_sample"}
-        new_keys = {"completeness", "intersection", "filled", "penalized", "bootstrap"}
+        new_keys = {"completeness", "intersection", "filled", "penalized", "bootstrap", "failure_reasons"}
         assert set(e) == old_keys | new_keys, "the old fields stay, the new ones sit beside them"
         assert all({"median", "mean"} <= set(e[k]) for k in METRICS)
         assert all(set(e[k]) - {"median", "mean"} == {"median_ci", "mean_ci", "n", "n_samples"} for k in METRICS)
@@ -79,6 +80,9 @@ class TestEvaluate:
         for name in ("bad", "boom"):
             f = res[name]["2"]
             assert f["failures"] == 3 and f["samples"] == 3 and f["rot_deg"]["median"] is None, f
+        assert res["bad"]["2"]["failure_reasons"] == {"reported failure": 3}
+        assert res["boom"]["2"]["failure_reasons"] == {"raised RuntimeError": 3}
+        assert e["failure_reasons"] == {}
         json.loads(json.dumps(res))  # JSON-serialisable
 
     def test_limit_and_views_merge(self):
@@ -390,3 +394,199 @@ def test_paired_difference():
     assert d["n"] == 8 and d["lower"] == 8 and d["median"] == pytest.approx(-0.5, abs=1e-3)
     assert d["median_ci"][1] < 0, f"the paired interval must exclude 0: {d}"
     assert paired_difference(records, "epe", ("a", "2"), ("b", "2"))["n"] == 0
+
+
+# --- methods a user brings (issue 23, section 4) -------------------------------------------------------------
+
+
+class NeedsArgs:
+    def __init__(self, scale):
+        self.scale = scale
+
+
+class BuiltWithoutArgs:
+    """A class named as a method is instantiated with no arguments."""
+
+    def __call__(self, source, targets, K):
+        return TrivialMethod()(source, targets, K)
+
+
+def depth_only_oracle(dataset):
+    """A depth-only method (``uses_gt_pose``, no R / t) returning twice the true depth, checking the given poses."""
+    find = by_index(dataset)
+
+    class DepthOnly:
+        uses_gt_pose = True
+
+        def __call__(self, source, targets, K, T_tgt_src):
+            _, s = find(source)
+            assert torch.equal(T_tgt_src, s["T_tgt_src"]), "the true poses must be passed"
+            return {"depth": 2.0 * s["depth"][0], "failed": False, "info": {}}
+
+    return DepthOnly()
+
+
+class TestMethodOutputs:
+    def test_numpy_squeezable_shapes_are_converted(self):
+        """numpy outputs, a (1, H, W) depth and a kornia-style t (N, 3, 1) score like the tensors they hold."""
+        ds = PlaneDataset(num_views=3, length=3)
+        exact = oracle(ds, rot_offset_deg=3.0)
+
+        def as_numpy(source, targets, K):
+            out = exact(source, targets, K)
+            return {"R": out["R"].numpy(), "t": out["t"][..., None].numpy(), "depth": out["depth"][None].numpy(),
+                    "failed": False, "info": {"flow": out["info"]["flow"].numpy()}}
+
+        n, hw = 2, ds[0]["source"].shape[-2:]
+        checked = check_method_output(as_numpy(ds[0]["source"], None, None), n, hw)
+        assert checked["t"].shape == (2, 3) and checked["depth"].shape == tuple(hw)
+        assert isinstance(checked["R"], torch.Tensor) and checked["info"]["flow"].shape == (2, 2, *hw)
+        res = evaluate({"torch": exact, "numpy": as_numpy}, ds, progress=False)
+        a, b = res["torch"]["3"], res["numpy"]["3"]
+        assert b["failures"] == 0 and b["failure_reasons"] == {}, b["failure_reasons"]
+        for k in METRICS:
+            assert b[k]["median"] == pytest.approx(a[k]["median"], abs=1e-6), k
+
+    @pytest.mark.parametrize("bad, problem", [
+        (lambda out: dict(out, R=out["R"][0]), "R shaped (3, 3), expected (N, 3, 3) = (2, 3, 3)"),
+        (lambda out: dict(out, t=out["t"][:, None, :]), "t shaped (2, 1, 3), expected (N, 3) = (2, 3)"),
+        (lambda out: dict(out, depth=out["depth"][None].expand(2, -1, -1)), "depth shaped (2, 64, 64)"),
+        (lambda out: dict(out, depth=out["depth"].tolist()), "depth is a list, expected a torch.Tensor"),
+        (lambda out: {k: v for k, v in out.items() if k != "R"}, "R missing"),
+        (lambda out: dict(out, depth=out["depth"] * float("nan")), "non-finite depth"),
+        (lambda out: (out["R"], out["t"]), "returned tuple, not a dict"),
+    ])
+    def test_off_protocol_output_fails_with_the_problem_named(self, bad, problem, caplog):
+        ds = PlaneDataset(num_views=3, length=3)
+        exact = oracle(ds)
+        with caplog.at_level("WARNING", logger="fmnet.evaluate"):
+            records: list = []
+            res = evaluate({"m": lambda s, t, K: bad(exact(s, t, K))}, ds, progress=False, records=records)
+        e = res["m"]["3"]
+        assert e["failures"] == 3 and len(e["failure_reasons"]) == 1, e["failure_reasons"]
+        [(cause, count)] = e["failure_reasons"].items()
+        assert count == 3 and cause.startswith("invalid output: ") and problem in cause, cause
+        assert problem in records[0]["reason"]
+        warnings = [r for r in caplog.records if r.levelname == "WARNING"]
+        assert len(warnings) == 1 and problem in warnings[0].getMessage(), "one warning per method and cause"
+        with pytest.raises(ValueError, match=problem.split(",")[0].replace("(", r"\(").replace(")", r"\)")):
+            check_method_output(bad(exact(ds[0]["source"], None, None)), 2, (64, 64))
+
+    def test_reported_and_raised_causes(self):
+        ds = PlaneDataset(num_views=2, length=4)
+
+        class Refusal(RuntimeError):
+            reason = "matches"
+
+        def refuses(source, targets, K):
+            return {"failed": True, "info": {"reason": "too dark", "failure": "mean intensity 0.01"}}
+
+        def per_target(source, targets, K):  # the classic pipeline's info
+            return {"R": None, "failed": True, "info": {"targets": [{"failed": True, "reason": "inliers"}]}}
+
+        def raises(source, targets, K):
+            raise Refusal("3 matches")
+
+        records: list = []
+        res = evaluate({"refuses": refuses, "per_target": per_target, "raises": raises}, ds, progress=False,
+                       records=records)
+        assert res["refuses"]["2"]["failure_reasons"] == {"reported failure: too dark": 4}
+        assert res["per_target"]["2"]["failure_reasons"] == {"reported failure: inliers": 4}
+        assert res["raises"]["2"]["failure_reasons"] == {"raised Refusal (matches)": 4}
+        assert records[0]["reason"] == "reported failure: too dark (mean intensity 0.01)"
+        assert records[2]["reason"] == "raised Refusal: 3 matches"
+        back = results_from_records(json.loads(json.dumps(records)))
+        assert {k: v["2"]["failure_reasons"] for k, v in back.items()} == \
+            {k: v["2"]["failure_reasons"] for k, v in res.items()}
+        csv_rows = results_csv(res).splitlines()
+        assert csv_rows[0].endswith(",failure_reasons") and csv_rows[1].endswith(",reported failure: too dark (4)")
+        side = comparison_markdown(res)
+        assert ("| failure reasons (samples) | reported failure: too dark (4) | reported failure: inliers (4) | "
+                "raised Refusal (matches) (4) |") in side, side
+        assert "- raises, 2 views: raised Refusal (matches) (4)" in results_markdown(res)
+
+    def test_depth_only_method_is_scored_on_its_depth(self):
+        ds = PlaneDataset(num_views=3, length=4)
+        res = evaluate({"depth_only": depth_only_oracle(ds), "trivial": TrivialMethod()}, ds, progress=False)
+        e = res["depth_only"]["3"]
+        assert e["failures"] == 0 and e["failure_reasons"] == {}, e["failure_reasons"]
+        assert e["l1_rel"]["median"] < 1e-4 and e["completeness"]["mean"] == 1.0, "scale 2 is removed"
+        assert e["rot_deg"]["median"] is None and e["penalized"]["rot_deg"]["median"] is None, "no pose figures"
+        assert e["intersection"]["samples"] == 4
+
+    def test_a_bug_of_the_method_stops_with_its_name(self):
+        def buggy(source, targets, K):
+            return {}["R"]
+
+        with pytest.raises(RuntimeError, match=r"method 'buggy' raised KeyError on sample plane0"):
+            evaluate({"buggy": buggy}, PlaneDataset(length=2), progress=False)
+
+    def test_signature_is_checked_before_the_first_sample(self):
+        class NoPoseArgument:
+            uses_gt_pose = True
+
+            def __call__(self, source, targets, K):
+                raise AssertionError("must not be called")
+
+        with pytest.raises(ValueError, match=r"'np' cannot be called as method\(source, targets, K, T_tgt_src"):
+            evaluate({"np": NoPoseArgument()}, PlaneDataset(length=1), progress=False)
+        with pytest.raises(ValueError, match=r"'two' cannot be called as method\(source, targets, K\)"):
+            evaluate({"two": lambda source, targets: {}}, PlaneDataset(length=1), progress=False)
+
+
+class TestTrivialMethod:
+    def test_outputs_follow_the_convention(self):
+        s = PlaneDataset(num_views=4, length=1)[0]
+        out = TrivialMethod(depth=3.0)(s["source"], s["targets"], s["K"])
+        assert torch.equal(out["R"], torch.eye(3).expand(3, 3, 3)) and out["depth"].shape == (64, 64)
+        assert torch.equal(out["t"], torch.tensor([[0.0, 0.0, -1.0]] * 3)) and float(out["depth"].min()) == 3.0
+        # X_t = R X_s + t: the target camera's centre -R^T t lies one unit in front of the source
+        centre = -(out["R"][0].T @ out["t"][0])
+        assert torch.equal(centre, torch.tensor([0.0, 0.0, 1.0]))
+        with pytest.raises(ValueError, match="depth must be a finite number > 0"):
+            TrivialMethod(depth=0.0)
+
+    def test_scores_forward_motion_exactly_and_depth_as_the_best_constant(self):
+        ds = PlaneDataset(num_views=2, length=5)
+        forward = []
+        for i in range(len(ds)):
+            s = dict(ds[i])
+            T = torch.eye(4)[None].clone()
+            T[0, :3, 3] = torch.tensor([0.0, 0.0, -0.3 * (i + 1)])  # the target 0.3 (i + 1) in front of the source
+            forward.append(dict(s, T_tgt_src=T, flow=torch.zeros(1, 2, 64, 64)))
+        res = evaluate({"trivial": TrivialMethod(), "bad": failing}, forward, progress=False)
+        e = res["trivial"]["2"]
+        assert e["rot_deg"]["median"] == pytest.approx(0.0, abs=1e-4)
+        assert e["trans_deg"]["median"] == pytest.approx(0.0, abs=1e-4), "t = (0, 0, -1) is forward motion"
+        for k in ("l1_inv", "sc_inv", "l1_rel"):  # a constant depth: what a failed sample scores when filled
+            assert e[k]["mean"] == pytest.approx(res["bad"]["2"]["filled"][k]["mean"], rel=1e-6), k
+
+
+class TestLoadMethod:
+    def test_module_callable(self):
+        m = load_method("tests.fmnet.test_evaluate:BuiltWithoutArgs")
+        assert isinstance(m, BuiltWithoutArgs), "a class is instantiated with no arguments"
+        assert load_method("tests.fmnet.test_evaluate:failing") is failing, "a function is used as it is"
+        assert isinstance(load_method("fmnet.evaluate:TrivialMethod"), TrivialMethod)
+
+    @pytest.mark.parametrize("spec, problem", [
+        ("no_such_module_xyz:m", "cannot import module 'no_such_module_xyz'.*PYTHONPATH"),
+        ("tests.fmnet.test_evaluate:nothing_here", "has no attribute 'nothing_here'"),
+        ("tests.fmnet.test_evaluate:NeedsArgs", "instantiated with no arguments, which raised TypeError"),
+        ("tests.fmnet.test_evaluate:METRICS", "is a tuple, not callable"),
+        ("tests.fmnet.test_evaluate:", "expected 'module:callable'"),
+        ("no-such-method", "no entry point of the 'fmd.methods' group"),
+    ])
+    def test_errors_name_the_problem(self, spec, problem):
+        with pytest.raises(ValueError, match=problem):
+            load_method(spec)
+
+    def test_entry_points(self, monkeypatch):
+        import importlib.metadata as md
+
+        ep = md.EntryPoint(name="mine", value="tests.fmnet.test_evaluate:BuiltWithoutArgs", group=ENTRY_POINT_GROUP)
+        other = md.EntryPoint(name="other", value="os:getcwd", group="console_scripts")
+        monkeypatch.setattr(md, "entry_points", lambda group=None, **kw: [e for e in (ep, other)
+                                                                          if group is None or e.group == group])
+        assert set(method_entry_points()) == {"mine"}
+        assert isinstance(load_method("mine"), BuiltWithoutArgs)
