@@ -12,6 +12,8 @@ made of tensors, numbers, strings, lists and dicts. Keys never carry DDP's ``mod
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import os
 import pickle
@@ -25,7 +27,7 @@ import torch
 from torch import nn
 
 __all__ = ["FORMAT", "VERSION", "PARAMETER_FREE_FIELDS", "save_checkpoint", "read_checkpoint", "load_into",
-           "config_differences", "unwrap_model", "torch_load_file"]
+           "config_differences", "unwrap_model", "torch_load_file", "check_device", "check_recorded_sha256"]
 
 FORMAT = "fmd-checkpoint"
 VERSION = 1
@@ -97,6 +99,67 @@ def save_checkpoint(model: nn.Module, path: str | os.PathLike, extra: dict | Non
     return path
 
 
+def check_device(device: str | torch.device) -> torch.device:
+    """The ``torch.device`` of ``device``, checked to exist on this machine before anything is read onto it.
+
+    Without this check, ``torch.load(map_location="cuda")`` on a machine without CUDA fails with a long
+    ``RuntimeError`` that reads as if the file were broken.
+
+    Args:
+        device: ``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"mps"`` or a ``torch.device``.
+
+    Raises:
+        ValueError: not a device name, or a CUDA / MPS device this machine does not have (naming it).
+    """
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"device {str(device)!r} is not a torch device; use 'cpu', 'cuda' or 'cuda:N'") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "this torch build has no CUDA" if torch.version.cuda is None else "no CUDA device is visible"
+            raise ValueError(f"device {str(device)!r}: CUDA is not available on this machine ({why}, torch "
+                             f"{torch.__version__}); use device='cpu'")
+        count = torch.cuda.device_count()
+        if dev.index is not None and dev.index >= count:
+            raise ValueError(f"device {str(device)!r}: this machine has {count} CUDA device(s), "
+                             f"cuda:0 to cuda:{count - 1}")
+    elif dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"device {str(device)!r}: MPS is not available on this machine; use device='cpu'")
+    return dev
+
+
+def check_recorded_sha256(path: str | os.PathLike) -> bool:
+    """Check a weights file against the sha256 of the record beside it (``path`` with ``.json``, as
+    ``fmd train``'s export writes it for the shipped ``fmnet/weights/fmd_default.pt``).
+
+    Args:
+        path: the weights file.
+
+    Returns:
+        True when the file matches its record; False when there is no record, or it records no sha256.
+
+    Raises:
+        ValueError: the file's sha256 differs from the recorded one (a damaged or replaced file; naming both).
+    """
+    path = Path(path)
+    record_path = path.with_suffix(".json")
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, ValueError):
+        return False
+    expected = record.get("sha256") if isinstance(record, dict) else None
+    if not isinstance(expected, str):
+        return False
+    with open(path, "rb") as fh:
+        actual = hashlib.file_digest(fh, "sha256").hexdigest()
+    if actual != expected.lower():
+        raise ValueError(f"weights {str(path)!r} do not match their record {str(record_path)!r}: sha256 {actual} "
+                         f"!= recorded {expected} (the file is damaged or was replaced; reinstall fmd-sfm, or "
+                         "re-export it with `fmd train`, which rewrites both)")
+    return True
+
+
 def torch_load_file(path: str | os.PathLike, what: str = "checkpoint",
                     map_location: str | torch.device = "cpu") -> Any:
     """``torch.load(path, weights_only=True)`` with one clear ``ValueError`` for anything that is not a readable
@@ -112,8 +175,11 @@ def torch_load_file(path: str | os.PathLike, what: str = "checkpoint",
 
     Raises:
         FileNotFoundError: ``path`` does not exist (or is not a file).
-        ValueError: the file cannot be read as a torch checkpoint.
+        ValueError: the file cannot be read as a torch checkpoint, or ``map_location`` is a device this machine does
+            not have (:func:`check_device`).
     """
+    if isinstance(map_location, (str, torch.device)):
+        check_device(map_location)  # before torch blames the file for a missing device
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{what} {str(path)!r} does not exist" if not path.exists() else

@@ -12,6 +12,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,8 @@ from torch import nn
 
 import fmgeo
 from fmnet.blocks import resize_to, upsample_flow
-from fmnet.checkpoint import load_into, read_checkpoint, save_checkpoint
+from fmnet.checkpoint import (check_device, check_recorded_sha256, load_into, read_checkpoint,
+                              save_checkpoint)
 from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
 from fmnet.flow_motion import FlowMotionNet
@@ -33,6 +35,7 @@ __all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES", "parallax_va
            "MIN_PARALLAX_DEG"]
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "fmd_default.pt"
+log = logging.getLogger(__name__)
 STAGES = ("all", "flow", "depth")
 _SCALE_EPS = 1e-6
 MIN_PARALLAX_DEG = 0.5  # fmgeo.triangulate_depth's default: below it a pixel's depth is not determined by the motion
@@ -421,9 +424,14 @@ class FMD(nn.Module):
 def load(path: str | os.PathLike | None = None, device: str | torch.device = "cpu") -> FMD:
     """Load an FMD checkpoint in eval mode; ``None`` = the shipped weights ``fmnet/weights/fmd_default.pt``.
 
+    The shipped file is checked against the sha256 of its record (``fmd_default.json``) before it is read.
+
     Raises:
         FileNotFoundError: the file is missing (the message names the path and how to make the shipped weights).
+        ValueError: ``device`` is not a device of this machine (e.g. ``"cuda"`` without CUDA), the shipped file does
+            not match its recorded sha256, or the file is not an FMD checkpoint.
     """
+    check_device(device)
     p = Path(path) if path is not None else DEFAULT_WEIGHTS
     if not p.is_file():
         if path is None:
@@ -432,5 +440,8 @@ def load(path: str | os.PathLike | None = None, device: str | torch.device = "cp
                 "--out runs/shipped` (it exports fmnet/weights/fmd_default.pt; see docs/training.md), or pass the "
                 "path of a checkpoint to fmnet.load(path)")
         raise FileNotFoundError(f"checkpoint not found: {p}")
+    if p.resolve() == DEFAULT_WEIGHTS.resolve() and not check_recorded_sha256(p):
+        log.warning("the shipped weights %s have no sha256 record (%s) to be checked against", p,
+                    p.with_suffix(".json").name)
     return FMD.load(p, map_location=device).eval()
 

@@ -1,5 +1,7 @@
 """Packaging: the distribution name, the core/extras split (a missing extra is named), floors, version, typing."""
 
+import importlib
+import logging
 import re
 import subprocess
 import sys
@@ -127,6 +129,45 @@ print("RC", rc)
     assert "RC 2" in r.stdout
     assert "pip install 'fmd-sfm[cli]'" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert len([ln for ln in r.stderr.splitlines() if ln.strip()]) == 1, r.stderr
+
+
+@pytest.mark.parametrize("missing, extra", [("h5py", "cli"), ("onnx", "export")])
+@pytest.mark.parametrize("args", [[], ["--help"], ["-h"], ["--out", "DIR"], ["--out=DIR", "a.png"],
+                                  ["a.png", "--bogus", "1", "--", "-x"]], ids=" ".join)
+def test_cli_stand_in_names_the_extra_for_any_arguments(monkeypatch, caplog, capsys, missing, extra, args):
+    """Every subcommand whose module cannot import (simulated) names the extra, whatever options follow it (the
+    stand-in parser once ended 'fmd demo --out DIR' with 'unrecognized arguments: --out')."""
+    import_module = importlib.import_module
+
+    def without_extra(name, package=None):
+        if name.startswith("fmnet.cli."):
+            raise ModuleNotFoundError(f"No module named {missing!r}", name=missing)
+        return import_module(name, package)
+
+    monkeypatch.setattr(importlib, "import_module", without_extra)
+    from fmnet.cli import SUBCOMMANDS, main
+
+    for command in SUBCOMMANDS:
+        caplog.clear()
+        with caplog.at_level(logging.ERROR, logger="fmd"):
+            rc = main([command, *args])  # an argparse error would raise SystemExit instead
+        assert rc == 2, command
+        assert f"fmd {command}: " in caplog.text and f"pip install 'fmd-sfm[{extra}]'" in caplog.text, caplog.text
+    err = capsys.readouterr().err
+    assert "unrecognized" not in err and "usage:" not in err, err
+
+
+def test_cli_without_extras_reported_cases():
+    """The cases of issue 23 in a real core-only environment (the optional modules unimportable)."""
+    r = _run("""
+from fmnet.cli import main
+for argv in (["demo", "--out", "DIR"], ["demo", "--help"], ["eval", "--help"], ["compare", "--option", "a=1"]):
+    print("RC", argv[0], main(argv))
+""")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split("\n").count("RC demo 2") == 2 and "RC eval 2" in r.stdout and "RC compare 2" in r.stdout
+    assert "unrecognized" not in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.count("pip install 'fmd-sfm[cli]'") == 4, r.stderr
 
 
 def test_cli_extra_without_tensorboard_runs_infer_code_paths():

@@ -1,13 +1,19 @@
-"""Tests of fmnet.checkpoint: round trip, fp16 storage, atomic write, DDP prefixes, config and key checks."""
+"""Tests of fmnet.checkpoint: round trip, fp16 storage, atomic write, DDP prefixes, config and key checks, the
+device check and the shipped weights' recorded sha256."""
 
 from __future__ import annotations
 
 import json
+import logging
+import shutil
 
 import pytest
 import torch
 
-from fmnet.checkpoint import FORMAT, VERSION, config_differences, load_into, read_checkpoint, save_checkpoint
+import fmnet
+import fmnet.model
+from fmnet.checkpoint import (FORMAT, VERSION, check_device, check_recorded_sha256, config_differences, load_into,
+                              read_checkpoint, save_checkpoint)
 from fmnet.model import FMD
 from tests.fmnet._pair import make_K, tiny_config
 
@@ -129,6 +135,81 @@ class TestLoad:
         torch.save(raw, tmp_path / "bad.pt")
         with pytest.raises(ValueError, match="bogus"):
             FMD.load(tmp_path / "bad.pt")
+
+
+class TestDevice:
+    """A device the machine lacks is named as such, not reported as a broken checkpoint (torch's own error for
+    map_location="cuda" without CUDA is a RuntimeError about deserialising)."""
+
+    @pytest.fixture
+    def no_cuda(self, monkeypatch):
+        monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+
+    @pytest.mark.parametrize("device", ["cuda", "cuda:0", torch.device("cuda")])
+    def test_load_without_cuda(self, no_cuda, device):
+        with pytest.raises(ValueError, match="CUDA is not available") as err:
+            fmnet.load(device=device)
+        assert "checkpoint" not in str(err.value) and "use device='cpu'" in str(err.value)
+
+    def test_fmd_load_and_read_checkpoint_without_cuda(self, no_cuda, model, tmp_path):
+        path = model.save(tmp_path / "m.pt")
+        for call in (lambda: FMD.load(path, map_location="cuda"), lambda: read_checkpoint(path, map_location="cuda")):
+            with pytest.raises(ValueError, match="device 'cuda': CUDA is not available"):
+                call()
+
+    def test_index_past_the_devices(self, monkeypatch):
+        monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+        monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+        with pytest.raises(ValueError, match=r"'cuda:3': this machine has 1 CUDA device\(s\), cuda:0 to cuda:0"):
+            check_device("cuda:3")
+        assert check_device("cuda:0") == torch.device("cuda:0")
+
+    @pytest.mark.parametrize("device", ["gpu", "cuda:x", ""])
+    def test_not_a_device(self, device):
+        with pytest.raises(ValueError, match="is not a torch device"):
+            fmnet.load(device=device)
+
+    def test_cpu(self):
+        assert check_device("cpu") == torch.device("cpu")
+
+
+class TestShippedSha256:
+    def test_shipped_file_matches_its_record(self):
+        assert check_recorded_sha256(fmnet.DEFAULT_WEIGHTS) is True
+
+    @pytest.fixture
+    def shipped_copy(self, tmp_path, monkeypatch):
+        """A copy of the shipped weights and record, loaded by ``fmnet.load()`` as the shipped file."""
+        dest = tmp_path / "weights" / "fmd_default.pt"
+        dest.parent.mkdir()
+        shutil.copyfile(fmnet.DEFAULT_WEIGHTS, dest)
+        shutil.copyfile(fmnet.DEFAULT_WEIGHTS.with_suffix(".json"), dest.with_suffix(".json"))
+        monkeypatch.setattr(fmnet.model, "DEFAULT_WEIGHTS", dest)
+        return dest
+
+    def test_modified_weights_are_refused(self, shipped_copy):
+        raw = torch.load(shipped_copy, weights_only=True)
+        name = next(iter(raw["state_dict"]))
+        raw["state_dict"][name] = raw["state_dict"][name] + 1  # still a readable, loadable checkpoint
+        torch.save(raw, shipped_copy)
+        with pytest.raises(ValueError, match=r"weights '.*fmd_default\.pt' do not match their record .*sha256"):
+            fmnet.load()
+        FMD.load(shipped_copy)  # the file itself reads: the refusal is the hash check
+
+    def test_record_without_sha256_warns_and_loads(self, shipped_copy, caplog):
+        record = json.loads(shipped_copy.with_suffix(".json").read_text())
+        del record["sha256"]
+        shipped_copy.with_suffix(".json").write_text(json.dumps(record))
+        with caplog.at_level(logging.WARNING, logger="fmnet.model"):
+            fmnet.load()
+        assert "no sha256 record" in caplog.text
+
+    def test_other_paths_are_not_checked(self, model, tmp_path):
+        path = model.save(tmp_path / "m.pt")
+        (tmp_path / "m.json").write_text(json.dumps({"sha256": "0" * 64}))
+        assert isinstance(fmnet.load(path), FMD)  # only the shipped file is held to its record
+        with pytest.raises(ValueError, match="do not match"):
+            check_recorded_sha256(path)
 
 
 class TestConfigDifferences:
