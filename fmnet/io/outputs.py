@@ -43,7 +43,7 @@ from fmnet.io.flow import write_flo, write_flow_png
 from fmnet.io.images import image_from_tensor, write_image
 from fmnet.interrupt import sigterm_as_interrupt
 from fmnet.io.pointcloud import points_from_depth, write_ply
-from fmnet.io.poses import write_colmap_model, write_poses_txt, write_tum
+from fmnet.io.poses import consistent_observations, write_colmap_model, write_poses_txt, write_tum
 from fmnet.io.visualize import color_from_inverse_depth, write_summary
 
 __all__ = ["write_prediction", "upsample_prediction", "atomic_folder", "is_result_folder", "recover_interrupted",
@@ -56,6 +56,7 @@ RESULT_FORMAT = "fmd-infer"
 _RESULT_KEYS = ("format", "version", "complete", "source", "files")  # every summary.json fmd writes has these
 _MAX_SUMMARY_BYTES = 16 * 2**20
 _STALE = re.compile(r"^\.(?P<name>.+)\.(?P<kind>partial|old)-(?:(?P<pid>\d+)-)?[A-Za-z0-9_]+$")
+COLMAP_MAX_ERROR = 2.0  # pixels: a COLMAP observation farther than this from its point's projection is left out
 _NAME_MAX = 100  # characters of a stem kept in file and folder names (file systems allow 255 bytes in all)
 
 
@@ -253,11 +254,16 @@ def upsample_prediction(depth: torch.Tensor, flows: torch.Tensor, valid: torch.T
 
 
 def _colmap_points(d: np.ndarray, valid: np.ndarray, K: np.ndarray, src: np.ndarray, flows: np.ndarray,
-                   max_points: int):
-    """Subsampled (regular grid) valid depth pixels as 3-D points, their colours and per-view observations."""
+                   T: np.ndarray, max_points: int, max_error: float = COLMAP_MAX_ERROR):
+    """Subsampled (regular grid) valid depth pixels as 3-D points, their colours and per-view observations.
+
+    A target observes a point where the flow says (``x + w(x)``) only when the written pose and ``K`` project the
+    point within ``max_error`` pixels of it (:func:`fmnet.io.consistent_observations`); points left with fewer
+    than two views are dropped, so every track is one the written cameras explain.
+    """
     H, W = d.shape
     n_valid = int(valid.sum())
-    if max_points <= 0 or n_valid == 0:
+    if max_points <= 0 or n_valid == 0 or flows.shape[0] == 0:
         return None, None, None
     stride = max(1, int(np.ceil(np.sqrt(n_valid / max_points))))
     grid = np.zeros_like(valid)
@@ -271,7 +277,11 @@ def _colmap_points(d: np.ndarray, valid: np.ndarray, K: np.ndarray, src: np.ndar
     obs = [np.stack([u, v], 1).astype(np.float64)]
     for f in flows:  # where the flow says each point is in each target
         obs.append(np.stack([u + f[0, v, u], v + f[1, v, u]], 1).astype(np.float64))
-    return points, colors, obs
+    obs = consistent_observations(points, obs, K, T, size=(W, H), max_error=max_error)
+    keep = np.stack([np.isfinite(o).all(1) for o in obs]).sum(0) >= 2
+    if not keep.any():
+        return None, None, None
+    return points[keep], colors[keep], [o[keep] for o in obs]
 
 
 def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, targets=None,
@@ -297,7 +307,8 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
         summary: more entries for ``summary.json`` (validity statistics, warnings, the command...).
         atomic: write into a temporary folder that replaces ``folder`` when complete.
         colmap_points: at most this many 3-D points (a regular subsample of the valid pixels) in ``colmap/``,
-            each observed in the source and, where the flow lands inside it, in each target; 0 = none.
+            each observed in the source and in each target where the flow lands inside it within 2 pixels of the
+            point's projection with the written pose (points seen by fewer than two views are left out); 0 = none.
         extra: called with the (temporary) folder before ``summary.json`` is written, to add more files.
 
     Returns:
@@ -349,7 +360,7 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
         out["flow_png"] = [write_flow_png(tmp / f"flow_{tag}.png", f, max_mag) for tag, f in zip(tags, fl)]
         out["poses"] = write_poses_txt(tmp / "poses.txt", T, names, source_name, unit)
         out["tum"] = write_tum(tmp / "poses_tum.txt", T, names, source_name)
-        pts, cols, obs = _colmap_points(d, ok, Kn, src, fl, colmap_points)
+        pts, cols, obs = _colmap_points(d, ok, Kn, src, fl, T, colmap_points)
         out["colmap"] = write_colmap_model(tmp / "colmap", Kn, (W, H), T, names, source_name, points=pts,
                                            colors=cols, observations=obs)
         points, colors = points_from_depth(d, Kn, src)

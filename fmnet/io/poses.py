@@ -29,6 +29,7 @@ __all__ = [
     "write_tum",
     "read_tum",
     "write_colmap_model",
+    "consistent_observations",
     "read_colmap_model",
     "colmap_relative_poses",
     "check_colmap_camera_size",
@@ -207,6 +208,52 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         stamps.append(vals[0])
         poses.append(M)
     return np.array(stamps, dtype=np.float64), np.array(poses, dtype=np.float64).reshape(-1, 4, 4)
+
+
+def consistent_observations(points, observations, K, T_tgt_src, size: tuple[int, int] | None = None,
+                            max_error: float = 2.0) -> list[np.ndarray]:
+    """The observations of 3-D points that the cameras explain: each kept only where the point, projected with the
+    view's pose and ``K``, lands within ``max_error`` pixels of it (and in front of the camera, inside the image).
+
+    A COLMAP model whose tracks disagree with its own cameras has a large reprojection error (an observation from
+    optical flow that the pose and depth do not explain); this keeps the ones that agree.
+
+    Args:
+        points: ``(M, 3)`` points in the source camera frame (the world frame).
+        observations: ``N + 1`` arrays ``(M, 2)`` of pixels (this project's convention), NaN where a view does not
+            see the point, source first.
+        K: ``(3, 3)`` intrinsics of every view.
+        T_tgt_src: ``(N, 4, 4)`` poses of the targets (the source's is the identity).
+        size: optional ``(W, H)``: observations outside ``[-0.5, W - 0.5] x [-0.5, H - 0.5]`` are dropped too.
+        max_error: the largest distance, in pixels, between an observation and the projection.
+
+    Returns:
+        ``N + 1`` arrays ``(M, 2)`` float64, NaN where an observation was dropped.
+
+    Raises:
+        ValueError: shapes that do not match, a negative ``max_error``.
+    """
+    if not max_error >= 0:
+        raise ValueError(f"max_error must be >= 0 pixels, got {max_error}")
+    T = _as_poses(T_tgt_src)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    Kn = K.detach().cpu().numpy() if hasattr(K, "detach") else np.asarray(K, dtype=np.float64)
+    obs = [np.asarray(o, dtype=np.float64).reshape(-1, 2) for o in observations]
+    if len(obs) != T.shape[0] + 1 or any(o.shape[0] != pts.shape[0] for o in obs):
+        raise ValueError(f"observations must be {T.shape[0] + 1} arrays of ({pts.shape[0]}, 2) (source first)")
+    out = []
+    for M, o in zip(np.concatenate([np.eye(4)[None], T]), obs):
+        X = pts @ M[:3, :3].T + M[:3, 3]
+        uvw = X @ Kn.T
+        z = uvw[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            proj = uvw[:, :2] / z[:, None]
+        keep = np.isfinite(o).all(1) & (z > 1e-12) & (np.linalg.norm(proj - o, axis=1) <= max_error)
+        if size is not None:
+            w, h = size
+            keep &= (o[:, 0] >= -0.5) & (o[:, 0] <= w - 0.5) & (o[:, 1] >= -0.5) & (o[:, 1] <= h - 0.5)
+        out.append(np.where(keep[:, None], o, np.nan))
+    return out
 
 
 def write_colmap_model(folder: str | Path, K, size: tuple[int, int], T_tgt_src,

@@ -72,7 +72,9 @@ class TestFullResolution:
         for p2d in list(src.points2D)[:50]:  # a source observation is the point's projection (COLMAP pixels)
             X = rec.points3D[p2d.point3D_id].xyz
             assert np.allclose(cam.img_from_cam(X / X[2]), p2d.xy, atol=1e-3)
-        assert all(len(p.track.elements) >= 1 for p in rec.points3D.values())
+        assert all(len(p.track.elements) >= 2 for p in rec.points3D.values()), "a track of one view"
+        error = rec.compute_mean_reprojection_error()  # tracks the written cameras explain (issue 23)
+        assert error < 2.0, f"mean reprojection error {error:.2f} px"
 
 
 class TestColmapRoundTrip:
