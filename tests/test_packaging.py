@@ -1,18 +1,21 @@
-"""Packaging: the distribution name, the core/extras split (a missing extra is named), floors, version, typing."""
+"""Packaging: the distribution name, the core/extras split (a missing extra is named), floors, the Pythons they
+support, the sdist, version, typing."""
 
 import importlib
+import importlib.metadata
 import logging
 import re
+import shutil
 import subprocess
 import sys
+import tarfile
+import tomllib
 from pathlib import Path
 
 import pytest
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from packaging.requirements import Requirement
+from packaging.specifiers import SpecifierSet
+from packaging.version import Version
 
 import fmgeo
 import fmnet
@@ -55,7 +58,53 @@ def test_distribution_name_and_metadata():
 
 def test_core_is_torch_kornia_numpy():
     core = {_name(r) for r in PYPROJECT["project"]["dependencies"]}
-    assert core == {"torch", "kornia", "numpy", "tqdm", "tomli"}, core
+    assert core == {"torch", "kornia", "numpy", "tqdm"}, core
+
+
+# Requires-Python of the core's declared floors, from their wheels' METADATA (`pip download --no-deps kornia==0.9.2`);
+# read from the installed distribution instead when it is the floor. A new floor must be recorded here.
+FLOOR_REQUIRES_PYTHON = {
+    ("torch", Version("2.13")): ">=3.10",
+    ("kornia", Version("0.9.2")): ">=3.11",  # 0.8.3 too; 0.8.2 (>=3.9) is the last for 3.10 and fails fmgeo's tests
+    ("numpy", Version("1.24")): ">=3.8",
+    ("tqdm", Version("4.60")): "!=3.0.*,!=3.1.*,!=3.2.*,!=3.3.*,>=2.7",
+}
+
+
+def _floor_requires_python(name: str, floor: Version) -> str:
+    recorded = FLOOR_REQUIRES_PYTHON.get((name, floor))
+    try:
+        installed = importlib.metadata.metadata(name)
+    except importlib.metadata.PackageNotFoundError:
+        installed = None
+    if installed is not None and Version(Version(installed["Version"]).base_version) == floor:
+        actual = installed["Requires-Python"] or ""
+        assert recorded is None or SpecifierSet(recorded) == SpecifierSet(actual), \
+            f"{name} {floor}: recorded Requires-Python {recorded!r}, its metadata says {actual!r}"
+        return actual
+    assert recorded is not None, f"{name}: record the Requires-Python of the declared floor {floor} " \
+                                 "(pip download --no-deps, its METADATA) in FLOOR_REQUIRES_PYTHON"
+    return recorded
+
+
+def test_requires_python_is_supported_by_every_core_floor():
+    """Every Python that requires-python admits (up to the newest classifier) installs the declared floors, and the
+    classifiers list exactly those Pythons (kornia 0.9.2 needs 3.11 while the package once admitted 3.10)."""
+    project = PYPROJECT["project"]
+    admitted = SpecifierSet(project["requires-python"])
+    classified = sorted(Version(c.rsplit(" :: ", 1)[1]) for c in project["classifiers"]
+                        if re.fullmatch(r"Programming Language :: Python :: 3\.\d+", c))
+    assert classified, "no 'Programming Language :: Python :: 3.X' classifier"
+    pythons = [Version(f"3.{minor}") for minor in range(classified[-1].minor + 1) if f"3.{minor}" in admitted]
+    assert classified == pythons, f"requires-python {admitted} admits {pythons}; the classifiers say {classified}"
+    for req in map(Requirement, project["dependencies"]):
+        floors = [Version(s.version) for s in req.specifier if s.operator == ">="]
+        if not floors or (req.marker is not None and not req.marker.evaluate({"python_version": str(pythons[0])})):
+            continue
+        floor_rp = SpecifierSet(_floor_requires_python(req.name.lower(), max(floors)))
+        for py in pythons:
+            assert floor_rp.contains(py), (f"requires-python {admitted} admits Python {py}, which {req.name} "
+                                           f"{max(floors)} (the declared floor) does not support ({floor_rp})")
 
 
 def test_extras_match_the_runtime_table():
@@ -89,6 +138,32 @@ def test_floors_file_pins_every_declared_floor():
             assert name in pins, f"{name}: declared floor {floor} is not in .ci/floors.txt"
             assert pins[name].startswith(floor) or pins[name].split(".")[:len(floor.split("."))] == floor.split("."), \
                 f"{name}: pyproject floor {floor}, floors.txt tests {pins[name]}"
+
+
+def test_sdist_carries_docs_tests_and_make_targets(tmp_path):
+    """The sdist (setuptools' build_sdist, as `python -m build --sdist --no-isolation` runs it) holds the docs,
+    tests, benchmarks, Makefile and .ci/floors.txt beside the packages, and PEP 639 license metadata."""
+    src = tmp_path / "src"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
+        ".git", ".venv*", ".hypothesis", ".pytest_cache", ".mypy_cache", "__pycache__", "*.py[cod]", "*.egg-info",
+        "build", "dist", "runs", "out", "demo_out"))
+    r = subprocess.run([sys.executable, "-W", "always", "-c",
+                        f"from setuptools import build_meta; print(build_meta.build_sdist({str(tmp_path)!r}))"],
+                       capture_output=True, text=True, cwd=src, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "SetuptoolsDeprecationWarning" not in r.stderr, r.stderr[-3000:]
+    with tarfile.open(tmp_path / r.stdout.split()[-1]) as tar:
+        names = {n.split("/", 1)[1] for n in tar.getnames() if "/" in n}
+        root = tar.getnames()[0].split("/")[0]
+        pkg_info = tar.extractfile(f"{root}/PKG-INFO").read().decode()
+    wanted = {str(f.relative_to(src)) for d in ("docs", "tests", "bench") for f in (src / d).rglob("*") if f.is_file()}
+    wanted |= {"Makefile", ".ci/floors.txt", "LICENSE", "README.md", "pyproject.toml", "tests/conftest.py",
+               "fmnet/weights/fmd_default.pt", "fmnet/weights/fmd_default.json", "fmgeo/py.typed"}
+    assert not wanted - names, sorted(wanted - names)
+    assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
+    assert "License-Expression: MIT" in pkg_info and "License-File: LICENSE" in pkg_info, pkg_info[:1500]
+    assert f"Requires-Python: {PYPROJECT['project']['requires-python']}" in pkg_info
+    assert "Project-URL: " in pkg_info
 
 
 def test_core_only_environment_runs_the_network():
