@@ -27,7 +27,8 @@ import torch
 from torch import nn
 
 __all__ = ["FORMAT", "VERSION", "PARAMETER_FREE_FIELDS", "save_checkpoint", "read_checkpoint", "load_into",
-           "config_differences", "unwrap_model", "torch_load_file", "check_device", "check_recorded_sha256"]
+           "config_differences", "unwrap_model", "torch_load_file", "TRAINING_KIND", "TRAINING_VERSION",
+           "read_training_checkpoint", "latest_training_checkpoint", "check_device", "check_recorded_sha256"]
 
 FORMAT = "fmd-checkpoint"
 VERSION = 1
@@ -233,6 +234,42 @@ def read_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     ckpt["state_dict"] = {_strip(k): (v.float() if v.is_floating_point() else v)
                           for k, v in ckpt["state_dict"].items()}
     return ckpt
+
+
+# Training checkpoints (``fmd train``'s ``OUT/checkpoints/last.pt``, written by fmnet.train.checkpoint): read here so
+# that loading a model (fmnet.model.load_any_model) does not need fmnet.train.
+TRAINING_KIND = "fmd-train"
+TRAINING_VERSION = 1
+TRAINING_LAST_NAME = "last.pt"
+TRAINING_PREVIOUS_NAME = "last.prev.pt"
+
+
+def read_training_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Reads a training checkpoint (``kind = "fmd-train"``) with ``weights_only=True``.
+
+    Raises:
+        FileNotFoundError: ``path`` does not exist.
+        ValueError: the file is not a training checkpoint of this version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint: file not found: {path}")
+    ckpt = torch_load_file(path, "training checkpoint", map_location)
+    if not isinstance(ckpt, dict) or ckpt.get("kind") != TRAINING_KIND or "model" not in ckpt:
+        raise ValueError(f"checkpoint: {path} is not an fmd training checkpoint")
+    if ckpt.get("version") != TRAINING_VERSION:
+        raise ValueError(f"checkpoint: {path} has version {ckpt.get('version')}, expected {TRAINING_VERSION}")
+    return ckpt
+
+
+def latest_training_checkpoint(out_dir: str | os.PathLike) -> Path | None:
+    """The checkpoint ``--resume`` continues from: ``OUT/checkpoints/last.pt`` if it exists, else
+    ``last.prev.pt`` if that exists, else None (no check that the file is readable)."""
+    folder = Path(out_dir) / "checkpoints"
+    for name in (TRAINING_LAST_NAME, TRAINING_PREVIOUS_NAME):
+        if (folder / name).is_file():
+            return folder / name
+    return None
 
 
 def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:

@@ -22,8 +22,9 @@ from torch import nn
 
 import fmgeo
 from fmnet.blocks import resize_to, upsample_flow
-from fmnet.checkpoint import (check_device, check_recorded_sha256, load_into, read_checkpoint,
-                              save_checkpoint)
+from fmnet.checkpoint import (TRAINING_KIND, check_device, check_recorded_sha256, latest_training_checkpoint,
+                              load_into, read_checkpoint, read_training_checkpoint, save_checkpoint,
+                              torch_load_file)
 from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
 from fmnet.flow_motion import FlowMotionNet
@@ -31,8 +32,8 @@ from fmnet.padding import InputPadder
 from fmnet.precision import autocast as precision_autocast
 from fmnet.precision import resolve_precision
 
-__all__ = ["FMD", "FMDResult", "load", "DEFAULT_WEIGHTS", "STAGES", "parallax_validity", "triangulation_scale",
-           "MIN_PARALLAX_DEG"]
+__all__ = ["FMD", "FMDResult", "load", "load_any_model", "DEFAULT_WEIGHTS", "STAGES", "parallax_validity",
+           "triangulation_scale", "MIN_PARALLAX_DEG"]
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "fmd_default.pt"
 log = logging.getLogger(__name__)
@@ -443,5 +444,36 @@ def load(path: str | os.PathLike | None = None, device: str | torch.device = "cp
     if p.resolve() == DEFAULT_WEIGHTS.resolve() and not check_recorded_sha256(p):
         log.warning("the shipped weights %s have no sha256 record (%s) to be checked against", p,
                     p.with_suffix(".json").name)
+    return FMD.load(p, map_location=device).eval()
+
+
+def load_any_model(path: str | os.PathLike | None, device: str | torch.device = "cpu") -> FMD:
+    """An FMD in eval mode from an ``FMD.save`` file, a training checkpoint (``last.pt``) or a run folder.
+
+    Needs no optional dependency (``fmd train``'s checkpoints are read by :mod:`fmnet.checkpoint`, not
+    :mod:`fmnet.train`).
+
+    Args:
+        path: file, run folder (its ``checkpoints/best.pt``, else ``last.pt``), or None = the shipped weights.
+        device: where the model goes.
+
+    Raises:
+        FileNotFoundError: nothing to load at ``path``.
+        ValueError: the file is not an FMD checkpoint, or ``device`` is not a device of this machine.
+    """
+    if path is None:
+        return load(None, device=device)
+    p = Path(path)
+    if p.is_dir():
+        best = p / "checkpoints" / "best.pt"
+        p = best if best.is_file() else (latest_training_checkpoint(p) or best)
+    if not p.is_file():
+        raise FileNotFoundError(f"weights: no checkpoint at {path}")
+    raw = torch_load_file(p, "weights")
+    if isinstance(raw, dict) and raw.get("kind") == TRAINING_KIND:
+        ckpt = read_training_checkpoint(p)
+        model = FMD(FMDConfig.from_dict(ckpt["model_config"]))
+        model.load_state_dict(ckpt["model"], strict=True)
+        return model.to(check_device(device)).eval()
     return FMD.load(p, map_location=device).eval()
 

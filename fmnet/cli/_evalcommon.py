@@ -75,7 +75,7 @@ def build_methods(names: list[str], weights: str | None, device: str,
     for name in names:
         if name in ("fmd", "fmd-gtpose", "fmd-classic"):
             from fmnet.evaluate import FMDMethod
-            from fmnet.train.export import load_any_model
+            from fmnet.model import load_any_model
 
             pose_method = None
             if name == "fmd-classic":

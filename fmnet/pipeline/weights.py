@@ -99,6 +99,6 @@ def load_model(weights: str | Path | None, device: str | torch.device = "cpu"):
         FileNotFoundError: nothing at ``weights`` (naming it).
         ValueError: a file that is empty, truncated or not an FMD checkpoint (naming it).
     """
-    from fmnet.train.export import load_any_model
+    from fmnet.model import load_any_model
 
     return load_any_model(weights, device=device), network_size_for(weights)

@@ -22,6 +22,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from fmnet.checkpoint import (TRAINING_LAST_NAME, TRAINING_PREVIOUS_NAME, TRAINING_VERSION, latest_training_checkpoint,
+                              read_training_checkpoint)
+
 __all__ = [
     "CHECKPOINT_VERSION",
     "atomic_torch_save",
@@ -34,9 +37,12 @@ __all__ = [
     "strip_module_prefix",
 ]
 
-CHECKPOINT_VERSION = 1
-LAST_NAME = "last.pt"
-PREVIOUS_NAME = "last.prev.pt"
+# Reading a training checkpoint lives with the model loading (fmnet.checkpoint), which needs it without fmnet.train.
+CHECKPOINT_VERSION = TRAINING_VERSION
+LAST_NAME = TRAINING_LAST_NAME
+PREVIOUS_NAME = TRAINING_PREVIOUS_NAME
+load_checkpoint = read_training_checkpoint
+latest_checkpoint = latest_training_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -106,37 +112,6 @@ def save_training_checkpoint(obj: Any, path: str | Path) -> Path:
             if t.exists():
                 t.unlink()
     return path
-
-
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Reads a training checkpoint with ``weights_only=True``.
-
-    Raises:
-        FileNotFoundError: ``path`` does not exist.
-        ValueError: the file is not a training checkpoint of this version.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint: file not found: {path}")
-    from fmnet.checkpoint import torch_load_file
-
-    ckpt = torch_load_file(path, "training checkpoint", map_location)
-    if not isinstance(ckpt, dict) or ckpt.get("kind") != "fmd-train" or "model" not in ckpt:
-        raise ValueError(f"checkpoint: {path} is not an fmd training checkpoint")
-    if ckpt.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"checkpoint: {path} has version {ckpt.get('version')}, expected {CHECKPOINT_VERSION}")
-    return ckpt
-
-
-def latest_checkpoint(out_dir: str | Path) -> Path | None:
-    """The checkpoint ``--resume`` continues from: ``OUT/checkpoints/last.pt`` if it exists, else
-    ``last.prev.pt`` if that exists, else None (no check that the file is readable: see
-    :func:`load_latest_checkpoint`)."""
-    folder = Path(out_dir) / "checkpoints"
-    for name in (LAST_NAME, PREVIOUS_NAME):
-        if (folder / name).is_file():
-            return folder / name
-    return None
 
 
 def load_latest_checkpoint(out_dir: str | Path, map_location: str | torch.device = "cpu"

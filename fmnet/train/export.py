@@ -1,4 +1,6 @@
-"""Exporting a training run as shippable weights, and loading any checkpoint kind as an FMD.
+"""Exporting a training run as shippable weights.
+
+(Loading any checkpoint kind as an FMD is :func:`fmnet.model.load_any_model`, re-exported here.)
 
 ``export_run(OUT, DEST)`` writes:
 
@@ -20,11 +22,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import torch
-
-from fmnet.checkpoint import read_checkpoint, torch_load_file
+from fmnet.checkpoint import read_checkpoint
 from fmnet.config import FMDConfig
-from fmnet.model import FMD
+from fmnet.model import FMD, load_any_model  # noqa: F401  (load_any_model: re-exported, it lives with the model)
 from fmnet.train.checkpoint import latest_checkpoint, load_checkpoint
 
 __all__ = ["sha256_of", "load_any_model", "export_run"]
@@ -37,36 +37,6 @@ def sha256_of(path: str | Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
-
-
-def load_any_model(path: str | Path | None, device: str | torch.device = "cpu") -> FMD:
-    """An FMD in eval mode from an ``FMD.save`` file, a training checkpoint (``last.pt``) or a run folder.
-
-    Args:
-        path: file, run folder (its ``checkpoints/best.pt``, else ``last.pt``), or None = the shipped weights.
-        device: where the model goes.
-
-    Raises:
-        FileNotFoundError: nothing to load at ``path``.
-        ValueError: the file is not an FMD checkpoint.
-    """
-    import fmnet
-
-    if path is None:
-        return fmnet.load(None, device=device)
-    p = Path(path)
-    if p.is_dir():
-        best = p / "checkpoints" / "best.pt"
-        p = best if best.is_file() else (latest_checkpoint(p) or best)
-    if not p.is_file():
-        raise FileNotFoundError(f"weights: no checkpoint at {path}")
-    raw = torch_load_file(p, "weights")
-    if isinstance(raw, dict) and raw.get("kind") == "fmd-train":
-        ckpt = load_checkpoint(p)
-        model = FMD(FMDConfig.from_dict(ckpt["model_config"]))
-        model.load_state_dict(ckpt["model"], strict=True)
-        return model.to(device).eval()
-    return FMD.load(p, map_location=device).eval()
 
 
 def export_run(run_dir: str | Path, dest: str | Path, command: str | None = None) -> Path:

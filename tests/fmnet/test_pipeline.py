@@ -51,7 +51,10 @@ def no_model_load(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("the model was loaded")
 
-    monkeypatch.setattr(fmnet.train.export, "load_any_model", refuse)
+    import fmnet.model
+
+    monkeypatch.setattr(fmnet.model, "load_any_model", refuse)
+    monkeypatch.setattr(fmnet.train.export, "load_any_model", refuse)  # the re-export, still imported from there
 
 
 class TestInMemory:
