@@ -5,17 +5,17 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Optional
 
 from fmnet.data.factory import DATASET_FORMATS
 
-__all__ = ["FORMATS", "METHODS", "add_data_arguments", "parse_views", "parse_options", "build_methods",
-           "run_evaluation", "write_records"]
+__all__ = ["FORMATS", "METHODS", "METHOD_FACTORIES", "add_data_arguments", "parse_views", "parse_options",
+           "build_methods", "parse_methods", "run_evaluation", "write_records"]
 
 log = logging.getLogger("fmd.eval")
 
 FORMATS = DATASET_FORMATS
-METHODS = ("fmd", "fmd-gtpose", "fmd-classic", "classic", "colmap")
+# METHODS, the built-in method names, is tuple(METHOD_FACTORIES) (below build_methods' factories).
 
 
 def add_data_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,44 +66,110 @@ def parse_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
+MethodFactory = Callable[[Optional[str], str, str], Callable]
+
+
+def _fmd_factory(gt_pose: bool = False, classic_poses: bool = False) -> MethodFactory:
+    """``FMDMethod`` of the weights; given the true poses (``gt_pose``) or the classic pipeline's."""
+    def factory(weights: str | None, device: str, precision: str) -> Callable:
+        from fmnet.evaluate import FMDMethod
+        from fmnet.model import load_any_model
+
+        pose_method = None
+        if classic_poses:
+            from baselines.classic import ClassicConfig, ClassicMethod
+
+            pose_method = ClassicMethod(ClassicConfig(depth=False))
+        model = load_any_model(weights, device=device)
+        model.default_precision = precision  # FMD.predict's precision (fmnet/precision.py)
+        return FMDMethod(model, device=device, gt_pose=gt_pose, pose_method=pose_method)
+
+    return factory
+
+
+def _classic(weights: str | None, device: str, precision: str) -> Callable:
+    from baselines.classic import ClassicMethod
+
+    return ClassicMethod()
+
+
+def _colmap(weights: str | None, device: str, precision: str) -> Callable:
+    from baselines.colmap import ColmapMethod
+
+    return ColmapMethod()
+
+
+def _trivial(weights: str | None, device: str, precision: str) -> Callable:
+    from fmnet.evaluate import TrivialMethod
+
+    return TrivialMethod()
+
+
+# The built-in methods: name -> factory(weights, device, precision) -> method callable (imports lazily). A new
+# built-in method is one entry here; METHODS follows.
+METHOD_FACTORIES: dict[str, MethodFactory] = {
+    "fmd": _fmd_factory(),
+    "fmd-gtpose": _fmd_factory(gt_pose=True),
+    "fmd-classic": _fmd_factory(classic_poses=True),
+    "classic": _classic,
+    "colmap": _colmap,
+    "trivial": _trivial,
+}
+METHODS = tuple(METHOD_FACTORIES)
+
+
+def _known_methods() -> str:
+    from fmnet.evaluate import method_entry_points
+
+    eps = [n for n in method_entry_points() if n not in METHOD_FACTORIES]
+    return ", ".join(METHODS) + (f"; entry points: {', '.join(eps)}" if eps else "") + \
+        "; or module:callable"
+
+
 def build_methods(names: list[str], weights: str | None, device: str,
                   precision: str = "fp32") -> dict[str, Callable]:
-    """Method callables by name: ``fmd`` (``FMDMethod``), ``fmd-gtpose`` (``FMDMethod`` given the ground-truth
-    poses), ``fmd-classic`` (``FMDMethod`` given the classic pipeline's poses), ``classic``, ``colmap`` (imported
-    lazily)."""
+    """Method callables by name, in order.
+
+    A name is a built-in method (:data:`METHOD_FACTORIES`: ``fmd`` = ``FMDMethod``, ``fmd-gtpose`` = ``FMDMethod``
+    given the ground-truth poses, ``fmd-classic`` = ``FMDMethod`` given the classic pipeline's poses,
+    ``classic``, ``colmap``, ``trivial`` = ``fmnet.evaluate.TrivialMethod``), an entry point of the
+    ``fmd.methods`` group, or ``module:callable`` (``fmnet.evaluate.load_method``: a class is instantiated with no
+    arguments, a function is used as it is). Built-in names win over entry points of the same name.
+
+    Raises:
+        ValueError: an unknown name, a spec that cannot be loaded, or a method that cannot be called as
+            ``method(source, targets, K)`` (the message names it).
+    """
+    from fmnet.evaluate import check_method_signature, load_method
+
     methods: dict[str, Callable] = {}
     for name in names:
-        if name in ("fmd", "fmd-gtpose", "fmd-classic"):
-            from fmnet.evaluate import FMDMethod
-            from fmnet.model import load_any_model
-
-            pose_method = None
-            if name == "fmd-classic":
-                from baselines.classic import ClassicConfig, ClassicMethod
-
-                pose_method = ClassicMethod(ClassicConfig(depth=False))
-            model = load_any_model(weights, device=device)
-            model.default_precision = precision  # FMD.predict's precision (fmnet/precision.py)
-            methods[name] = FMDMethod(model, device=device, gt_pose=name == "fmd-gtpose", pose_method=pose_method)
-        elif name == "classic":
-            from baselines.classic import ClassicMethod
-
-            methods[name] = ClassicMethod()
-        elif name == "colmap":
-            from baselines.colmap import ColmapMethod
-
-            methods[name] = ColmapMethod()
-        else:
-            raise ValueError(f"--method: unknown method {name!r} (known: {', '.join(METHODS)})")
+        if name in METHOD_FACTORIES:
+            methods[name] = METHOD_FACTORIES[name](weights, device, precision)
+            continue
+        try:
+            methods[name] = load_method(name)
+        except ValueError as exc:
+            raise ValueError(f"--method(s): {exc} (known: {_known_methods()})") from None
+        check_method_signature(methods[name], name)
     return methods
 
 
 def parse_methods(text: str) -> list[str]:
-    """``"fmd,classic"`` -> ``["fmd", "classic"]`` with a clear error for unknown names."""
+    """``"fmd,classic,mypkg.mod:my_method"`` -> ``["fmd", "classic", "mypkg.mod:my_method"]``, with a clear error
+    for unknown names (built-in, ``fmd.methods`` entry points or ``module:callable``) and repeated ones."""
+    from fmnet.evaluate import method_entry_points
+
     names = [m.strip() for m in str(text).split(",") if m.strip()]
-    unknown = [m for m in names if m not in METHODS]
-    if not names or unknown:
-        raise ValueError(f"--method(s): unknown or missing method {unknown or text!r} (known: {', '.join(METHODS)})")
+    if not names:
+        raise ValueError(f"--method(s): no method given in {text!r} (known: {_known_methods()})")
+    eps = method_entry_points()
+    unknown = [m for m in names if m not in METHOD_FACTORIES and m not in eps and ":" not in m]
+    if unknown:
+        raise ValueError(f"--method(s): unknown method {', '.join(map(repr, unknown))} (known: {_known_methods()})")
+    repeated = sorted({m for m in names if names.count(m) > 1})
+    if repeated:
+        raise ValueError(f"--method(s): {', '.join(map(repr, repeated))} given more than once")
     return names
 
 

@@ -1,4 +1,4 @@
-"""``fmd compare``: fmd, classic and COLMAP on the same samples, one side-by-side table."""
+"""``fmd compare``: fmd, the baselines and a user's own methods on the same samples, one side-by-side table."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ EXAMPLES = """\
 examples:
   fmd compare --format synthetic --option seed=1000 --methods fmd,classic --views 2 --limit 20 --out out/cmp
   fmd compare --format 7scenes --data ../shared/data/real/7scenes_redkitchen --methods fmd,classic,colmap --out out/7s
+  PYTHONPATH=. fmd compare --format synthetic --methods my_methods:FarnebackTriangulation,fmd-gtpose,trivial --out out/m
 """
 
 
@@ -29,7 +30,10 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "compare", he
                               "compare.json (the `fmd eval --json` shape) and samples.jsonl (per sample and method) "
                               "to --out.", epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--methods", default="fmd,classic",
-                   help="comma list of fmd, fmd-gtpose, fmd-classic, classic, colmap (default fmd,classic)")
+                   help="comma list of fmd, fmd-gtpose, fmd-classic, classic, colmap, trivial (R = I, forward t, "
+                        "constant depth), a name of the fmd.methods entry-point group, or module:callable (a "
+                        "method of your own, docs/api.md; the module importable, e.g. on PYTHONPATH) "
+                        "(default fmd,classic)")
     p.add_argument("--views", default="2", help="comma list of numbers of views (default 2)")
     add_data_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="folder for compare.md / compare.csv / compare.json")

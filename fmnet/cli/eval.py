@@ -29,7 +29,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "eval", help:
                               epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--method", default="fmd",
                    help="comma list of fmd, fmd-gtpose (the network given the ground-truth poses), fmd-classic "
-                        "(given the classic pipeline's poses), classic, colmap (default fmd)")
+                        "(given the classic pipeline's poses), classic, colmap, trivial (R = I, forward t, constant "
+                        "depth), a name of the fmd.methods entry-point group, or module:callable (a method of your "
+                        "own, docs/api.md) (default fmd)")
     p.add_argument("--views", default="2", help="comma list of numbers of views (source + targets), e.g. 2,4,6")
     add_data_arguments(p)
     p.add_argument("--json", type=Path, default=None, help="write the results as JSON")

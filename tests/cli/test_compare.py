@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
 import torch
 
 from fmnet.cli import main
@@ -61,3 +62,68 @@ def test_compare_bootstrap_options(tmp_path, capsys, monkeypatch):
     assert seen[1]["l1_inv"]["median_ci"] is None and seen[1]["bootstrap"]["resamples"] == 0
     assert seen[2]["bootstrap"] == {"resamples": 200, "seed": 5, "confidence": 0.95, "unit": "sample",
                               "min_samples": 5}
+
+
+def _doc_block(first_line: str) -> str:
+    """The fenced code block of docs/api.md that starts with ``first_line``."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "api.md").read_text()
+    start = text.index("```python\n" + first_line + "\n") + len("```python\n")
+    return text[start:text.index("\n```", start) + 1]
+
+
+def test_documented_user_method_runs(tmp_path, monkeypatch, capsys):
+    """docs/api.md's own-method example as written: the module, the Python use, then --methods module:callable."""
+    import runpy
+
+    import fmnet.cli._evalcommon as common
+    from tests.fmnet.train.standin import PlaneDataset
+
+    (tmp_path / "my_methods.py").write_text(_doc_block("# my_methods.py: methods of your own for fmd eval / fmd compare"))
+    (tmp_path / "use.py").write_text(_doc_block("# score them from Python"))
+    monkeypatch.syspath_prepend(str(tmp_path))  # what PYTHONPATH=. does for the documented command
+    monkeypatch.delitem(__import__("sys").modules, "my_methods", raising=False)
+    env = runpy.run_path(str(tmp_path / "use.py"))
+    e = env["results"]["farneback"]["3"]
+    assert e["failures"] == 0 and e["l1_rel"]["median"] is not None and e["rot_deg"]["median"] is None, e
+    assert env["results"]["sideways"]["3"]["failures"] == 0, env["results"]["sideways"]["3"]["failure_reasons"]
+
+    ds = PlaneDataset(num_views=2, length=3)
+    monkeypatch.setattr("fmnet.data.make_dataset", lambda *a, **k: ds)
+    out = tmp_path / "cmp"
+    methods = "my_methods:FarnebackTriangulation,my_methods:sideways,trivial"
+    assert common.parse_methods(methods) == methods.split(",")
+    assert main(["compare", "--format", "synthetic", "--methods", methods, "--out", str(out), "--quiet"]) == 0
+    res = json.loads((out / "compare.json").read_text())
+    assert list(res) == methods.split(",")
+    side, triv = res["my_methods:sideways"]["2"], res["trivial"]["2"]
+    assert side["failures"] == 0 and side["l1_rel"]["median"] == pytest.approx(triv["l1_rel"]["median"])
+    far = res["my_methods:FarnebackTriangulation"]["2"]
+    assert far["rot_deg"]["median"] is None and sum(far["failure_reasons"].values()) == far["failures"]
+    assert "| failure reasons (samples) |" in capsys.readouterr().out
+
+
+def test_methods_from_entry_points_and_errors(tmp_path, monkeypatch):
+    import importlib.metadata as md
+
+    import fmnet.cli._evalcommon as common
+    from fmnet.evaluate import TrivialMethod
+
+    ep = md.EntryPoint(name="my-trivial", value="fmnet.evaluate:TrivialMethod", group="fmd.methods")
+    monkeypatch.setattr(md, "entry_points", lambda group=None, **kw: [ep] if group in (None, "fmd.methods") else [])
+    assert common.parse_methods("trivial,my-trivial") == ["trivial", "my-trivial"]
+    built = common.build_methods(["trivial", "my-trivial"], None, "cpu")
+    assert all(isinstance(m, TrivialMethod) for m in built.values())
+    assert "trivial" in common.METHODS and common.METHODS == tuple(common.METHOD_FACTORIES)
+    with pytest.raises(ValueError, match=r"unknown method 'nope'.*entry points: my-trivial; or module:callable"):
+        common.parse_methods("fmd,nope")
+    with pytest.raises(ValueError, match="'trivial' given more than once"):
+        common.parse_methods("trivial,trivial")
+    with pytest.raises(ValueError, match="cannot import module 'no_such_pkg_xyz.mod' .No module named 'no_such_pkg_xyz'."):
+        common.build_methods(["no_such_pkg_xyz.mod:method"], None, "cpu")
+    with pytest.raises(ValueError, match=r"cannot be called as method\(source, targets, K\)"):
+        common.build_methods(["os:getcwd"], None, "cpu")
+    rc = main(["compare", "--format", "synthetic", "--methods", "no_such_pkg_xyz:m", "--out", str(tmp_path / "c"),
+               "--quiet"])
+    assert rc != 0 and not (tmp_path / "c").exists()
