@@ -14,8 +14,9 @@ from .epipolar import epipolar_directions, epipolar_grid, regularize_flow
 from .essential import (essential_from_correspondences, motion_from_essential, pose_from_correspondences,
                         pose_from_flow, refine_pose_sampson, sampson_distance)
 from .fundamental import epipolar_lines, fundamental_from_pose
-from .losses import (berhu, depth_gradient_loss, flow_loss, motion_loss, resample_depth, resample_flow,
-                     scale_invariant_depth_loss)
+from .losses import (berhu, depth_gradient_loss, edge_aware_smoothness_loss, flow_loss, motion_loss,
+                     photometric_error, photometric_loss, resample_depth, resample_flow, scale_invariant_depth_loss,
+                     ssim, warp_by_flow)
 from .metrics import depth_metrics, flow_epe
 from .pose import (axis_angle_to_matrix, invert_pose, matrix_to_axis_angle, matrix_to_quaternion, pose_from_rt,
                    quaternion_to_matrix, relative_pose, rotation_error_deg, rt_from_pose, translation_error_deg)
@@ -105,4 +106,9 @@ __all__ = [
     "berhu",
     "resample_flow",
     "resample_depth",
+    "ssim",
+    "warp_by_flow",
+    "photometric_error",
+    "photometric_loss",
+    "edge_aware_smoothness_loss",
 ]

@@ -1,4 +1,5 @@
-"""Training losses of the paper: multi-level flow, motion, scale-invariant berHu depth, depth gradients.
+"""Training losses of the paper: multi-level flow, motion, scale-invariant berHu depth, depth gradients; and the
+self-supervised photometric (SSIM + L1) and edge-aware smoothness losses of monodepth2.
 
 All losses return scalar tensors (means over valid pixels / elements; see each function), accept any leading
 batch dims where natural (e.g. ``(B, N, 2, h, w)`` flows), and resample full-resolution ground truth to the
@@ -24,6 +25,11 @@ __all__ = [
     "berhu",
     "resample_flow",
     "resample_depth",
+    "ssim",
+    "warp_by_flow",
+    "photometric_error",
+    "photometric_loss",
+    "edge_aware_smoothness_loss",
 ]
 
 Tensors = Union[torch.Tensor, Sequence[torch.Tensor]]
@@ -264,3 +270,109 @@ def depth_gradient_loss(log_depth_pred: Tensors, depth_gt: torch.Tensor,
         term = (gx.sum() + gy.sum()) / (vx.sum() + vy.sum()).clamp_min(1)
         total = term if total is None else total + term
     return total
+
+
+def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Structural similarity over 3x3 windows (reflection padding), as in monodepth2.
+
+    Args:
+        x: ``(B, C, H, W)`` image in [0, 1].
+        y: ``(B, C, H, W)`` image in [0, 1].
+
+    Returns:
+        ``(B, C, H, W)`` SSIM map in [-1, 1] (1 = identical).
+    """
+    check_tensor(x, "x", ("B", "C", "H", "W"))
+    check_tensor(y, "y", ("B", "C", "H", "W"))
+    if x.shape != y.shape:
+        raise ValueError(f"x {tuple(x.shape)} and y {tuple(y.shape)} must have the same shape")
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    xp, yp = nnf.pad(x, (1, 1, 1, 1), mode="reflect"), nnf.pad(y, (1, 1, 1, 1), mode="reflect")
+    mu_x, mu_y = nnf.avg_pool2d(xp, 3, 1), nnf.avg_pool2d(yp, 3, 1)
+    sxx = nnf.avg_pool2d(xp * xp, 3, 1) - mu_x ** 2
+    syy = nnf.avg_pool2d(yp * yp, 3, 1) - mu_y ** 2
+    sxy = nnf.avg_pool2d(xp * yp, 3, 1) - mu_x * mu_y
+    return ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x ** 2 + mu_y ** 2 + c1) * (sxx + syy + c2))
+
+
+def warp_by_flow(image: torch.Tensor, flow: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Backward warp: ``out(x) = image(x + flow(x))`` (bilinear, pixel centres at integer coordinates).
+
+    Args:
+        image: ``(B, C, H, W)`` target image.
+        flow: ``(B, 2, H, W)`` source -> target flow in pixels.
+
+    Returns:
+        ``(B, C, H, W)`` warped image and ``(B, 1, H, W)`` float mask of pixels landing inside the image.
+    """
+    dims = check_tensor(image, "image", ("B", "C", "H", "W"))
+    check_tensor(flow, "flow", (dims["B"], 2, dims["H"], dims["W"]))
+    H, W = dims["H"], dims["W"]
+    ys, xs = torch.meshgrid(torch.arange(H, device=flow.device, dtype=flow.dtype),
+                            torch.arange(W, device=flow.device, dtype=flow.dtype), indexing="ij")
+    u, v = xs + flow[:, 0], ys + flow[:, 1]
+    inside = ((u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)).to(image.dtype)[:, None]
+    grid = torch.stack([2 * u / max(W - 1, 1) - 1, 2 * v / max(H - 1, 1) - 1], dim=-1)
+    out = nnf.grid_sample(image, grid.to(image.dtype), mode="bilinear", padding_mode="border", align_corners=True)
+    return out, inside
+
+
+def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0.85) -> torch.Tensor:
+    """Per-pixel monodepth2 photometric error ``alpha (1 - SSIM) / 2 + (1 - alpha) |pred - target|``.
+
+    Args:
+        pred: ``(B, C, H, W)`` image (e.g. a target warped into the source).
+        target: ``(B, C, H, W)`` reference image.
+        alpha: weight of the SSIM term.
+
+    Returns:
+        ``(B, 1, H, W)`` error (mean over channels), 0 for identical images.
+    """
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+    l1 = (pred - target).abs().mean(1, keepdim=True)
+    s = ((1 - ssim(pred, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    return alpha * s + (1 - alpha) * l1
+
+
+@autocast_geometry
+def photometric_loss(pred: torch.Tensor, target: torch.Tensor, valid: Optional[torch.Tensor] = None,
+                     alpha: float = 0.85) -> torch.Tensor:
+    """Mean :func:`photometric_error` over valid pixels (SSIM + L1, as in monodepth2).
+
+    Args:
+        pred: ``(B, C, H, W)`` warped image.
+        target: ``(B, C, H, W)`` reference image.
+        valid: optional ``(B, 1, H, W)`` mask (e.g. the warp's inside mask).
+        alpha: weight of the SSIM term.
+
+    Returns:
+        Scalar loss (0 without valid pixels).
+    """
+    err = photometric_error(pred, target, alpha)
+    v = _valid_like(valid, err, "valid")
+    return (err * v).sum() / v.sum().clamp_min(1)
+
+
+@autocast_geometry
+def edge_aware_smoothness_loss(x: torch.Tensor, image: torch.Tensor, normalize: bool = True) -> torch.Tensor:
+    """Edge-aware first-order smoothness ``mean |dx x| e^{-|dx I|} + mean |dy x| e^{-|dy I|}`` (monodepth2).
+
+    Args:
+        x: ``(B, C, H, W)`` field to smooth (e.g. disparity ``1 / depth``, or a flow).
+        image: ``(B, 3, H, W)`` image of the same pixels (its gradients, mean over channels, gate the penalty).
+        normalize: divide ``x`` by its per-sample mean absolute value first (monodepth2's mean-normalised
+            disparity; makes the loss scale-free).
+
+    Returns:
+        Scalar loss.
+    """
+    dims = check_tensor(x, "x", ("B", "C", "H", "W"))
+    check_tensor(image, "image", (dims["B"], None, dims["H"], dims["W"]))
+    if normalize:
+        x = x / x.abs().mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-7)
+    dx = (x[..., :, 1:] - x[..., :, :-1]).abs()
+    dy = (x[..., 1:, :] - x[..., :-1, :]).abs()
+    ix = (image[..., :, 1:] - image[..., :, :-1]).abs().mean(1, keepdim=True)
+    iy = (image[..., 1:, :] - image[..., :-1, :]).abs().mean(1, keepdim=True)
+    return (dx * torch.exp(-ix)).mean() + (dy * torch.exp(-iy)).mean()

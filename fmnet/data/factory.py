@@ -9,7 +9,7 @@ from torch.utils.data import Dataset
 
 __all__ = ["DATASET_FORMATS", "make_dataset"]
 
-DATASET_FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "kitti", "colmap", "synthetic")
+DATASET_FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "kitti", "colmap", "synthetic", "teacher")
 
 
 def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views: int = 2,
@@ -18,7 +18,7 @@ def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views
 
     Args:
         format: one of ``gta``, ``demon``, ``tum``, ``7scenes``, ``scannet``, ``kitti`` (odometry), ``colmap``,
-            ``synthetic``.
+            ``synthetic``, ``teacher`` (real sequences labelled by the classic pipeline, ``fmnet.data.teacher``).
         path: dataset root (file or folder; unused for ``synthetic``).
         num_views: views per sample, the source included: ``N = num_views - 1`` targets (2 = one pair).
         size: network input size ``(W, H)``; images are resized/cropped to it with K adjusted.
@@ -35,6 +35,10 @@ def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views
         return SyntheticDataset(num_views=num_views, size=size, **kw)
     if path is None:
         raise ValueError(f"path is required for format {format!r}")
+    if format == "teacher":
+        from fmnet.data.teacher import TeacherDataset
+
+        return TeacherDataset(path, num_views=num_views, size=size, **kw)
     if format == "gta":
         from fmnet.data.gta import GTASfMDataset as cls
     elif format == "demon":

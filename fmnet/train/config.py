@@ -195,6 +195,8 @@ class OptimSection:
         pose_noise_rot_deg: std of the rotation noise (degrees) added to known poses.
         pose_noise_trans_deg: std of the translation direction noise (degrees) added to known poses.
         flow_weight, motion_weight, depth_weight, gradient_weight: loss weights.
+        photometric_weight, smoothness_weight: weights of the self-supervised SSIM + L1 photometric and edge-aware
+            smoothness terms (``fmnet.train.objective.self_supervised_terms``); 0 = off (the default).
     """
 
     batch_size: int = 4
@@ -210,6 +212,8 @@ class OptimSection:
     motion_weight: float = 1.0
     depth_weight: float = 1.0
     gradient_weight: float = 1.0
+    photometric_weight: float = 0.0
+    smoothness_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -428,6 +432,9 @@ def _check_values(cfg: TrainConfig) -> None:
          f"optim.amp: expected 'none', 'auto', 'bf16' or 'fp16', got {o.amp!r}")
     need(0.0 <= o.known_pose_prob <= 1.0, f"optim.known_pose_prob must be in [0, 1], got {o.known_pose_prob}")
     need(o.grad_clip >= 0, f"optim.grad_clip must be >= 0, got {o.grad_clip}")
+    need(o.photometric_weight >= 0 and o.smoothness_weight >= 0,
+         f"optim.photometric_weight / smoothness_weight must be >= 0, got {o.photometric_weight} / "
+         f"{o.smoothness_weight}")
     need(o.pose_noise_rot_deg >= 0 and o.pose_noise_trans_deg >= 0, "optim.pose_noise_*_deg must be >= 0")
     for name in ("every", "image_every", "checkpoint_every"):
         need(getattr(cfg.log, name) >= 0, f"log.{name} must be >= 0, got {getattr(cfg.log, name)}")

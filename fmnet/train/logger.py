@@ -18,7 +18,7 @@ from typing import Any
 __all__ = ["TRAIN_COLUMNS", "VAL_COLUMNS", "CsvLog", "TrainLogger"]
 
 TRAIN_COLUMNS = ("step", "stage", "lr", "loss", "flow", "motion", "depth", "gradient", "epe", "rot_deg",
-                 "trans_deg", "seconds_per_step")
+                 "trans_deg", "seconds_per_step", "photometric", "smoothness")
 log = logging.getLogger(__name__)
 
 VAL_COLUMNS = ("step", "stage", "epe", "rot_deg", "trans_deg", "l1_inv", "sc_inv", "l1_rel", "samples",

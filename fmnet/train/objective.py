@@ -19,11 +19,12 @@ from typing import Any
 import torch
 import torch.nn.functional as nnf
 
-from fmgeo import (depth_gradient_loss, flow_loss, matrix_to_axis_angle, motion_loss, rotation_error_deg,
-                   scale_invariant_depth_loss, translation_error_deg, axis_angle_to_matrix)
+from fmgeo import (depth_gradient_loss, edge_aware_smoothness_loss, flow_loss, matrix_to_axis_angle, motion_loss,
+                   photometric_loss, rigid_flow, rotation_error_deg, scale_invariant_depth_loss,
+                   translation_error_deg, axis_angle_to_matrix, warp_by_flow)
 from fmnet.train.config import OptimSection
 
-__all__ = ["FLOW_STAGES", "DEPTH_STAGES", "normalized_depth", "stage_loss", "step_metrics"]
+__all__ = ["FLOW_STAGES", "DEPTH_STAGES", "normalized_depth", "self_supervised_terms", "stage_loss", "step_metrics"]
 
 FLOW_STAGES = ("flow", "joint")
 DEPTH_STAGES = ("depth", "fusion", "joint")
@@ -50,6 +51,60 @@ def normalized_depth(depth: torch.Tensor, T_gt: torch.Tensor, view_mask: torch.T
     return depth / scale.to(depth)[:, None, None, None]
 
 
+def _full_res_flow(flow: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """``(B, N, 2, h, w)`` level flow -> ``(B * N, 2, H, W)`` in full-resolution pixels."""
+    b, n, _, h, w = flow.shape
+    up = nnf.interpolate(flow.reshape(b * n, 2, h, w).float(), size=(H, W), mode="bilinear", align_corners=False)
+    return up * torch.tensor([W / w, H / h], device=up.device, dtype=up.dtype).view(1, 2, 1, 1)
+
+
+def self_supervised_terms(out: dict[str, Any], prep: dict[str, Any], stage: str, optim: OptimSection
+                          ) -> dict[str, torch.Tensor]:
+    """Photometric (SSIM + L1) and edge-aware smoothness terms over all pixels (monodepth2), weighted.
+
+    Each target is warped into the source and compared with it where the warp lands inside the target image.
+    In the flow stages the warp is the network's final flow (its smoothness: the flow divided by the image width);
+    in the depth stages it is the rigid flow of the predicted depth and the sample's pose ``T_gt`` (the teacher's
+    pose for ``teacher`` samples, the true one for generated scenes), its translation in the depth's unit (the
+    norm of the first valid target's translation), and the smoothness is that of the mean-normalised disparity.
+
+    Returns:
+        dict with ``photometric`` and/or ``smoothness`` (only the terms with a weight > 0).
+    """
+    src, tgts, vm = prep["source"].float(), prep["targets"].float(), prep["view_mask"]
+    b, n = tgts.shape[:2]
+    H, W = src.shape[-2:]
+    src_n = src[:, None].expand(b, n, 3, H, W).reshape(b * n, 3, H, W)
+    tgt_n = tgts.reshape(b * n, 3, H, W)
+    keep = vm.reshape(b * n, 1, 1, 1).to(src)
+    photo, smooth = [], []
+    if stage in FLOW_STAGES:
+        flow = _full_res_flow(out["flows"][-1], H, W)
+        warped, inside = warp_by_flow(tgt_n, flow)
+        photo.append(photometric_loss(warped, src_n, inside * keep))
+        smooth.append(edge_aware_smoothness_loss(flow / W, src_n, normalize=False))
+    if stage in DEPTH_STAGES and "depth" in out:
+        depth = out["depth"].float()
+        T = prep["T_gt"].float()
+        norms = T[..., :3, 3].norm(dim=-1)
+        first = torch.argmax(vm.to(torch.int64), dim=1)
+        ref = norms.gather(1, first[:, None]).clamp_min(1e-9)  # (B, 1)
+        R, t = T[..., :3, :3].reshape(b * n, 3, 3), (T[..., :3, 3] / ref[..., None]).reshape(b * n, 3)
+        d_n = depth[:, None].expand(b, n, 1, H, W).reshape(b * n, 1, H, W)
+        K_n = prep["K"].float()[:, None].expand(b, n, 3, 3).reshape(b * n, 3, 3)
+        flow, ok = rigid_flow(d_n, K_n, R, t, return_valid=True)
+        warped, inside = warp_by_flow(tgt_n, flow)
+        pose_ok = prep["has_pose"][:, None].expand(b, n).reshape(b * n, 1, 1, 1).to(src)
+        photo.append(photometric_loss(warped, src_n, inside * ok.to(src) * keep * pose_ok))
+        smooth.append(edge_aware_smoothness_loss(1.0 / depth.clamp_min(1e-6), src, normalize=True))
+    terms: dict[str, torch.Tensor] = {}
+    if optim.photometric_weight > 0 and photo:
+        terms["photometric"] = optim.photometric_weight * sum(photo)
+    if optim.smoothness_weight > 0 and smooth:
+        terms["smoothness"] = optim.smoothness_weight * sum(smooth)
+    return terms
+
+
 def stage_loss(out: dict[str, Any], prep: dict[str, Any], stage: str, optim: OptimSection
                ) -> tuple[torch.Tensor, dict[str, float]]:
     """Total loss of one step and its weighted terms.
@@ -62,7 +117,8 @@ def stage_loss(out: dict[str, Any], prep: dict[str, Any], stage: str, optim: Opt
 
     Returns:
         ``(loss, terms)`` with ``terms`` the float values of ``flow``, ``motion``, ``depth``, ``gradient`` (the
-        ones the stage uses).
+        ones the stage uses), and ``photometric`` / ``smoothness`` when their weights are > 0
+        (:func:`self_supervised_terms`).
     """
     terms: dict[str, torch.Tensor] = {}
     vm = prep["view_mask"]
@@ -79,6 +135,8 @@ def stage_loss(out: dict[str, Any], prep: dict[str, Any], stage: str, optim: Opt
         mask = (prep["has_depth"][:, None, None, None] & (gt > 0)).expand_as(gt)
         terms["depth"] = optim.depth_weight * scale_invariant_depth_loss(out["log_depths"], gt, mask)
         terms["gradient"] = optim.gradient_weight * depth_gradient_loss(out["log_depths"], gt, mask)
+    if optim.photometric_weight > 0 or optim.smoothness_weight > 0:
+        terms.update(self_supervised_terms(out, prep, stage, optim))
     loss = sum(terms.values())
     return loss, {k: float(v.detach()) for k, v in terms.items()}
 
