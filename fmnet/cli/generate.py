@@ -35,6 +35,11 @@ def parse_size(text: str) -> Tuple[int, int]:
         raise argparse.ArgumentTypeError(f"size must be WxH, e.g. 320x256, got {text!r}") from None
     if w < 8 or h < 8:
         raise argparse.ArgumentTypeError(f"size must be at least 8x8, got {text!r}")
+    from fmnet.data.config import MAX_PIXELS, MAX_SIZE
+
+    if w > MAX_SIZE[0] or h > MAX_SIZE[1] or w * h > MAX_PIXELS:
+        raise argparse.ArgumentTypeError(f"size {text!r} is too large: at most {MAX_SIZE[0]} pixels per side and "
+                                         f"{MAX_PIXELS / 1e6:.1f} megapixels (4096x4096)")
     return w, h
 
 

@@ -15,6 +15,8 @@ __all__ = ["GeneratorConfig", "SCENE_KINDS", "MOTION_KINDS", "TEXTURE_SPLITS", "
 SCENE_KINDS = ("room", "street", "field")
 MOTION_KINDS = ("forward", "sideways", "orbit", "roll", "random", "pan")
 TEXTURE_SPLITS = ("all", "train", "val")
+MAX_SIZE = (8192, 8192)  # largest rendered image side (W, H) ...
+MAX_PIXELS = 4096 * 4096  # ... and pixel count: larger sizes are refused before any memory is taken
 _CLASSIC_MOTIONS = ("forward", "sideways", "orbit", "roll", "random")
 
 Range = Tuple[float, float]
@@ -90,6 +92,9 @@ class GeneratorConfig:
         w, h = self.size
         if int(w) != w or int(h) != h or w < 8 or h < 8:
             raise ValueError(f"size must be (W, H) with integers >= 8, got {self.size}")
+        if w > MAX_SIZE[0] or h > MAX_SIZE[1] or w * h > MAX_PIXELS:
+            raise ValueError(f"size {w}x{h} is too large to render: at most {MAX_SIZE[0]} pixels per side and "
+                             f"{MAX_PIXELS / 1e6:.1f} megapixels (4096x4096)")
         if self.num_views < 1:
             raise ValueError(f"num_views must be >= 1 (source + targets), got {self.num_views}")
         if not self.scene_kinds or any(k not in SCENE_KINDS for k in self.scene_kinds):

@@ -22,6 +22,9 @@ import torch
 
 __all__ = [
     "IMAGE_EXTENSIONS",
+    "MAX_IMAGE_PIXELS",
+    "MAX_IMAGE_BYTES",
+    "check_image_file",
     "list_images",
     "read_image",
     "decode_image",
@@ -39,6 +42,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".pnm")
+MAX_IMAGE_PIXELS = 100_000_000  # an image declaring more pixels (100 megapixels) is refused before it is decoded
+MAX_IMAGE_BYTES = 2**30  # an image file larger than 1 GiB is refused before it is read
 
 
 def _natural_key(path: Path) -> list:
@@ -115,10 +120,65 @@ def rgb_from_decoded(img: np.ndarray | None, what: str) -> np.ndarray:
 def decode_image(data: bytes | np.ndarray, what: str = "image") -> np.ndarray:
     """Encoded image bytes (PNG, JPEG, WebP, ...) -> RGB float32 ``(H, W, 3)`` in [0, 1] (:func:`rgb_from_decoded`)."""
     buf = np.frombuffer(bytes(data) if not isinstance(data, np.ndarray) else data.tobytes(), np.uint8)
+    if buf.size > MAX_IMAGE_BYTES:
+        raise ValueError(f"{what}: {buf.size:,} bytes of encoded image, more than the {MAX_IMAGE_BYTES:,} fmd reads")
+    import io
+
+    size = _declared_size(io.BytesIO(buf.tobytes()))
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise ValueError(f"{what}: the image declares {size[0]}x{size[1]} pixels, more than the "
+                         f"{MAX_IMAGE_PIXELS / 1e6:.0f} megapixels fmd decodes")
     img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
     if img is None:
         raise ValueError(f"{what}: cannot decode the image bytes ({buf.size} bytes)")
     return rgb_from_decoded(img, what)
+
+
+def _declared_size(path) -> tuple[int, int] | None:
+    """``(W, H)`` from the file's header (PIL reads only the header), or None when PIL does not know the format."""
+    from PIL import Image, UnidentifiedImageError
+
+    limit = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None  # PIL's own bomb check would hide the size; fmd's limit is checked by the caller
+    try:
+        with Image.open(path) as im:
+            return int(im.size[0]), int(im.size[1])
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        return None
+    finally:
+        Image.MAX_IMAGE_PIXELS = limit
+
+
+def check_image_file(path: str | Path) -> tuple[int, int] | None:
+    """Refuse an image file too large to read safely, before reading or decoding it.
+
+    Args:
+        path: an image file.
+
+    Returns:
+        ``(W, H)`` as its header declares it, or None for a format PIL does not read (OpenCV decodes it then,
+        under its own pixel limit).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: not a regular file, more than :data:`MAX_IMAGE_BYTES` (1 GiB) on disk, or a header
+            declaring more than :data:`MAX_IMAGE_PIXELS` (100 megapixels); the message names the file and size.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"image {str(path)!r} does not exist")
+    if not path.is_file():
+        raise ValueError(f"image {str(path)!r} is not a regular file")
+    nbytes = path.stat().st_size
+    if nbytes > MAX_IMAGE_BYTES:
+        raise ValueError(f"image {str(path)!r} is {nbytes:,} bytes on disk, more than the {MAX_IMAGE_BYTES:,} "
+                         f"bytes ({MAX_IMAGE_BYTES / 2**30:.0f} GiB) fmd reads; not an image it can use")
+    size = _declared_size(path)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise ValueError(f"image {str(path)!r} declares {size[0]}x{size[1]} pixels "
+                         f"({size[0] * size[1] / 1e6:.0f} megapixels), more than the "
+                         f"{MAX_IMAGE_PIXELS / 1e6:.0f} megapixels fmd decodes; resize it first")
+    return size
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -133,11 +193,11 @@ def read_image(path: str | Path) -> np.ndarray:
     Raises:
         FileNotFoundError: the file does not exist.
         ValueError: the file cannot be decoded as an image, or holds values outside ``[0, 1]`` / non-finite
-            values (floating-point images), or has an unsupported channel count.
+            values (floating-point images), or has an unsupported channel count, or is too large
+            (:func:`check_image_file`: over 1 GiB, or declaring over 100 megapixels; checked before reading).
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"image {str(path)!r} does not exist")
+    check_image_file(path)
     data = np.fromfile(str(path), dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
@@ -152,17 +212,11 @@ def read_image_size(path: str | Path) -> tuple[int, int]:
         FileNotFoundError: the file does not exist.
         ValueError: not a readable image.
     """
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"image {str(path)!r} does not exist")
-    try:
-        with Image.open(path) as im:
-            return int(im.size[0]), int(im.size[1])
-    except (UnidentifiedImageError, OSError, ValueError):
-        img = read_image(path)
-        return img.shape[1], img.shape[0]
+    size = check_image_file(path)
+    if size is not None:
+        return size
+    img = read_image(path)
+    return img.shape[1], img.shape[0]
 
 
 def parse_size(text: str) -> tuple[int, int]:

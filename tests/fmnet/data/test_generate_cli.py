@@ -34,6 +34,17 @@ class TestGenerateCli:
         assert "WxH" in capsys.readouterr().err
         assert main(["generate", "--out", str(tmp_path), "--scenes", "0", "--quiet"]) == 2
 
+    @pytest.mark.parametrize("size", ["100000x100000", "9000x64", "5000x5000"])
+    def test_absurd_size_refused_up_front(self, tmp_path, capsys, size):
+        """Issue 23: refused before any memory is taken or anything is written (was 13 GB, then a torch error)."""
+        with pytest.raises(SystemExit):
+            main(["generate", "--out", str(tmp_path / "o"), "--size", size, "--quiet"])
+        assert "too large" in capsys.readouterr().err and not (tmp_path / "o").exists()
+        from fmnet.data.config import GeneratorConfig
+
+        with pytest.raises(ValueError, match="too large"):
+            GeneratorConfig(size=tuple(int(v) for v in size.split("x")))
+
     def test_help_has_examples(self, capsys):
         with pytest.raises(SystemExit):
             main(["generate", "--help"])

@@ -181,3 +181,58 @@ class TestWriteImage:
     def test_bad_shape(self, tmp_path):
         with pytest.raises(ValueError, match="img"):
             write_image(tmp_path / "x.png", np.zeros((4, 5)))
+
+
+def _png_header_only(path, width, height):
+    """A tiny PNG whose header declares ``width x height`` (its pixel data is one empty compressed block)."""
+    import struct
+    import zlib
+
+    def chunk(kind, body):
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64))
+                     + chunk(b"IEND", b""))
+    return path
+
+
+class TestUnboundedImages:
+    """Issue 23: sizes are checked before an image is read or decoded."""
+
+    @pytest.mark.parametrize("wh", [(20000, 20000), (12000, 9000)])
+    def test_declared_size_refused_before_decoding(self, tmp_path, wh):
+        from fmnet.io import read_image_size
+
+        path = _png_header_only(tmp_path / "bomb.png", *wh)
+        assert path.stat().st_size < 200
+        for reader in (read_image, read_image_size):
+            with pytest.raises(ValueError, match=rf"bomb\.png.*{wh[0]}x{wh[1]}.*megapixels"):
+                reader(path)
+
+    def test_declared_size_in_bytes_refused(self):
+        import tempfile
+        from pathlib import Path
+
+        from fmnet.io.images import decode_image
+
+        with tempfile.TemporaryDirectory() as d:
+            data = _png_header_only(Path(d) / "b.png", 20000, 20000).read_bytes()
+        with pytest.raises(ValueError, match="20000x20000"):
+            decode_image(data, "sample 3")
+
+    def test_huge_file_refused_before_reading(self, tmp_path):
+        big = tmp_path / "big.png"
+        with open(big, "wb") as fh:  # sparse: 2 GiB declared, nothing written
+            fh.truncate(2**31)
+        with pytest.raises(ValueError, match=r"big\.png.*2,147,483,648 bytes"):
+            read_image(big)
+
+    def test_not_a_regular_file(self):
+        with pytest.raises(ValueError, match="not a regular file"):
+            read_image("/dev/zero")
+
+    def test_normal_image_still_reads(self, tmp_path):
+        img = (np.random.default_rng(0).random((40, 50, 3)) * 255).astype(np.uint8)
+        path = write_image(tmp_path / "ok.png", img)
+        assert read_image(path).shape == (40, 50, 3)
