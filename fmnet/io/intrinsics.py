@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fmnet.io.textfile import MAX_INTRINSICS_BYTES, read_text_file
+
 __all__ = ["intrinsics_from_values", "intrinsics_from_text", "intrinsics_from_colmap", "read_intrinsics"]
 
 log = logging.getLogger(__name__)
@@ -186,7 +188,7 @@ def read_intrinsics(spec: str | Path, image_name: str | None = None) -> tuple[np
 
     Raises:
         FileNotFoundError: ``spec`` is neither 4 numbers nor an existing path.
-        ValueError: the values or the file are malformed.
+        ValueError: the values or the file are malformed, or the file holds more than 4 MiB (``/dev/zero``).
     """
     text = str(spec).strip()
     tokens = [tok for tok in re.split(r"[\s,]+", text) if tok]
@@ -199,10 +201,7 @@ def read_intrinsics(spec: str | Path, image_name: str | None = None) -> tuple[np
         return intrinsics_from_colmap(path, image_name=image_name)
     if path.suffix == ".bin":
         raise ValueError(f"intrinsics file {text!r}: binary files must be COLMAP cameras.bin")
-    try:
-        content = path.read_text()
-    except UnicodeDecodeError:
-        raise ValueError(f"intrinsics file {text!r} is not a text file") from None
+    content = read_text_file(path, MAX_INTRINSICS_BYTES, "intrinsics file")
     if content.lstrip().startswith("# Camera list"):  # a COLMAP cameras.txt under another name
         return intrinsics_from_colmap(path, image_name=image_name)
     return intrinsics_from_text(content, where=f"file {text!r}"), None

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fmnet.io.textfile import MAX_POSES_BYTES, read_text_file
+
 __all__ = [
     "write_poses_txt",
     "read_poses_txt",
@@ -100,10 +102,10 @@ def read_poses_txt(path: str | Path) -> tuple[list[str], np.ndarray]:
         ValueError: a row without 4 numbers, a row count not a multiple of 4, or a last row other than 0 0 0 1.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"pose file {str(path)!r} does not exist")
     names, rows, pending = [], [], None
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text_file(path, MAX_POSES_BYTES, "pose file").splitlines(), 1):
         line = line.strip()
         if not line:
             continue
@@ -184,10 +186,10 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         ValueError: a line without 8 numbers or a zero quaternion.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"TUM file {str(path)!r} does not exist")
     stamps, poses = [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    for lineno, line in enumerate(read_text_file(path, MAX_POSES_BYTES, "TUM file").splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue

@@ -143,3 +143,25 @@ class TestReadIntrinsics:
         (tmp_path / "K.bin").write_bytes(b"\x00\xff" * 10)
         with pytest.raises(ValueError, match="K.bin"):
             read_intrinsics(tmp_path / "K.bin")
+
+
+class TestBoundedReads:
+    """Issue 23: an intrinsics file is read only up to 4 MiB (``/dev/zero`` read until out of memory before)."""
+
+    def test_dev_zero(self):
+        with pytest.raises(ValueError, match="/dev/zero.*more than 4,194,304 bytes"):
+            read_intrinsics("/dev/zero")
+
+    def test_huge_file(self, tmp_path):
+        big = tmp_path / "K.txt"
+        with open(big, "wb") as fh:
+            fh.write(b"525 525 320 240\n")
+            fh.truncate(2**33)  # sparse: 8 GiB declared
+        with pytest.raises(ValueError, match="K.txt.*more than"):
+            read_intrinsics(big)
+
+    def test_binary_garbage(self, tmp_path):
+        bad = tmp_path / "K.dat"
+        bad.write_bytes(b"\xff\xfe\x00\x81" * 10)
+        with pytest.raises(ValueError, match="not a text file"):
+            read_intrinsics(bad)

@@ -136,3 +136,21 @@ class TestWriteColmapModel:
     def test_duplicate_names(self, tmp_path):
         with pytest.raises(ValueError, match="unique"):
             write_colmap_model(tmp_path / "m", np.eye(3), (4, 4), _poses(1), ["a.png"], "a.png")
+
+
+class TestBoundedReads:
+    """Issue 23: pose files are read only up to 256 MiB."""
+
+    @pytest.mark.parametrize("reader", [read_poses_txt, read_tum])
+    def test_dev_zero_and_huge_files(self, tmp_path, reader):
+        with pytest.raises(ValueError, match="/dev/zero.*more than"):
+            reader("/dev/zero")
+        big = tmp_path / "poses.txt"
+        with open(big, "wb") as fh:
+            fh.truncate(2**33)
+        with pytest.raises(ValueError, match=r"poses\.txt.*more than"):
+            reader(big)
+
+    def test_a_folder_is_refused(self, tmp_path):
+        with pytest.raises(ValueError, match="is a folder"):
+            read_poses_txt(tmp_path)
