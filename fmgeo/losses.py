@@ -330,8 +330,9 @@ def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0
     """
     if not 0.0 <= alpha <= 1.0:
         raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+    sim = ssim(pred, target)  # checks the shapes
     l1 = (pred - target).abs().mean(1, keepdim=True)
-    s = ((1 - ssim(pred, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    s = ((1 - sim) / 2).clamp(0, 1).mean(1, keepdim=True)
     return alpha * s + (1 - alpha) * l1
 
 

@@ -315,7 +315,7 @@ class TeacherDataset(Dataset):
             srcs = [s for s in srcs if s["name"] in set(only)]
         self.split_record: Dict[str, Any] = {}
         self.skipped: List[Tuple[str, str]] = []
-        self._items: List[Tuple[PosedFramesDataset, Optional[PosedFramesDataset], int, Optional[str]]] = []
+        self._items: List[Tuple[str, PosedFramesDataset, int, Optional[str]]] = []
         for s in srcs:
             self._add_source(root, s, val_fraction, progress)
         if not self._items:
@@ -356,7 +356,7 @@ class TeacherDataset(Dataset):
         self.split_record[name] = {"split": where, "format": s["format"], "path": str(path), "options": opts,
                                    "sequences": record, "groups": len(keep)}
         if not teach:
-            self._items.extend((net, None, i, None) for i in keep)
+            self._items.extend((name, net, i, None) for i in keep)
             return
         native = _base_dataset(s["format"], path, self.num_views, None, dict(opts, with_flow=False))
         n_ok = 0
@@ -365,7 +365,7 @@ class TeacherDataset(Dataset):
             seq, idx = net.groups[i]
             label = f"{name}:{seq}/{'-'.join(str(j) for j in idx)}"
             if res is None:
-                self._items.append((net, native, i, key))
+                self._items.append((name, net, i, key))
                 n_ok += 1
             else:
                 self.skipped.append((label, res))
@@ -405,6 +405,14 @@ class TeacherDataset(Dataset):
         logger.info("teacher: %s split: %s", self.split,
                     {k: v.get("groups", 0) for k, v in self.split_record.items()})
 
+    def ground_truth(self, index: int) -> Tuple[str, Dict[str, object]]:
+        """The source name and the loader's own sample (ground truth) of real item ``index``, e.g. to measure
+        the teacher (``bench/teacher_accuracy.py``)."""
+        if not 0 <= index < self._n_real:
+            raise IndexError(f"index {index} is not a real item (0..{self._n_real - 1})")
+        name, net, i, _ = self._items[index % len(self._items)]
+        return name, net[i]
+
     def __len__(self) -> int:
         return self._n_real + (len(self.mix) if self.mix is not None else 0)
 
@@ -414,7 +422,7 @@ class TeacherDataset(Dataset):
         index %= len(self)
         if index >= self._n_real:
             return self.mix[index - self._n_real]
-        net, _, i, key = self._items[index % len(self._items)]
+        _, net, i, key = self._items[index % len(self._items)]
         sample = net[i]
         if key is None:
             return sample
