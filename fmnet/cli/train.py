@@ -37,6 +37,8 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "train", help
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. optim.lr=1e-4, stages.flow.steps=200 (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt")
+    p.add_argument("--overwrite", action="store_true", help="start a new run in OUT although it holds checkpoints "
+                   "of an earlier one (last.pt, or only best.pt): they are replaced")
     p.add_argument("--budget-minutes", type=float, default=None, metavar="M",
                    help="stop after M CPU-minutes of the training process (validate, save; resumable with a "
                         "larger budget); same as --set budget_minutes=M")
@@ -78,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--out: a run folder is needed (e.g. --out runs/small)")
     from fmnet.train.loop import train
 
-    result = train(cfg, args.out, resume=args.resume, device=args.device, quiet=args.quiet, command=command)
+    result = train(cfg, args.out, resume=args.resume, device=args.device, quiet=args.quiet, command=command,
+                   overwrite=args.overwrite)
     log.info("done: %d steps in %s%s", result.step, result.out_dir,
              f"; exported {result.exported}" if result.exported else "")
     return 0

@@ -311,7 +311,7 @@ def _panel(out: dict[str, Any], prep: dict[str, Any]) -> Any:
 
 
 def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, device: str | torch.device | None = None,
-          quiet: bool = False, command: str = "") -> TrainResult:
+          quiet: bool = False, command: str = "", overwrite: bool = False) -> TrainResult:
     """Runs (or resumes) the stages of ``cfg``; the process group comes from the torchrun environment, if any.
 
     Args:
@@ -322,32 +322,43 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False, device: s
         device: ``cpu`` / ``cuda`` / ``cuda:K`` / None (CUDA if available).
         quiet: no progress bar.
         command: the command line, stored in checkpoints and the export record.
+        overwrite: start a new run although ``OUT`` holds checkpoints of an earlier one (``last.pt``, or only
+            ``best.pt`` / another ``.pt`` in ``OUT/checkpoints``): they are replaced as the new run saves.
 
     Returns:
         :class:`TrainResult`.
 
     Raises:
         ConfigError / FileNotFoundError: bad config or data (before any step).
-        RuntimeError: ``OUT`` already holds a run and ``resume`` is False, ``resume`` is True and ``OUT`` holds
-            no checkpoint, or the loss stayed non-finite.
+        RuntimeError: ``OUT`` already holds a run or any checkpoint (a ``best.pt`` alone too) and neither
+            ``resume`` nor ``overwrite`` is given, ``resume`` is True and ``OUT`` holds no checkpoint to continue
+            from, ``resume`` and ``overwrite`` together, or the loss stayed non-finite.
         ValueError: ``resume`` and no readable checkpoint (``last.pt`` and ``last.prev.pt`` both corrupt).
     """
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     info = init_distributed(device)
     try:
-        return _train(cfg, Path(out_dir), resume, info, quiet, command)
+        return _train(cfg, Path(out_dir), resume, info, quiet, command, overwrite)
     finally:
         cleanup_distributed()
 
 
-def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: bool, command: str) -> TrainResult:
+def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: bool, command: str,
+           overwrite: bool = False) -> TrainResult:
     dev = info.device
     ckpt_path = out / "checkpoints" / "last.pt"
     existing = latest_checkpoint(out)
-    if existing is not None and not resume:
-        raise RuntimeError(f"{out} already holds a training run ({existing}); pass --resume to continue it or "
-                           "choose another --out")
+    if resume and overwrite:
+        raise RuntimeError("--resume and --overwrite exclude each other (continue the run, or start a new one)")
+    if existing is not None and not resume and not overwrite:
+        raise RuntimeError(f"{out} already holds a training run ({existing}); pass --resume to continue it, "
+                           "--overwrite to start a new run replacing it, or choose another --out")
+    kept = sorted(p.name for p in (out / "checkpoints").glob("*.pt")) if (out / "checkpoints").is_dir() else []
+    if existing is None and kept and not overwrite:  # e.g. only best.pt left: a new run would overwrite it
+        raise RuntimeError(f"{out} holds checkpoint(s) {', '.join(kept)} but no last.pt to resume from; a new run "
+                           "would overwrite them: pass --overwrite to start one there anyway, or choose another "
+                           "--out")
     if existing is None and resume:
         raise RuntimeError(f"--resume: {out} holds no training checkpoint ({out / 'checkpoints' / 'last.pt'}) to "
                            "continue from; leave out --resume to start a new run there")

@@ -132,7 +132,14 @@ class TestTrainRobustness:
         # a new run in a folder with logs but no checkpoint starts its logs afresh
         for name in ("last.pt", "last.prev.pt"):
             (ck / name).unlink()
-        assert main(args) == 0
+        # ... but only when told: best.pt alone is not overwritten without --overwrite (issue 23)
+        best = (ck / "best.pt").read_bytes()
+        caplog.clear()
+        assert main(args) == 2
+        assert "best.pt" in caplog.text and "--overwrite" in caplog.text, caplog.text
+        assert (ck / "best.pt").read_bytes() == best
+        assert main(args + ["--overwrite", "--resume"]) == 2
+        assert main(args + ["--overwrite"]) == 0
         with open(out / "train.csv") as fh:
             steps = [int(r["step"]) for r in csv.DictReader(fh)]
         assert steps == [1, 2], f"the new run appended to the old run's rows: {steps}"
