@@ -44,6 +44,11 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``fmd compare``; prints the side-by-side table."""
     from fmnet.evaluate import comparison_markdown, results_csv
 
+    from fmnet.output_paths import check_output_dir, check_output_file
+
+    check_output_dir(args.out, "--out")  # before the evaluation: a folder that cannot be written fails at once
+    for name in ("compare.md", "compare.csv", "compare.json", "samples.jsonl"):
+        check_output_file(args.out / name, "--out")
     records: list[dict] = []
     results = run_evaluation(args, parse_methods(args.methods), parse_views(args.views), records=records)
     table = comparison_markdown(results)

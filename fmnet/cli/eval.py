@@ -46,6 +46,11 @@ def run(args: argparse.Namespace) -> int:
     """Runs ``fmd eval``; prints the markdown table."""
     from fmnet.evaluate import results_markdown
 
+    from fmnet.output_paths import check_output_file
+
+    for option in ("json", "md", "samples"):  # before the evaluation: a path that cannot be written fails at once
+        if getattr(args, option) is not None:
+            check_output_file(getattr(args, option), f"--{option}")
     records: list[dict] = []
     results = run_evaluation(args, parse_methods(args.method), parse_views(args.views), records=records)
     table = results_markdown(results)
