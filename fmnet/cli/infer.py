@@ -39,9 +39,10 @@ examples:
   # only some files of a mixed folder (here 7-Scenes colour frames beside their depth maps)
   fmd infer seq-01/ --glob '*.color.png' --sequence --intrinsics 585,585,319.5,239.5 --out out/
 
-  # the classic SIFT + 8-point pipeline's poses in place of the network's (the network then estimates flow
-  # and depth along the epipolar lines of those poses)
-  fmd infer src.png t1.png t2.png --intrinsics K.txt --poses classic --out out/
+  # the default (--poses auto): per target the classic SIFT pipeline's pose where it passes its checks, else a
+  # robust solve over SIFT matches and the network's flow, else the network's own; the network then estimates
+  # flow and depth along the epipolar lines of those poses. --poses network: the network's own poses (the paper)
+  fmd infer src.png t1.png t2.png --intrinsics K.txt --poses network --out out/
 
   # known poses (odometry, COLMAP...): one 4x4 T_tgt_src per target, as written to poses.txt; depth and poses
   # come out in the units of the file's translations
@@ -84,11 +85,14 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
                         "else fp32, logged), fp32, or bf16 (autocast; the geometry stays float32)")
     p.add_argument("--baseline", type=float, metavar="METRES",
                    help="length of the first target's translation: makes depth and poses metric")
-    p.add_argument("--poses", metavar="classic|FILE|DIR",
-                   help="poses that replace the network's: 'classic' (the SIFT + 8-point pipeline, per source; "
-                        "targets it fails on keep the network's pose), a file of 4x4 T_tgt_src matrices, one per "
-                        "target in order (the poses.txt format), or a COLMAP model folder (images found by name); "
-                        "metric translations give metric depth")
+    p.add_argument("--poses", metavar="auto|network|classic|FILE|DIR", default="auto",
+                   help="where the poses come from: 'auto' (default: per target the best source that passes its "
+                        "checks: the classic SIFT pipeline, else one robust solve over SIFT matches and the "
+                        "network's flow, else the network's own pose; the source of each is printed and in "
+                        "summary.json), 'network' (the network's own poses: the paper's method), 'classic' (the "
+                        "SIFT + 8-point pipeline; targets it fails on keep the network's pose), a file of 4x4 "
+                        "T_tgt_src matrices, one per target in order (the poses.txt format), or a COLMAP model folder "
+                        "(images found by name); metric translations give metric depth")
     p.add_argument("--source", metavar="NAME", help="with a folder: the file name of the source (default: first)")
     p.add_argument("--glob", metavar="PATTERN", help="with a folder: only the images whose name matches, e.g. "
                    "'*.color.jpg'")
@@ -111,23 +115,37 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
 def run(args: argparse.Namespace) -> int:
     """Run ``fmd infer`` with parsed arguments; returns the exit code."""
     options = options_from_args(args)
-    if options.poses == "classic":
+    if options.poses in ("classic", "auto", None):
         logging.getLogger("baselines").setLevel(logging.WARNING)  # its per-target INFO lines would break the bar
     rows, first = [], None  # the table keeps a line per source, not its maps
     for r in iter_pipeline(args.images, out=args.out, options=options, progress=not args.quiet):
         first = first or (r.depth_unit, r.network_size, r.image_size)
         rows.append((r.source.name, len(r.targets), r.median_depth, f"{r.valid_fraction:.0%}",
-                     " ".join(f"{a:.1f}" for a in r.rotation_deg), str(r.folder)))
+                     " ".join(f"{a:.1f}" for a in r.rotation_deg), _pose_cell(r), str(r.folder)))
     if not args.quiet:
         _print_table(rows, *first)
     return 0
 
 
+def _pose_cell(r) -> str:
+    """Per target: its pose's source, with the inlier count and confidence where the source has them."""
+    cells = []
+    for t in r.summary["per_target"]:
+        src = str(t.get("pose_source", r.poses_from))
+        if t.get("confidence") is not None:
+            src += f" ({t.get('inliers', 0)}, {t['confidence']:.2f})"
+        if t.get("observable") is False:
+            src += " unobservable"
+        cells.append(src)
+    return " / ".join(cells)
+
+
 def _print_table(rows, unit: str, size: tuple[int, int], image_size: tuple[int, int] | None = None) -> None:
     at = f" (outputs at the images' {image_size[0]}x{image_size[1]})" if image_size else ""
     print(f"fmd infer: {len(rows)} source(s), network at {size[0]}x{size[1]}{at}; depth in {unit}")
-    header = ("source", "targets", "median depth", "valid", "rotation to each target (deg)", "written to")
-    cells = [[r[0], str(r[1]), f"{r[2]:.3g}", r[3], r[4], r[5]] for r in rows]
+    header = ("source", "targets", "median depth", "valid", "rotation to each target (deg)",
+              "pose source (inliers, confidence)", "written to")
+    cells = [[r[0], str(r[1]), f"{r[2]:.3g}", r[3], r[4], r[5], r[6]] for r in rows]
     widths = [max(len(header[k]), *(len(c[k]) for c in cells)) for k in range(len(header))]
     print("  ".join(h.ljust(w) for h, w in zip(header, widths)))
     for c in cells:

@@ -59,10 +59,14 @@ class PipelineOptions:
             ``default_precision``. ``--precision``.
         baseline: length of the first target's translation (metres): depth and translations become metric.
             ``--baseline``.
-        poses: poses replacing the network's: ``"classic"`` (the SIFT + 8-point pipeline, per source), a file of
-            4x4 ``T_tgt_src`` (the ``poses.txt`` format, one source), a COLMAP model folder (images found by
-            name); or, from Python, an ``(N, 4, 4)`` array of ``T_tgt_src`` for the N targets of one source.
-            ``--poses``.
+        poses: where the poses come from: ``"auto"`` (the default; None means the same): per target the best
+            source that passes its checks, the classic pipeline, else one robust solve over SIFT matches and the
+            network's flow, else the network's own pose (:mod:`fmnet.pipeline.auto`; the source of each is in
+            the results); ``"network"``: the network's own (the paper's method); ``"classic"``: the SIFT +
+            8-point pipeline, per source; a file of 4x4 ``T_tgt_src`` (the ``poses.txt`` format, one source), a
+            COLMAP model folder (images found by name); or, from Python, an ``(N, 4, 4)`` array of ``T_tgt_src``
+            for the N targets of one source. With every source except a file, a model or an array the network
+            estimates flow and depth along the chosen poses' epipolar lines. ``--poses``.
         source: with a folder, the file name of the source (default: its first image). ``--source``.
         glob: with a folder, only the images whose name matches (``"*.color.png"``). ``--glob``.
         sequence: every image is a source in turn, its ``neighbours`` nearest frames its targets. ``--sequence``.
@@ -80,7 +84,7 @@ class PipelineOptions:
     device: str | None = None
     precision: str | None = "auto"
     baseline: float | None = None
-    poses: str | os.PathLike | tuple | None = None
+    poses: str | os.PathLike | tuple | None = "auto"
     source: str | None = None
     glob: str | None = None
     sequence: bool = False

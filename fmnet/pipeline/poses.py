@@ -28,14 +28,17 @@ class KnownPoses:
     """Where the poses of every job come from, checked.
 
     Attributes:
-        origin: ``"network"`` (none known), ``"classic"``, ``"file"``, ``"colmap"`` or ``"given"`` (an array).
-        per_job: per job, ``(N, 4, 4)`` float64 known poses, or None (the network's, or classic, computed per job).
+        origin: ``"auto"`` (the default: per target the best source, :mod:`fmnet.pipeline.auto`), ``"network"``
+            (the network's own), ``"classic"``, ``"file"``, ``"colmap"`` or ``"given"`` (an array).
+        per_job: per job, ``(N, 4, 4)`` float64 known poses, or None (computed per job).
         classic: the classic pose estimator (``baselines.classic.ClassicMethod``) with ``origin == "classic"``.
+        auto: the :class:`fmnet.pipeline.auto.AutoConfig` with ``origin == "auto"``.
     """
 
     origin: str = "network"
     per_job: tuple[torch.Tensor | None, ...] = ()
     classic: Any = None
+    auto: Any = None
 
     @property
     def has_units(self) -> bool:
@@ -80,7 +83,8 @@ def pose_source(poses, jobs: list[Job], sizes: dict[Path, tuple[int, int]] | Non
     """Read and check :attr:`PipelineOptions.poses` for ``jobs`` (before the model loads).
 
     Args:
-        poses: None, ``"classic"``, a ``poses.txt`` file, a COLMAP model folder, or an ``(N, 4, 4)`` array.
+        poses: ``"auto"`` (or None: the default), ``"network"``, ``"classic"``, a ``poses.txt`` file, a COLMAP
+            model folder, or an ``(N, 4, 4)`` array.
         jobs: the ``(source, targets)`` jobs.
         sizes: ``(W, H)`` of every image, to check the COLMAP cameras against.
         sequence: the jobs are a sequence (a file or an array of poses needs exactly one source).
@@ -93,7 +97,11 @@ def pose_source(poses, jobs: list[Job], sizes: dict[Path, tuple[int, int]] | Non
             file or array, a COLMAP model without an image or with a camera of another size.
         FileNotFoundError: a missing file.
     """
-    if poses is None:
+    if poses is None or (isinstance(poses, str) and poses == "auto"):
+        from fmnet.pipeline.auto import AutoConfig
+
+        return KnownPoses("auto", auto=AutoConfig())
+    if isinstance(poses, str) and poses == "network":
         return KnownPoses()
     if isinstance(poses, str) and poses == "classic":
         from baselines.classic import ClassicConfig, ClassicMethod

@@ -21,6 +21,7 @@ import torch
 
 from fmgeo import rotation_error_deg, scale_intrinsics
 from fmnet.io import tensor_from_image, upsample_prediction, write_prediction
+from fmnet.pipeline.auto import auto_job
 from fmnet.pipeline.camera import camera_from_spec, check_camera
 from fmnet.pipeline.jobs import FrameCache, Job, folder_names, make_jobs
 from fmnet.pipeline.options import DEFAULT_PIXELS, PipelineOptions
@@ -51,7 +52,8 @@ class SourceResult:
         image_size: ``(W, H)`` of the source image; ``network_size``: ``(w, h)`` the network ran at.
         unit: what a depth or translation of 1 is (``"metre"`` with a baseline or poses with units, else
             ``"unit-length translation"``), as in ``poses.txt``; ``depth_unit``: the same in words.
-        poses_from: ``"network"``, ``"classic"``, ``"file"``, ``"colmap"`` or ``"given"``.
+        poses_from: ``"auto"``, ``"network"``, ``"classic"``, ``"file"``, ``"colmap"`` or ``"given"``: the
+            ``poses`` option; :attr:`pose_sources` says where each target's pose came from.
         summary: the entries of ``summary.json`` about this source (sizes, units, validity, parallax, per target
             its valid fraction, parallax, rotation and translation, the warnings).
         warnings: the warnings about this source (also logged).
@@ -87,6 +89,19 @@ class SourceResult:
         """Median depth of the valid pixels (NaN when none is valid)."""
         d = self.depth[self.valid]
         return float(d.median()) if d.numel() else float("nan")
+
+    @property
+    def pose_sources(self) -> list[str]:
+        """Where each target's pose came from: ``"classic"``, ``"joint"``, ``"network"`` (with ``--poses auto``,
+        the per-target record in :attr:`summary` ``["per_target"]`` also has ``inliers``, ``matches``,
+        ``confidence``, ``observable`` and why earlier sources were ``rejected``), or the ``poses`` option's
+        origin (``"file"``, ``"colmap"``, ``"given"``)."""
+        return [str(t.get("pose_source", self.poses_from)) for t in self.summary["per_target"]]
+
+    @property
+    def pose_confidences(self) -> list[float | None]:
+        """Per target, the share of correspondences its pose explains (``--poses auto``; None otherwise)."""
+        return [t.get("confidence") for t in self.summary["per_target"]]
 
     @property
     def rotation_deg(self) -> list[float]:
@@ -144,22 +159,38 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
     K_net = scale_intrinsics(torch.as_tensor(plan.K_disk, dtype=torch.float64), net_w / W0, net_h / H0)
     source_t = tensor_from_image(frames.get(src))
     targets_t = tensor_from_image(np.stack([frames.get(p) for p in tgts]))
-    T_known, known, scale = plan.poses.for_job(k, source_t, targets_t, K_net)
-    depth, flows, T = predict_views(plan.model, source_t, targets_t, K_net, baseline=options.baseline or scale,
-                                    T_known=T_known, known=known, precision=options.precision)
     names = [p.name for p in tgts]
     # full resolution: the source's own size, its K, the targets resized to it where they differ
     W, H = frames.sizes[src]
     K_full = scale_intrinsics(torch.as_tensor(plan.K_disk, dtype=torch.float64), W / W0, H / H0)
     src_full = tensor_from_image(frames.original(src))
     tgt_full = tensor_from_image(np.stack([frames.original(p, (W, H)) for p in tgts]))
+    if plan.poses.origin == "auto":
+        depth, flows, T, records = auto_job(plan.model, source_t, targets_t, K_net, src_full, tgt_full, K_full,
+                                            baseline=options.baseline, precision=options.precision,
+                                            config=plan.poses.auto)
+        pose_records = [r.to_dict() for r in records]
+    else:
+        T_known, known, scale = plan.poses.for_job(k, source_t, targets_t, K_net)
+        depth, flows, T = predict_views(plan.model, source_t, targets_t, K_net, baseline=options.baseline or scale,
+                                        T_known=T_known, known=known, precision=options.precision)
+        given = plan.poses.origin
+        pose_records = [{"pose_source": given if T_known is not None and (known is None or bool(known[i]))
+                         else "network"} for i in range(len(tgts))]
     valid, info, warnings = source_validity(flows, K_net, T, names, src.name, source_t, targets_t,
                                             originals=(src_full, tgt_full, K_full))
     depth_full, flows_full, valid_full = upsample_prediction(depth, flows, valid, (W, H))
     R = T[:, :3, :3]
     angles = rotation_error_deg(R, torch.eye(3, dtype=R.dtype).expand_as(R))
-    for entry, a, M in zip(info["per_target"], angles, T):
-        entry.update(rotation_deg=float(a), translation=M[:3, 3].tolist())
+    for entry, a, M, rec in zip(info["per_target"], angles, T, pose_records):
+        entry.update(rotation_deg=float(a), translation=M[:3, 3].tolist(), **rec)
+        if rec.get("observable") is False and entry.get("translation_observable") is not False:
+            warnings.append(f"{src.name} -> {entry.get('name', '?')}: translation unobservable (no pose source "
+                            f"could solve it: {'; '.join(rec.get('rejected', {}).values())}); the network's pose "
+                            "is kept and this target's depth is not reliable")
+        elif rec.get("pose_source") == "network" and plan.poses.origin == "auto":
+            log.info("%s -> %s: pose from the network (%s)", src.name, entry.get("name", "?"),
+                     "; ".join(f"{k}: {v}" for k, v in rec.get("rejected", {}).items()))
     summary = {"image_size": [W, H], "network_size": [net_w, net_h], "poses_from": plan.poses.origin,
                "depth_unit": depth_unit, "warnings": warnings, **info}
     result = SourceResult(source=src, targets=list(tgts), name=name, depth=depth_full, valid=valid_full,

@@ -52,7 +52,10 @@ class TestDemo:
         printed = capsys.readouterr().out
         lines = [line.split() for line in printed.splitlines()]
         rows = {(r[0], r[1]): r for r in lines if len(r) >= 9 and r[0] in ("2", "4")}
-        assert set(rows) == {(v, m) for v in ("2", "4") for m in ("fmd", "classic", "fmd+classic-pose")}, printed
+        assert set(rows) == {(v, m) for v in ("2", "4")
+                             for m in ("fmd", "fmd-auto", "classic", "fmd+classic-pose")}, printed
+        for views in ("2", "4"):  # the default pipeline's row names its pose sources
+            assert "poses:" in " ".join(rows[(views, "fmd-auto")]), printed
         for views in ("2", "4"):  # given the (here exact) classic poses, the network's pose errors are zero
             posed = [float(x) for x in rows[(views, "fmd+classic-pose")][2:4]]
             assert max(posed) < 1e-3, f"{views} views: pose errors {posed} with the true poses given"

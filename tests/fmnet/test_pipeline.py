@@ -74,7 +74,9 @@ class TestInMemory:
         assert (r.depth[~r.valid] == 0).all() and (r.depth[r.valid] > 0).all(), "depth must be 0 where invalid"
         assert abs(float(r.T_tgt_src[0, :3, 3].norm()) - 1.0) < 1e-9, "the first translation is the unit"
         assert r.image_size == SIZE and r.network_size == SIZE
-        assert r.poses_from == "network" and r.unit == "unit-length translation"
+        assert r.poses_from == "auto" and r.unit == "unit-length translation"
+        assert len(r.pose_sources) == 2 and set(r.pose_sources) <= {"classic", "joint", "network"}
+        assert all(0.0 <= c <= 1.0 for c in r.pose_confidences)
         assert [t["name"] for t in r.summary["per_target"]] == ["frame01.png", "frame02.png"]
         assert len(r.rotation_deg) == 2 and np.isfinite(r.median_depth) == bool(r.valid.any())
 
@@ -130,7 +132,8 @@ class TestFiles:
         assert last.stat().st_mtime_ns == (r.folder / "summary.json").stat().st_mtime_ns
         assert [p.name for p in out.iterdir()] == ["frame00"], "temporary folders left behind"
         summary = json.loads((r.folder / "summary.json").read_text())
-        assert summary["complete"] and summary["poses_from"] == "network"
+        assert summary["complete"] and summary["poses_from"] == "auto"
+        assert all("pose_source" in t and "confidence" in t for t in summary["per_target"])
         assert summary["per_target"] == json.loads(json.dumps(r.summary["per_target"]))
         assert abs(summary["valid_fraction"] - r.valid_fraction) < 1e-6
         assert np.array_equal(np.load(r.folder / "depth.npy"), r.depth[0].numpy()), "file and memory differ"
