@@ -53,3 +53,13 @@ def test_zero_for_a_perfect_warp(prep):
     shifted["flows"] = [torch.full_like(f, 2.0) for f in shifted["flows"]]
     worse = self_supervised_terms(shifted, p, "flow", OptimSection(photometric_weight=1.0))
     assert float(worse["photometric"]) > 0.05
+
+
+def test_config_keys():
+    from fmnet.train import ConfigError, config_from_dict
+
+    cfg = config_from_dict({"optim": {"photometric_weight": 1.0, "smoothness_weight": 0.1}})
+    assert (cfg.optim.photometric_weight, cfg.optim.smoothness_weight) == (1.0, 0.1)
+    assert config_from_dict({}).optim.photometric_weight == 0.0
+    with pytest.raises(ConfigError, match="photometric_weight"):
+        config_from_dict({"optim": {"photometric_weight": -1.0}})
