@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-floors bench clean
+.PHONY: setup demo test typecheck test-floors bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -19,8 +19,12 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
-test: $(STAMP)
+test: $(STAMP) typecheck
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
+
+# fmgeo's types, strict (it ships py.typed), and its overloads as a user sees them: [tool.mypy] in pyproject.toml.
+typecheck: $(STAMP)
+	$(BIN)/python -m mypy
 
 # The lowest releases pyproject.toml declares (.ci/floors.txt), in their own venv, and the suite on them.
 FLOORS := .venv-floors

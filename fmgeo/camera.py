@@ -151,7 +151,8 @@ def _rays(K: torch.Tensor, H: int, W: int) -> torch.Tensor:
     pix = pixel_grid(H, W, device=K.device, dtype=K.dtype)
     ones = torch.ones_like(pix[:, :1])
     hom = torch.cat([pix, ones], dim=1).flatten(2)  # (1, 3, HW)
-    return (torch.linalg.inv(K) @ hom).reshape(K.shape[0], 3, H, W)
+    K_inv: torch.Tensor = torch.linalg.inv(K)  # (torch.linalg is not annotated)
+    return (K_inv @ hom).reshape(K.shape[0], 3, H, W)
 
 
 def _homogeneous_grid(H: int, W: int, like: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,7 @@ to ``f_src``, ``f_tgt`` and the sampling positions (hence to the flow and, throu
 
 from __future__ import annotations
 
-from typing import Any, Callable, Optional, Tuple
+from typing import Any, Callable, Optional, Tuple, cast
 
 import torch
 import torch.nn.functional as nnf
@@ -101,14 +101,14 @@ def _backward_chunks(grad: torch.Tensor, f_src: torch.Tensor, f_tgt: torch.Tenso
         k = min(chunk, D - s)
         g = grid_of(s, k)
         gk = grad[:, s:s + k].unsqueeze(1)  # (B, 1, k, H, W)
-        if need_s:
+        if g_src is not None:  # need_s
             g_src += (_sample(f_tgt, g).view(B, C, k, H, W) * gk).sum(2)
         if need_t or need_g:
             g_out = (fs * gk).reshape(B, C, k * H, W)
             gi, gg = torch.ops.aten.grid_sampler_2d_backward(g_out, f_tgt, g, 0, 0, True, [need_t, need_g])
-            if need_t:
+            if g_tgt is not None:  # need_t
                 g_tgt += gi
-            if need_g:
+            if grid_grad is not None:  # need_g
                 grid_grad(s, k, gg.view(B, k, H, W, 2))
     return g_src, g_tgt
 
@@ -122,7 +122,7 @@ class _GridCostVolume(torch.autograd.Function):
     """Cost volume at explicit positions ``grid (B, D, H, W, 2)``; backward re-samples chunk by chunk."""
 
     @staticmethod
-    def forward(ctx: Any, f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.Tensor,  # type: ignore[override]
+    def forward(ctx: Any, f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.Tensor,
                 chunk: int) -> torch.Tensor:
         ctx.save_for_backward(f_src, f_tgt, grid)
         ctx.chunk = chunk
@@ -130,7 +130,7 @@ class _GridCostVolume(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx: Any, grad: torch.Tensor) -> Tuple[Optional[torch.Tensor], ...]:  # type: ignore[override]
+    def backward(ctx: Any, grad: torch.Tensor) -> Tuple[Optional[torch.Tensor], ...]:
         f_src, f_tgt, grid = ctx.saved_tensors
         need_s, need_t, need_g = ctx.needs_input_grad[:3]
         g_grid = torch.empty_like(grid) if need_g else None
@@ -138,7 +138,7 @@ class _GridCostVolume(torch.autograd.Function):
         dn = torch.tensor(_pixel_scale(Ht, Wt), dtype=grid.dtype, device=grid.device)
 
         def store(s: int, k: int, gg: torch.Tensor) -> None:
-            torch.mul(gg, dn, out=g_grid[:, s:s + k])
+            torch.mul(gg, dn, out=cast(torch.Tensor, g_grid)[:, s:s + k])  # stored only when need_g
 
         g_src, g_tgt = _backward_chunks(grad, f_src, f_tgt, ctx.chunk, _explicit(grid, Ht, Wt),
                                         need_s, need_t, store if need_g else None)
@@ -165,7 +165,7 @@ class _LatticeCostVolume(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx: Any, f_src: torch.Tensor, f_tgt: torch.Tensor, center: torch.Tensor,  # type: ignore[override]
+    def forward(ctx: Any, f_src: torch.Tensor, f_tgt: torch.Tensor, center: torch.Tensor,
                 d_a: torch.Tensor, d_b: torch.Tensor, offsets: torch.Tensor, chunk: int) -> torch.Tensor:
         ctx.save_for_backward(f_src, f_tgt, center, d_a, d_b, offsets)
         ctx.chunk = chunk
@@ -174,7 +174,7 @@ class _LatticeCostVolume(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx: Any, grad: torch.Tensor) -> Tuple[Optional[torch.Tensor], ...]:  # type: ignore[override]
+    def backward(ctx: Any, grad: torch.Tensor) -> Tuple[Optional[torch.Tensor], ...]:
         f_src, f_tgt, center, d_a, d_b, offsets = ctx.saved_tensors
         need_s, need_t, need_c, need_a, need_b = ctx.needs_input_grad[:5]
         B, _, H, W = grad.shape
@@ -189,11 +189,11 @@ class _LatticeCostVolume(torch.autograd.Function):
             for j in range(k):
                 gj = gg[:, j]
                 a, b = off[s + j]
-                if need_c:
+                if g_c is not None:  # need_c
                     g_c.add_(gj)
-                if need_a and a != 0:
+                if g_a is not None and a != 0:  # need_a
                     g_a.add_(gj, alpha=a)
-                if need_b and b != 0:
+                if g_b is not None and b != 0:  # need_b
                     g_b.add_(gj, alpha=b)
 
         any_g = need_c or need_a or need_b
@@ -235,7 +235,7 @@ def _lattice(center: torch.Tensor, d_a: torch.Tensor, d_b: torch.Tensor, offsets
     c_n = torch.addcmul(shift, _to_grid_layout(center), scale)  # (B, H, W, 2)
     a_n = _to_grid_layout(d_a) * scale  # (B or 1, H or 1, W or 1, 2)
     b_n = _to_grid_layout(d_b) * scale
-    off = offsets.tolist()
+    off: list[list[float]] = offsets.tolist()
 
     def grid_of(s: int, k: int) -> torch.Tensor:
         if k == 1:
@@ -303,7 +303,7 @@ def cost_volume_from_grid(f_src: torch.Tensor, f_tgt: torch.Tensor, grid: torch.
     if chunk is None:
         chunk = default_chunk(sg["D"], C)
     check_positive_int(chunk, "chunk", allow_zero=False)
-    return _GridCostVolume.apply(f_src, f_tgt, grid.to(f_src.dtype), chunk)
+    return cast(torch.Tensor, _GridCostVolume.apply(f_src, f_tgt, grid.to(f_src.dtype), chunk))
 
 
 def epipolar_cost_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, flow: torch.Tensor, F: torch.Tensor,
@@ -367,8 +367,8 @@ def _lattice_volume(f_src: torch.Tensor, f_tgt: torch.Tensor, center: torch.Tens
                            Ht, Wt)
         return _forward_chunks(f_src, f_tgt, int(offsets.shape[0]), int(offsets.shape[0]), grid_of)  # one chunk
     # the directions stay broadcastable (constant axes of a window: (1, 2, 1, 1)), see _lattice
-    return _LatticeCostVolume.apply(f_src, f_tgt, center.to(dt).expand(shape), d_a.to(dt), d_b.to(dt), offsets,
-                                    chunk)
+    return cast(torch.Tensor, _LatticeCostVolume.apply(f_src, f_tgt, center.to(dt).expand(shape), d_a.to(dt),
+                                                       d_b.to(dt), offsets, chunk))
 
 
 @autocast_geometry

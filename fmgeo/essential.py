@@ -27,7 +27,7 @@ Example:
 from __future__ import annotations
 
 import contextlib
-from typing import Optional, Tuple
+from typing import Any, Optional, Tuple
 
 import torch
 
@@ -48,11 +48,11 @@ def _homog_cf(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x.transpose(1, 2), torch.ones_like(x[:, None, :, 0])], dim=1)
 
 
-def _cholesky_traceable(A: torch.Tensor) -> list:
+def _cholesky_traceable(A: torch.Tensor) -> list[list[torch.Tensor]]:
     """Lower Cholesky factor of SPD ``(B, n, n)`` matrices as a nested list of ``(B,)`` tensors (plain ops, so it
     exports to ONNX, which has neither a factorisation nor a linear solver)."""
     n = A.shape[-1]
-    L = [[None] * n for _ in range(n)]
+    L: list[list[Any]] = [[None] * n for _ in range(n)]
     for j in range(n):
         acc = A[:, j, j]
         for k in range(j):
@@ -66,16 +66,16 @@ def _cholesky_traceable(A: torch.Tensor) -> list:
     return L
 
 
-def _cholesky_solve_traceable(L: list, b: list) -> list:
+def _cholesky_solve_traceable(L: list[list[torch.Tensor]], b: list[torch.Tensor]) -> list[torch.Tensor]:
     """``(L L^T)^-1 b`` by forward and back substitution; ``b`` a list of ``(B,)`` tensors."""
     n = len(L)
-    y = []
+    y: list[torch.Tensor] = []
     for i in range(n):
         acc = b[i]
         for k in range(i):
             acc = acc - L[i][k] * y[k]
         y.append(acc / L[i][i])
-    z = [None] * n
+    z: list[Any] = [None] * n
     for i in reversed(range(n)):
         acc = y[i]
         for k in range(i + 1, n):
@@ -223,7 +223,7 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
 def _check_points(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor]) -> None:
     for name, x in (("x1", x1), ("x2", x2)):
         if not isinstance(x, torch.Tensor) or x.dim() != 3 or x.shape[-1] != 2 or not x.is_floating_point():
-            got = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
+            got: object = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
             raise ValueError(f"{name} must be a (B, N, 2) float tensor of calibrated points, got {got}")
     if x1.shape != x2.shape:
         raise ValueError(f"x1 and x2 must have the same shape, got {tuple(x1.shape)} and {tuple(x2.shape)}")

@@ -8,7 +8,7 @@ prediction's resolution internally.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple, Union
+from typing import Optional, Sequence, Tuple, Union, cast
 
 import torch
 import torch.nn.functional as nnf
@@ -100,7 +100,7 @@ def resample_depth(depth: torch.Tensor, valid: Optional[torch.Tensor], size: Tup
     return num / torch.where(ok, den, torch.ones_like(den)) * ok, ok.to(depth.dtype)
 
 
-def _as_list(x: Tensors, name: str) -> list:
+def _as_list(x: Tensors, name: str) -> list[torch.Tensor]:
     if isinstance(x, torch.Tensor):
         return [x]
     if isinstance(x, (list, tuple)) and len(x) > 0:
@@ -134,10 +134,10 @@ def flow_loss(pred_flows: Tensors, gt_flow: Tensors, valid: Optional[torch.Tenso
         weights = [1.0] * len(preds)
     if len(weights) != len(preds):
         raise ValueError(f"weights has {len(weights)} entries but pred_flows has {len(preds)}")
-    total = preds[0].new_zeros(())
+    total: torch.Tensor = preds[0].new_zeros(())
     for i, (p, wgt) in enumerate(zip(preds, weights)):
         check_tensor(p, f"pred_flows[{i}]", ("...", 2, "h", "w"))
-        g = gts[i] if gts is not None else gt_flow
+        g = cast(torch.Tensor, gts[i] if gts is not None else gt_flow)  # gt_flow is a tensor when gts is None
         check_tensor(g, "gt_flow" if gts is None else f"gt_flow[{i}]", ("...", 2, "H", "W"))
         if g.shape[:-3] != p.shape[:-3]:
             raise ValueError(f"gt_flow {tuple(g.shape)} and pred_flows[{i}] {tuple(p.shape)} have different "
@@ -148,7 +148,7 @@ def flow_loss(pred_flows: Tensors, gt_flow: Tensors, valid: Optional[torch.Tenso
         if valid is not None and (gts is None or valid.shape[-2:] == g.shape[-2:]):
             v2 = valid.reshape((-1,) + valid.shape[-3:]) if valid.ndim >= 3 else valid
             v2 = _valid_like(v2, g2, "valid")
-        g_l, v_l = resample_flow(g2, v2, tuple(p.shape[-2:]))
+        g_l, v_l = resample_flow(g2, v2, cast(Tuple[int, int], tuple(p.shape[-2:])))
         err = vector_norm(p2 - g_l, dim=1, keepdim=True)
         n = v_l.sum()
         total = total + wgt * (err * v_l).sum() / n.clamp_min(1)
@@ -214,7 +214,7 @@ def _log_error(log_depth_pred: torch.Tensor, depth_gt: torch.Tensor, mask: Optio
     p = log_depth_pred.reshape((-1,) + log_depth_pred.shape[-3:])
     g = depth_gt.reshape((-1,) + depth_gt.shape[-3:]).to(p.dtype)
     m = None if mask is None else mask.reshape((-1,) + mask.shape[-3:]) if mask.ndim >= 3 else mask
-    log_g, v = resample_depth(g, m, tuple(p.shape[-2:]))
+    log_g, v = resample_depth(g, m, cast(Tuple[int, int], tuple(p.shape[-2:])))
     n = v.sum((1, 2, 3), keepdim=True)
     alpha = ((log_g - p) * v).sum((1, 2, 3), keepdim=True) / n.clamp_min(1)
     return (p + alpha - log_g) * v, v
@@ -242,7 +242,7 @@ def scale_invariant_depth_loss(log_depth_pred: Tensors, depth_gt: torch.Tensor,
         d_e, v = _log_error(p, depth_gt, mask)
         term = (berhu(d_e) * v).sum() / v.sum().clamp_min(1)
         total = term if total is None else total + term
-    return total
+    return cast(torch.Tensor, total)  # _as_list: at least one level
 
 
 @autocast_geometry
@@ -269,7 +269,7 @@ def depth_gradient_loss(log_depth_pred: Tensors, depth_gt: torch.Tensor,
         gy = (d_e[..., 1:, :] - d_e[..., :-1, :]).abs() * vy
         term = (gx.sum() + gy.sum()) / (vx.sum() + vy.sum()).clamp_min(1)
         total = term if total is None else total + term
-    return total
+    return cast(torch.Tensor, total)  # _as_list: at least one level
 
 
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

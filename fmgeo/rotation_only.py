@@ -19,13 +19,16 @@ __all__ = ["rotation_from_correspondences", "rotation_transfer_error"]
 
 def _bearing(x: torch.Tensor) -> torch.Tensor:
     h = torch.cat([x, torch.ones_like(x[..., :1])], dim=-1)
-    return h / h.norm(dim=-1, keepdim=True)
+    norm: torch.Tensor = h.norm(dim=-1, keepdim=True)  # (Tensor.norm is not annotated)
+    return h / norm
 
 
 def _kabsch(b1: torch.Tensor, b2: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``(B, 3, 3)`` rotation minimising ``sum w |b2 - R b1|^2`` (weighted Kabsch, det = +1)."""
     M = (w[..., None] * b2).transpose(-2, -1) @ b1  # (B, 3, 3)
-    U, _, Vh = torch.linalg.svd(M)
+    U: torch.Tensor
+    Vh: torch.Tensor
+    U, _, Vh = torch.linalg.svd(M)  # (torch.linalg is not annotated)
     d = torch.sign(torch.linalg.det(U @ Vh))
     d = torch.where(d == 0, torch.ones_like(d), d)
     D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))

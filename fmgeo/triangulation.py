@@ -6,7 +6,7 @@ For a source pixel ``x`` with z-depth ``d`` and flow ``w``: ``x + w = pi(K R K^-
 
 from __future__ import annotations
 
-from typing import Tuple, Union
+from typing import Literal, Tuple, Union, overload
 
 import math
 
@@ -63,9 +63,33 @@ def triangulation_layer(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t:
     return torch.cat([x + flow, a, b.expand(B, 3, H, W)], dim=1)
 
 
+_Pair = Tuple[torch.Tensor, torch.Tensor]
+_Triple = Tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+@overload
+def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                      min_parallax_deg: float = 0.5, return_parallax: Literal[False] = False) -> _Pair: ...
+
+
+@overload
+def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                      min_parallax_deg: float = 0.5, *, return_parallax: Literal[True]) -> _Triple: ...
+
+
+@overload
+def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                      min_parallax_deg: float, return_parallax: Literal[True]) -> _Triple: ...
+
+
+@overload
+def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                      min_parallax_deg: float = 0.5, return_parallax: bool = False) -> Union[_Pair, _Triple]: ...
+
+
 @autocast_geometry
 def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
-                      min_parallax_deg: float = 0.5, return_parallax: bool = False):
+                      min_parallax_deg: float = 0.5, return_parallax: bool = False) -> Union[_Pair, _Triple]:
     """Direct per-pixel triangulation of source z-depth from flow and relative pose.
 
     Solves ``(x + w) (a_3 d + b_3) = a_{1,2} d + b_{1,2}`` (``a = K R K^-1 [x, 1]``, ``b = K t``) for ``d`` in the
@@ -113,9 +137,24 @@ def triangulate_depth(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: t
     return depth, valid
 
 
+@overload
+def rigid_flow(depth: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+               return_valid: Literal[False] = False) -> torch.Tensor: ...
+
+
+@overload
+def rigid_flow(depth: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+               return_valid: Literal[True]) -> _Pair: ...
+
+
+@overload
+def rigid_flow(depth: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+               return_valid: bool = False) -> Union[torch.Tensor, _Pair]: ...
+
+
 @autocast_geometry
 def rigid_flow(depth: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
-               return_valid: bool = False) -> Union[torch.Tensor, Tuple[torch.Tensor, torch.Tensor]]:
+               return_valid: bool = False) -> Union[torch.Tensor, _Pair]:
     """Flow induced by a static scene with source depth ``depth`` and camera motion ``T_tgt_src``.
 
     ``w(x) = pi(K (R d K^-1 [x, 1] + t)) - x``. Pixels with ``depth <= 0`` (invalid) or whose point lands at or
