@@ -149,7 +149,7 @@ pose_refine_steps = {pose_refine_steps}
 format = "synthetic"
 size = "{size}"
 num_workers = {workers}
-# the data distribution of the shipped runs 7 and 8 (fmnet/configs/cpu_small_wide_forward_run8.toml)
+# the data distribution of the shipped runs 7 and 8 (experiments/configs/cpu_small_wide_forward_run8.toml)
 options = {{ length = 1000000, seed = 3, preset = "wide", generator = {{ fov_deg = [30, 100], scene_kinds = ["room", "street", "street"], motions = ["forward", "forward", "forward", "sideways", "orbit", "roll", "random", "pan"] }} }}
 
 [val]

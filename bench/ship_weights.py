@@ -6,7 +6,7 @@ Rebuilds the network of an ``FMD.save`` file with config fields that add no para
 
 ``--depth-from OTHER.pt`` takes the depth network's weights from another file of the same configuration (the
 flow-motion network stays the run's): for a run whose later depth stages made the depth worse than an earlier
-run's (docs/results.md, run 9). The record says so.
+run's (docs/experiments.md, run 9). The record says so.
 
 Usage::
 

@@ -13,7 +13,7 @@ CPU time of one profiled step.
 
 Command (one thread, this process's CPU time)::
 
-    python bench/train_step.py --config fmnet/configs/cpu_small_wide_forward_run8.toml --threads 1 \\
+    python bench/train_step.py --config experiments/configs/cpu_small_wide_forward_run8.toml --threads 1 \\
         --clock cpu --precisions fp32 bf16 --profile 15
 """
 
@@ -29,7 +29,7 @@ import time
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default="fmnet/configs/cpu_small_wide_forward_run8.toml")
+    p.add_argument("--config", default="experiments/configs/cpu_small_wide_forward_run8.toml")
     p.add_argument("--stages", nargs="+", default=["flow", "depth"], help="stage names of the config to time")
     p.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     p.add_argument("--reps", type=int, default=3)

@@ -65,7 +65,7 @@ class FlowMotionConfig:
             every pixel. Parameter-free, so it can be changed for trained weights.
         project_flow: at the epipolar levels, project the upsampled coarser flow onto the epipolar lines of the
             coarser pose (``fmgeo.regularize_flow``, the paper) before searching around it. With it, levels 2 and 1
-            return the pose they are given (docs/results.md, "Where the pose is decided"); ``False`` searches the
+            return the pose they are given (docs/experiments.md, "Where the pose is decided"); ``False`` searches the
             same lattice (along and across the lines' direction) around the unprojected flow, so the finer flow,
             and the pose solved from it, can leave a wrong coarser pose. Parameter-free (weights load either way;
             trained weights expect the setting they were trained with).

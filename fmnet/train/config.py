@@ -260,7 +260,7 @@ class StageConfig:
             along the right lines while the pose heads are still untrained.
         pose_noise_rot_deg, pose_noise_trans_deg: noise of the known poses in this stage (degrees); negative =
             ``optim.pose_noise_*_deg``. A large translation noise in the ``flow`` stage trains the epipolar levels
-            to correct a wrong coarser pose instead of following it (docs/results.md, run 9).
+            to correct a wrong coarser pose instead of following it (docs/experiments.md, run 9).
     """
 
     name: str = "flow"

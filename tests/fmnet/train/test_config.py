@@ -10,6 +10,7 @@ from fmnet.train import (ConfigError, StageConfig, TrainConfig, apply_overrides,
                          load_config, parse_size, stage_optim_section)
 
 CONFIGS = Path(__file__).resolve().parents[3] / "fmnet" / "configs"
+EXPERIMENT_CONFIGS = Path(__file__).resolve().parents[3] / "experiments" / "configs"  # the runs' one-off configs
 
 
 class TestParseSize:
@@ -161,3 +162,21 @@ class TestLoadConfig:
         cfg = load_config(CONFIGS / name)
         assert cfg.total_steps > 0 and cfg.data.format == "synthetic", \
             f"{name}: shipped configs train on generated data only"
+
+    def test_only_the_configs_a_user_needs_ship(self):
+        """The package ships the from-scratch recipe, the paper's GPU config and the recipe of the shipped weights
+        (the config its record names); the runs' one-off configs live in experiments/configs (not installed)."""
+        import json
+
+        record = json.loads((CONFIGS.parent / "weights" / "fmd_default.json").read_text())
+        recipe = record["command"].split("--config ", 1)[1].split()[0]
+        assert (CONFIGS.parents[1] / recipe).is_file(), recipe
+        assert sorted(p.name for p in CONFIGS.glob("*.toml")) == sorted({"cpu_small.toml", "default.toml",
+                                                                        Path(recipe).name})
+        old_runs = sorted(p.name for p in (CONFIGS.parent / "weights").glob("run*_*"))
+        assert not old_runs, f"old runs' records belong in experiments/runs: {old_runs}"
+
+    @pytest.mark.parametrize("name", sorted(p.name for p in EXPERIMENT_CONFIGS.glob("*.toml")))
+    def test_experiment_configs_are_valid(self, name):
+        """The configs of the earlier runs (docs/experiments.md) still load, so their commands still run."""
+        assert load_config(EXPERIMENT_CONFIGS / name).total_steps > 0
