@@ -18,9 +18,9 @@ from fmnet.interrupt import Terminated, sigterm_as_interrupt
 from fmnet.io.outputs import (atomic_folder, is_result_folder, recover_interrupted, safe_stem, target_tag,
                               upsample_prediction, write_prediction)
 from fmnet.io.pointcloud import points_from_depth, read_ply, write_ply
-from fmnet.io.poses import (check_colmap_camera_size, colmap_relative_poses, consistent_observations,
-                            read_colmap_model, read_poses_txt, read_tum, write_colmap_model, write_poses_txt,
-                            write_tum)
+from fmnet.io.poses import (check_colmap_camera_size, colmap_image_name, colmap_relative_poses, consistent_observations,
+                            printable_name, read_colmap_model, read_poses_txt, read_tum, write_colmap_model,
+                            write_poses_txt, write_tum)
 from fmnet.io.visualize import color_from_inverse_depth, inverse_depth_range, summary_image, write_summary
 
 __all__ = [
@@ -60,6 +60,8 @@ __all__ = [
     "read_tum",
     "write_colmap_model",
     "consistent_observations",
+    "printable_name",
+    "colmap_image_name",
     "read_colmap_model",
     "colmap_relative_poses",
     "check_colmap_camera_size",

@@ -123,9 +123,12 @@ def _read_colmap_cameras(path_str: str, mtime_ns: int):
             folder = Path(tmp)
         try:
             (rec.read_binary if binary else rec.read_text)(str(folder))
-        except (ValueError, RuntimeError) as exc:
+        except (ValueError, RuntimeError, IndexError, KeyError) as exc:
             where = str(folder if have_all else path)
-            raise ValueError(f"COLMAP model at {where!r} could not be read: {exc}") from None
+            hint = ("; an image refers to a camera (or rig) the model does not define"
+                    if isinstance(exc, (IndexError, KeyError)) else "")
+            raise ValueError(f"COLMAP model at {where!r} could not be read: {' '.join(str(exc).split())}"
+                             f"{hint}") from None
     if rec.num_cameras() == 0:
         raise ValueError(f"COLMAP camera file {str(path)!r} holds no camera")
     return rec

@@ -17,6 +17,7 @@ All writers take the relative poses of the targets to one source, ``T_tgt_src (N
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -35,7 +36,24 @@ __all__ = [
     "read_colmap_model",
     "colmap_relative_poses",
     "check_colmap_camera_size",
+    "printable_name",
+    "colmap_image_name",
 ]
+
+
+_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")  # control characters and line separators
+
+
+def printable_name(name: str) -> str:
+    """An image name safe inside one line of fmd's text files (``poses.txt``, ``poses_tum.txt``): control
+    characters (newline, tab, ...) and Unicode line separators become ``_``."""
+    return _UNPRINTABLE.sub("_", str(name))
+
+
+def colmap_image_name(name: str) -> str:
+    """An image name as fmd writes it into a COLMAP model: :func:`printable_name` with whitespace also ``_``
+    (COLMAP's text format ends a name at the first space)."""
+    return re.sub(r"\s", "_", printable_name(name))
 
 
 def _as_poses(T, name: str = "T_tgt_src") -> np.ndarray:
@@ -81,9 +99,10 @@ def write_poses_txt(path: str | Path, T_tgt_src, target_names: Sequence[str] | N
     """
     T = _as_poses(T_tgt_src)
     names = _names(target_names, T.shape[0], "target")
-    lines = [f"# T_tgt_src: X_tgt = R X_src + t, source: {source_name or 'source'}, translation unit: {unit}"]
+    lines = [f"# T_tgt_src: X_tgt = R X_src + t, source: {printable_name(source_name or 'source')}, translation "
+             f"unit: {printable_name(unit)}"]
     for name, M in zip(names, T):
-        lines.append(f"# target: {name}")
+        lines.append(f"# target: {printable_name(name)}")
         lines.extend(" ".join(f"{v:.9g}" for v in row) for row in M)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -155,7 +174,7 @@ def write_tum(path: str | Path, T_tgt_src, target_names: Sequence[str] | None = 
     """
 
     T = _as_poses(T_tgt_src)
-    names = [source_name or "source"] + _names(target_names, T.shape[0], "target")
+    names = [printable_name(n) for n in [source_name or "source"] + _names(target_names, T.shape[0], "target")]
     cam2world = np.concatenate([np.eye(4)[None], _invert(T)])
     lines = ["# timestamp tx ty tz qx qy qz qw  (camera-to-world, world = source camera "
              f"{names[0]}; views: {' '.join(names)})"]
@@ -268,7 +287,8 @@ def write_colmap_model(folder: str | Path, K, size: tuple[int, int], T_tgt_src,
         K: ``(3, 3)`` intrinsics in this project's convention, in pixels of images of ``size``.
         size: ``(W, H)`` of the images the model describes (the files it names: a reader refuses a mismatch).
         T_tgt_src: ``(N, 4, 4)`` relative poses; the source gets the identity.
-        target_names: ``N`` image names (COLMAP identifies images by name).
+        target_names: ``N`` image names (COLMAP identifies images by name; written as :func:`colmap_image_name`:
+            whitespace and control characters become ``_``).
         source_name: the source image's name.
         binary: write ``.bin`` files instead of ``.txt``.
         points: optional ``(M, 3)`` 3-D points in the source camera frame (the model's world frame).
@@ -283,7 +303,7 @@ def write_colmap_model(folder: str | Path, K, size: tuple[int, int], T_tgt_src,
     import pycolmap
 
     T = _as_poses(T_tgt_src)
-    names = [source_name or "source"] + _names(target_names, T.shape[0], "target")
+    names = [colmap_image_name(n) for n in [source_name or "source"] + _names(target_names, T.shape[0], "target")]
     if len(set(names)) != len(names):
         raise ValueError(f"COLMAP image names must be unique, got {names}")
     Kn = K.detach().cpu().numpy() if hasattr(K, "detach") else np.asarray(K, dtype=np.float64)
@@ -351,8 +371,11 @@ def read_colmap_model(path: str | Path):
     folder = _find_colmap_model(Path(path))
     try:
         return pycolmap.Reconstruction(str(folder))
-    except Exception as exc:  # pycolmap raises its own error types
-        raise ValueError(f"COLMAP model {str(folder)!r} could not be read: {' '.join(str(exc).split())}") from None
+    except Exception as exc:  # pycolmap raises its own error types (IndexError for a camera / rig it lacks)
+        hint = ("; an image refers to a camera (or rig) the model does not define"
+                if isinstance(exc, (IndexError, KeyError)) else "")
+        raise ValueError(f"COLMAP model {str(folder)!r} could not be read: {' '.join(str(exc).split())}"
+                         f"{hint}") from None
 
 
 def check_colmap_camera_size(camera, image_size: tuple[int, int], image: str, model: str) -> None:
@@ -391,6 +414,10 @@ def colmap_relative_poses(path: str | Path, source_name: str, target_names: Sequ
     for im in rec.images.values():
         by_name.setdefault(im.name, im)
         by_name.setdefault(Path(im.name).name, im)
+    for n in [source_name, *target_names]:  # fmd's own models write names as colmap_image_name
+        for key in (n, Path(n).name):
+            if key not in by_name and colmap_image_name(key) in by_name:
+                by_name[key] = by_name[colmap_image_name(key)]
     names = [source_name, *target_names]
     missing = [n for n in names if Path(n).name not in by_name and n not in by_name]
     if missing:

@@ -318,3 +318,17 @@ class TestDegenerateMotion:
         assert summary["per_target"][0]["identical_to_source"] is True
         assert not (np.load(out / "depth.npy") > 0).any(), "depth of a zero-baseline pair must be invalid (0)"
         assert "no usable parallax" in caplog.text
+
+
+def test_colmap_model_with_a_missing_rig_is_one_line(scene, tmp_path, caplog):
+    """Issue 23: an image whose camera / rig the model lacks (pycolmap's IndexError) is one line, exit 2."""
+    model = tmp_path / "sparse"
+    model.mkdir()
+    (model / "cameras.txt").write_text("1 PINHOLE 128 64 100 100 64 32\n")
+    (model / "images.txt").write_text("1 1 0 0 0 0 0 0 7 frame00.png\n\n2 1 0 0 0 0.1 0 0 1 frame01.png\n\n")
+    (model / "points3D.txt").write_text("")
+    with caplog.at_level(logging.ERROR):
+        assert main(["infer", *map(str, scene["paths"][:2]), "--colmap", str(model), "--out", str(tmp_path / "o"),
+                     "--quiet"]) == 2
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and "Rig with ID 7" in errors[0] and "sparse" in errors[0], errors

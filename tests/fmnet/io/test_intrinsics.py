@@ -165,3 +165,16 @@ class TestBoundedReads:
         bad.write_bytes(b"\xff\xfe\x00\x81" * 10)
         with pytest.raises(ValueError, match="not a text file"):
             read_intrinsics(bad)
+
+
+def test_colmap_image_with_a_missing_camera(tmp_path):
+    """Issue 23: pycolmap's 'IndexError: Rig with ID 7' becomes a ValueError naming the model and the problem."""
+    from fmnet.io import read_colmap_model
+
+    (tmp_path / "cameras.txt").write_text("1 PINHOLE 128 64 100 100 64 32\n")
+    (tmp_path / "images.txt").write_text("1 1 0 0 0 0 0 0 7 frame00.png\n\n2 1 0 0 0 0.1 0 0 1 frame01.png\n\n")
+    (tmp_path / "points3D.txt").write_text("")
+    for read in (lambda: intrinsics_from_colmap(tmp_path, image_name="frame00.png"),
+                 lambda: read_intrinsics(tmp_path), lambda: read_colmap_model(tmp_path)):
+        with pytest.raises(ValueError, match=r"could not be read: Rig with ID 7.*camera \(or rig\)"):
+            read()

@@ -154,3 +154,21 @@ class TestBoundedReads:
     def test_a_folder_is_refused(self, tmp_path):
         with pytest.raises(ValueError, match="is a folder"):
             read_poses_txt(tmp_path)
+
+
+def test_control_characters_and_spaces_in_names_do_not_break_the_files(tmp_path):
+    """Issue 23: a newline in a file name broke fmd's own poses.txt and COLMAP model; a space, the COLMAP model."""
+    from fmnet.io import colmap_relative_poses
+
+    T = np.tile(np.eye(4), (2, 1, 1))
+    T[:, 0, 3] = [0.1, -0.2]
+    names, source = ["my frame\n1.png", "b\u2028 2.png"], "src\r\n0.png"
+    names_back, T_back = read_poses_txt(write_poses_txt(tmp_path / "poses.txt", T, names, source))
+    assert names_back == ["my frame_1.png", "b_ 2.png"] and np.allclose(T_back, T)
+    stamps, _ = read_tum(write_tum(tmp_path / "tum.txt", T, names, source))
+    assert len(stamps) == 3
+    K = np.array([[100.0, 0, 64], [0, 100, 32], [0, 0, 1]])
+    write_colmap_model(tmp_path / "colmap", K, (128, 64), T, names, source)
+    rec = pycolmap.Reconstruction(str(tmp_path / "colmap"))
+    assert sorted(im.name for im in rec.images.values()) == ["b__2.png", "my_frame_1.png", "src__0.png"]
+    assert np.allclose(colmap_relative_poses(tmp_path / "colmap", source, names), T, atol=1e-9)
