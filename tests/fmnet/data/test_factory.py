@@ -5,7 +5,8 @@ from fmnet.data import DATASET_FORMATS, make_dataset
 
 class TestMakeDataset:
     def test_formats(self):
-        assert set(DATASET_FORMATS) == {"gta", "demon", "tum", "7scenes", "scannet", "kitti", "colmap", "synthetic"}
+        assert set(DATASET_FORMATS) == {"gta", "demon", "tum", "7scenes", "scannet", "kitti", "colmap", "synthetic",
+                                        "teacher"}
 
     def test_bad(self, tmp_path):
         with pytest.raises(ValueError, match="format must be one of"):
