@@ -24,6 +24,9 @@ SUBCOMMANDS = {
     "eval": ("fmnet.cli.eval", "evaluate a method with the DeMoN protocol on any loader"),
     "compare": ("fmnet.cli.compare", "run fmd, classic and COLMAP on the same samples side by side"),
     "export": ("fmnet.cli.export", "export the network to ONNX for one image size and number of views"),
+    "reconstruct": ("fmnet.cli.reconstruct", "a folder of frames -> trajectory, COLMAP model, depth, fused cloud"),
+    "eval-trajectory": ("fmnet.cli.eval_trajectory", "ATE (after Sim(3) alignment) and RPE of a TUM trajectory"),
+    "view": ("fmnet.cli.view", "look at a reconstruction in a web viewer (viser) or export it as .glb"),
 }
 
 __all__ = ["main", "SUBCOMMANDS"]

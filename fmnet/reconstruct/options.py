@@ -1,0 +1,148 @@
+"""The options of ``fmd reconstruct`` (:class:`ReconstructOptions`) and the choice of the pair poses.
+
+``DEFAULT_POSES = "auto"``: the pipeline's default pose estimate. While the pipeline does not accept ``"auto"``
+yet (checked at run time by :func:`pipeline_poses`), the classic SIFT + 8-point poses are used instead, with a
+log line saying so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmnet.reconstruct.fuse import FusionConfig
+from fmnet.reconstruct.keyframes import KeyframeConfig
+
+__all__ = ["ReconstructOptions", "DEFAULT_POSES", "POSE_CHOICES", "pipeline_poses"]
+
+log = logging.getLogger("fmnet.reconstruct")
+
+DEFAULT_POSES = "auto"  # the one place that says which pair poses a reconstruction uses by default
+POSE_CHOICES = ("auto", "classic", "network")
+_FALLBACK = "classic"
+
+
+def _pipeline_accepts(mode: str) -> bool:
+    """Whether :func:`fmnet.pipeline.pose_source` understands ``mode`` (rather than reading it as a file name)."""
+    from fmnet.pipeline import pose_source
+
+    probe = Path("__fmd_reconstruct_probe__")
+    try:
+        pose_source(mode, [(probe / "a.png", [probe / "b.png"])], None, sequence=False)
+    except Exception:  # noqa: BLE001 - any refusal means the mode is not there (a missing file "auto", ...)
+        return False
+    return True
+
+
+def pipeline_poses(requested: str) -> tuple[str | None, str]:
+    """The ``PipelineOptions.poses`` value for a requested pose source.
+
+    Args:
+        requested: ``"auto"`` (the pipeline's default pose estimate, or ``"classic"`` where the pipeline has none
+            yet), ``"classic"`` or ``"network"`` (the network's own poses).
+
+    Returns:
+        ``(value for PipelineOptions.poses, the name of what is used)``.
+
+    Raises:
+        ValueError: an unknown choice.
+    """
+    if requested not in POSE_CHOICES:
+        raise ValueError(f"--poses must be one of {', '.join(POSE_CHOICES)}, got {requested!r}")
+    if requested == "network":
+        return None, "network"
+    if requested == "auto":
+        if _pipeline_accepts("auto"):
+            return "auto", "auto"
+        log.info("the pipeline has no --poses auto yet: using the %s poses", _FALLBACK)
+        return _FALLBACK, _FALLBACK
+    return requested, requested
+
+
+@dataclass(frozen=True)
+class ReconstructOptions:
+    """Options of :func:`fmnet.reconstruct.reconstruct`, one per option of ``fmd reconstruct`` (docs/reconstruct.md).
+
+    Attributes:
+        intrinsics: the camera in pixels of the frames on disk (as :attr:`fmnet.PipelineOptions.intrinsics`).
+            ``--intrinsics``.
+        colmap: a COLMAP model folder whose camera is used instead. ``--colmap``.
+        glob: only the frames whose file name matches (``"*.color.jpg"``). ``--glob``.
+        weights, size, device, precision: the network, as in ``fmd infer``.
+        poses: the pair poses: ``"auto"`` (default, :data:`DEFAULT_POSES`), ``"classic"`` or ``"network"``.
+            ``--poses``.
+        baseline: the distance between the first two keyframes in metres: the trajectory, depth and cloud
+            become metric. ``--baseline``.
+        known_poses: a TUM file of camera-to-world poses of (some of) the frames, with the timestamps
+            :func:`fmnet.reconstruct.frame_timestamp` gives them: the result is aligned onto them (Sim(3)) and so
+            takes their frame and units. ``--known-poses``.
+        keyframes: the keyframe selection's thresholds (``--min-parallax``, ``--max-gap``).
+        window: each keyframe's SIFT features are matched with this many previous keyframes for the bundle
+            adjustment's tracks. ``--window``.
+        refine: run the bundle adjustment (``--no-refine`` keeps the chained poses).
+        fusion: the depth-consistency filter of ``fused.ply`` (``--fuse-neighbours``, ``--fuse-tol``).
+        max_frames: use only the first frames (``--max-frames``).
+    """
+
+    intrinsics: str | os.PathLike | tuple | None = None
+    colmap: str | os.PathLike | None = None
+    glob: str | None = None
+    weights: str | os.PathLike | None = None
+    size: tuple[int, int] | None = None
+    device: str | None = None
+    precision: str | None = "auto"
+    poses: str = DEFAULT_POSES
+    baseline: float | None = None
+    known_poses: str | os.PathLike | None = None
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    window: int = 3
+    refine: bool = True
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    max_frames: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.intrinsics is not None and not isinstance(self.intrinsics, (str, os.PathLike)):
+            a = np.asarray(self.intrinsics, dtype=np.float64)
+            if a.shape not in ((4,), (3, 3)):
+                raise ValueError(f"intrinsics must be 'fx,fy,cx,cy', a file, 4 numbers or a 3x3 matrix, got shape "
+                                 f"{a.shape}")
+            object.__setattr__(self, "intrinsics", tuple(map(tuple, a)) if a.ndim == 2 else tuple(a.tolist()))
+        if isinstance(self.size, str):
+            from fmnet.io import parse_size
+
+            object.__setattr__(self, "size", parse_size(self.size))
+        if self.poses not in POSE_CHOICES:
+            raise ValueError(f"--poses must be one of {', '.join(POSE_CHOICES)}, got {self.poses!r}")
+        if self.baseline is not None and not (math.isfinite(self.baseline) and self.baseline > 0):
+            raise ValueError(f"--baseline must be a positive length, got {self.baseline}")
+        if self.baseline is not None and self.known_poses is not None:
+            raise ValueError("give the scale once: --baseline or --known-poses, not both")
+        if self.window < 1:
+            raise ValueError(f"--window must be at least 1, got {self.window}")
+        if self.max_frames is not None and self.max_frames < 2:
+            raise ValueError(f"--max-frames must be at least 2, got {self.max_frames}")
+        if self.intrinsics is not None and self.colmap is not None:
+            raise ValueError("give the camera once: --intrinsics or --colmap, not both")
+
+    def replace(self, **changes: Any) -> ReconstructOptions:
+        """A copy with ``changes`` applied (checked like a new one)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The options as JSON-friendly values."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if dataclasses.is_dataclass(v):
+                v = dataclasses.asdict(v)
+            elif isinstance(v, os.PathLike):
+                v = os.fspath(v)
+            out[f.name] = v
+        return out

@@ -1,0 +1,302 @@
+"""Global refinement: SIFT tracks over the keyframes and a bundle adjustment of poses and points in pycolmap.
+
+:class:`TrackBuilder` matches each new keyframe with the previous ``window`` keyframes (ratio test, mutual check,
+an essential-matrix RANSAC with the known camera) and joins the matches into tracks (union-find), keeping only the
+descriptors of the window (memory bounded on long sequences). :func:`bundle_adjust` triangulates the tracks with
+the chained poses, builds a ``pycolmap.Reconstruction`` (pinhole camera with fixed intrinsics), runs pycolmap's
+bundle adjuster (Cauchy loss) with the gauge of the two first cameras fixed, drops the observations that stay off
+by more than ``max_error`` px, and adjusts again.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["TrackBuilder", "BundleAdjustmentResult", "triangulate_track", "bundle_adjust"]
+
+log = logging.getLogger("fmnet.reconstruct")
+
+
+@dataclass
+class TrackBuilder:
+    """Tracks of SIFT keypoints over the keyframes.
+
+    Args:
+        K: ``(3, 3)`` intrinsics of the keyframes' pixels.
+        window: each keyframe is matched with this many previous keyframes.
+        ransac_px: inlier threshold of the essential-matrix RANSAC (pixels).
+        min_inliers: a keyframe pair with fewer RANSAC inliers adds no matches.
+    """
+
+    K: np.ndarray
+    window: int = 3
+    ransac_px: float = 1.5
+    min_inliers: int = 20
+    keypoints: list = field(default_factory=list)
+    colors: list = field(default_factory=list)
+    pair_inliers: dict = field(default_factory=dict)
+    _desc: deque = field(default_factory=deque)
+    _parent: list = field(default_factory=list)
+    _offset: list = field(default_factory=list)
+
+    def _find(self, a: int) -> int:
+        p = self._parent
+        root = a
+        while p[root] != root:
+            root = p[root]
+        while p[a] != root:
+            p[a], a = root, p[a]
+        return root
+
+    def _verified(self, kp_a: np.ndarray, kp_b: np.ndarray, m: np.ndarray) -> np.ndarray:
+        import cv2
+
+        if len(m) < max(8, self.min_inliers):
+            return m[:0]
+        K = np.ascontiguousarray(self.K, dtype=np.float64)
+        try:
+            E, mask = cv2.findEssentialMat(np.ascontiguousarray(kp_a[m[:, 0]]), np.ascontiguousarray(kp_b[m[:, 1]]),
+                                           K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=self.ransac_px)
+        except cv2.error:
+            return m[:0]
+        if E is None or mask is None:
+            return m[:0]
+        keep = m[mask.ravel().astype(bool)]
+        return keep if len(keep) >= self.min_inliers else m[:0]
+
+    def add(self, keypoints: np.ndarray, descriptors: np.ndarray, image: np.ndarray | None = None) -> int:
+        """Add the next keyframe's features; returns its id (0, 1, ...)."""
+        from baselines.classic import match_descriptors
+
+        kf = len(self.keypoints)
+        kp = np.asarray(keypoints, dtype=np.float64)
+        self.keypoints.append(kp)
+        if image is not None and len(kp):
+            h, w = image.shape[:2]
+            uv = np.clip(np.round(kp).astype(int), 0, [w - 1, h - 1])
+            self.colors.append(image[uv[:, 1], uv[:, 0]].astype(np.uint8))
+        else:
+            self.colors.append(np.full((len(kp), 3), 200, np.uint8))
+        start = len(self._parent)
+        self._offset.append(start)
+        self._parent.extend(range(start, start + len(kp)))
+        for prev, desc_prev in self._desc:
+            m = match_descriptors(desc_prev, descriptors, 0.8, True)
+            m = self._verified(self.keypoints[prev], kp, m)
+            self.pair_inliers[(prev, kf)] = int(len(m))
+            for a, b in m:
+                ra, rb = self._find(self._offset[prev] + int(a)), self._find(start + int(b))
+                if ra != rb:
+                    self._parent[max(ra, rb)] = min(ra, rb)
+        self._desc.append((kf, descriptors))
+        while len(self._desc) > self.window:
+            self._desc.popleft()
+        return kf
+
+    def tracks(self, min_length: int = 2) -> list[np.ndarray]:
+        """The tracks: each an ``(L, 2)`` int array of ``(keyframe, keypoint)``, one keypoint per keyframe at most
+        (a track that holds two keypoints of one keyframe keeps its first)."""
+        if not self._parent:
+            return []
+        n_kf = len(self.keypoints)
+        owner = np.repeat(np.arange(n_kf), [len(k) for k in self.keypoints])
+        local = np.concatenate([np.arange(len(k)) for k in self.keypoints]) if n_kf else np.zeros(0, int)
+        roots = np.array([self._find(i) for i in range(len(self._parent))])
+        order = np.lexsort((owner, roots))
+        r, o, lo = roots[order], owner[order], local[order]
+        splits = np.flatnonzero(np.diff(r)) + 1
+        out = []
+        for g_o, g_l in zip(np.split(o, splits), np.split(lo, splits)):
+            if len(g_o) < min_length:
+                continue
+            first = np.concatenate([[True], np.diff(g_o) != 0])
+            if first.sum() >= min_length:
+                out.append(np.stack([g_o[first], g_l[first]], 1))
+        return out
+
+
+def triangulate_track(P: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Linear (DLT) triangulation of one point seen by several cameras.
+
+    Args:
+        P: ``(L, 3, 4)`` projection matrices ``K [R | t]`` (world to pixels).
+        uv: ``(L, 2)`` pixels.
+
+    Returns:
+        ``(3,)`` world point (non-finite when degenerate).
+    """
+    A = np.concatenate([uv[:, :1] * P[:, 2] - P[:, 0], uv[:, 1:] * P[:, 2] - P[:, 1]], 0)
+    _, _, Vt = np.linalg.svd(A)
+    X = Vt[-1]
+    return X[:3] / X[3] if abs(X[3]) > 1e-12 else np.full(3, np.nan)
+
+
+@dataclass
+class BundleAdjustmentResult:
+    """The refined keyframes and points.
+
+    Attributes:
+        cam2world: ``(N, 4, 4)`` refined camera-to-world poses of the keyframes.
+        points: ``(M, 3)`` world points; ``colors``: ``(M, 3)`` uint8; ``tracks``: their ``(L, 2)`` observations.
+        reconstruction: the ``pycolmap.Reconstruction`` (image ids = keyframe + 1, pixel centres at +0.5).
+        mean_reprojection_error: COLMAP's mean reprojection error after the refinement (pixels).
+        initial_reprojection_error: the same before it (with the chained poses).
+        num_observations: observations kept; ``num_tracks``: tracks before the filters.
+        ok: False when too few points were left to refine (the poses are then the chained ones).
+    """
+
+    cam2world: np.ndarray
+    points: np.ndarray
+    colors: np.ndarray
+    tracks: list
+    reconstruction: object
+    mean_reprojection_error: float
+    initial_reprojection_error: float
+    num_observations: int
+    num_tracks: int
+    ok: bool
+
+
+def _build(K, size, names, cam2world, keypoints, tracks, points, colors):
+    import pycolmap
+
+    rec = pycolmap.Reconstruction()
+    w, h = int(size[0]), int(size[1])
+    params = [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5]
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=w, height=h, params=params, camera_id=1))
+    # every keyframe lists the keypoints its tracks use, in track order
+    per_image = [[] for _ in names]
+    for j, tr in enumerate(tracks):
+        for kf, kp in tr:
+            per_image[kf].append((j, int(kp)))
+    index = {}
+    for i, (name, T) in enumerate(zip(names, cam2world)):
+        image = pycolmap.Image(name=name, camera_id=1, image_id=i + 1)
+        image.points2D = pycolmap.Point2DList([pycolmap.Point2D(keypoints[i][kp] + 0.5) for _, kp in per_image[i]])
+        for p2d, (j, _) in enumerate(per_image[i]):
+            index[(j, i)] = p2d
+        w2c = np.linalg.inv(T)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(w2c[:3, :4]))
+    ids = []
+    for j, tr in enumerate(tracks):
+        track = pycolmap.Track([pycolmap.TrackElement(int(kf) + 1, index[(j, int(kf))]) for kf, _ in tr])
+        ids.append(rec.add_point3D(points[j], track, colors[j]))
+    rec.update_point_3d_errors()
+    return rec, ids
+
+
+def _adjust(rec, n_images: int, iterations: int, loss_scale: float) -> None:
+    import pycolmap
+
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = False
+    opts.refine_principal_point = False
+    opts.refine_extra_params = False
+    opts.print_summary = False
+    opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+    opts.ceres.loss_function_scale = float(loss_scale)
+    opts.ceres.solver_options.max_num_iterations = int(iterations)
+    opts.ceres.solver_options.num_threads = 2
+    config = pycolmap.BundleAdjustmentConfig()
+    for i in range(1, n_images + 1):
+        if rec.image(i).num_points3D > 0:
+            config.add_image(i)
+    config.set_constant_cam_intrinsics(1)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    pycolmap.create_default_bundle_adjuster(opts, config, rec).solve()
+    rec.update_point_3d_errors()
+
+
+def _poses(rec, n: int, fallback: np.ndarray) -> np.ndarray:
+    out = fallback.copy()
+    for i in range(n):
+        img = rec.image(i + 1)
+        M = np.eye(4)
+        M[:3, :4] = img.cam_from_world().matrix()
+        out[i] = np.linalg.inv(M)
+    return out
+
+
+def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2world: np.ndarray,
+                  keypoints: list[np.ndarray], tracks: list[np.ndarray], colors: list[np.ndarray] | None = None,
+                  max_error: float = 3.0, init_max_error: float = 20.0, min_angle_deg: float = 1.0,
+                  iterations: int = 50, min_points: int = 30) -> BundleAdjustmentResult:
+    """Triangulate the tracks with the chained poses and refine poses and points together (pycolmap).
+
+    Args:
+        K: ``(3, 3)`` intrinsics; size: ``(W, H)`` of the keyframes.
+        names: the ``N`` keyframes' image names.
+        cam2world: ``(N, 4, 4)`` initial poses (the chained trajectory).
+        keypoints: per keyframe ``(n_i, 2)`` pixels; tracks: from :meth:`TrackBuilder.tracks`.
+        colors: per keyframe ``(n_i, 3)`` uint8 colours of the keypoints.
+        max_error: observations off by more than this after the first adjustment are dropped (pixels).
+        init_max_error: tracks whose initial triangulation is off by more than this are not used (pixels).
+        min_angle_deg: tracks whose rays meet at a smaller angle are not used (too far to fix the poses).
+        iterations: Ceres iterations per adjustment.
+        min_points: with fewer usable tracks, nothing is refined (``ok = False``).
+
+    Returns:
+        :class:`BundleAdjustmentResult`.
+
+    Raises:
+        ValueError: mismatched counts or shapes.
+    """
+    cam2world = np.asarray(cam2world, dtype=np.float64)
+    n = len(names)
+    if cam2world.shape != (n, 4, 4) or len(keypoints) != n:
+        raise ValueError(f"bundle_adjust: {n} names, {cam2world.shape} poses, {len(keypoints)} keypoint sets")
+    K = np.asarray(K, dtype=np.float64)
+    w2c = np.linalg.inv(cam2world)
+    P = K @ w2c[:, :3, :4]
+    centres = cam2world[:, :3, 3]
+    good, pts, cols, errs = [], [], [], []
+    cos_min = np.cos(np.radians(min_angle_deg))
+    for tr in tracks:
+        kf, kp = tr[:, 0], tr[:, 1]
+        uv = np.stack([keypoints[f][k] for f, k in zip(kf, kp)])
+        X = triangulate_track(P[kf], uv)
+        if not np.isfinite(X).all():
+            continue
+        Xc = np.einsum("lij,j->li", w2c[kf, :3, :3], X) + w2c[kf, :3, 3]
+        if (Xc[:, 2] <= 0).any():
+            continue
+        proj = Xc @ K.T
+        e = np.linalg.norm(proj[:, :2] / proj[:, 2:] - uv, axis=1)
+        if e.max() > init_max_error:
+            continue
+        rays = X - centres[kf]
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        if (rays @ rays.T).min() > cos_min:
+            continue
+        good.append(tr)
+        pts.append(X)
+        cols.append(colors[kf[0]][kp[0]] if colors is not None else np.array([200, 200, 200], np.uint8))
+        errs.append(e.mean())
+    init_err = float(np.mean(errs)) if errs else float("nan")
+    if len(good) < min_points:
+        log.warning("bundle adjustment skipped: %d usable tracks (< %d); the chained poses are kept",
+                    len(good), min_points)
+        rec, _ = _build(K, size, names, cam2world, keypoints, good, np.array(pts).reshape(-1, 3),
+                        np.array(cols, np.uint8).reshape(-1, 3))
+        return BundleAdjustmentResult(cam2world, np.array(pts).reshape(-1, 3), np.array(cols, np.uint8).reshape(-1, 3),
+                                      good, rec, float(rec.compute_mean_reprojection_error()) if good else init_err,
+                                      init_err, int(sum(len(t) for t in good)), len(tracks), False)
+    rec, ids = _build(K, size, names, cam2world, keypoints, good, np.array(pts), np.array(cols, np.uint8))
+    _adjust(rec, n, iterations, loss_scale=1.0)
+    # drop the observations still off by more than max_error, the points left with fewer than 2, and refine again
+    for pid in list(rec.point3D_ids()):
+        p = rec.point3D(pid)
+        if p.error > max_error:
+            rec.delete_point3D(pid)
+    _adjust(rec, n, iterations, loss_scale=1.0)
+    refined = _poses(rec, n, cam2world)
+    kept = set(rec.point3D_ids())
+    sel = [j for j, pid in enumerate(ids) if pid in kept]
+    points = np.array([rec.point3D(ids[j]).xyz for j in sel]).reshape(-1, 3)
+    return BundleAdjustmentResult(refined, points, np.array(cols, np.uint8)[sel].reshape(-1, 3), [good[j] for j in sel],
+                                  rec, float(rec.compute_mean_reprojection_error()), init_err,
+                                  int(rec.compute_num_observations()), len(tracks), True)
