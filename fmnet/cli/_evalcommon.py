@@ -10,7 +10,8 @@ from typing import Any, Callable, Optional
 from fmnet.data.factory import DATASET_FORMATS
 
 __all__ = ["FORMATS", "METHODS", "METHOD_FACTORIES", "add_data_arguments", "parse_views", "parse_options",
-           "build_methods", "parse_methods", "run_evaluation", "write_records"]
+           "build_methods", "parse_methods", "run_evaluation", "write_records", "dataset_options",
+           "check_dataset_options"]
 
 log = logging.getLogger("fmd.eval")
 
@@ -173,6 +174,74 @@ def parse_methods(text: str) -> list[str]:
     return names
 
 
+# the loader class of each make_dataset format, for the names of its options (--option KEY=VALUE)
+_LOADER_CLASSES = {
+    "synthetic": "fmnet.data.synthetic:SyntheticDataset", "teacher": "fmnet.data.teacher:TeacherDataset",
+    "gta": "fmnet.data.gta:GTASfMDataset", "demon": "fmnet.data.demon:DeMoNDataset", "tum": "fmnet.data.tum:TUMDataset",
+    "7scenes": "fmnet.data.sevenscenes:SevenScenesDataset", "scannet": "fmnet.data.scannet:ScanNetDataset",
+    "kitti": "fmnet.data.kitti:KITTIOdometryDataset", "colmap": "fmnet.data.colmap:ColmapDataset",
+}
+_FIXED_OPTIONS = ("self", "path", "num_views", "size")  # given by --data, --views, --size
+
+
+def dataset_options(format: str) -> list[str] | None:
+    """The keyword options the loader of ``format`` takes (its ``__init__`` and, through ``**kw``, its bases'),
+    without those fmd sets itself (path, num_views, size); None when they cannot be told (an open ``**kw``)."""
+    import importlib
+    import inspect
+
+    spec = _LOADER_CLASSES.get(format)
+    if spec is None:
+        return None
+    module, name = spec.split(":")
+    cls = getattr(importlib.import_module(module), name)
+    names: list[str] = []
+    for base in cls.__mro__:
+        if "__init__" not in vars(base):
+            continue
+        params = inspect.signature(vars(base)["__init__"]).parameters.values()
+        names += [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+                  and p.name not in _FIXED_OPTIONS and p.name not in names]
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            return sorted(names)
+    return None
+
+
+def check_dataset_options(format: str, options: dict[str, Any], option: str = "--option") -> None:
+    """Refuse an option the loader of ``format`` does not take (before any model loads or data is read).
+
+    Raises:
+        ValueError: naming the option and the loader's known options.
+    """
+    known = dataset_options(format)
+    if known is None:
+        return
+    fixed = [k for k in options if k in _FIXED_OPTIONS]
+    if fixed:
+        raise ValueError(f"{option} {fixed[0]}=...: set by fmd itself (use --data, --views or --size)")
+    bad = [k for k in options if k not in known]
+    if bad:
+        raise ValueError(f"{option} {bad[0]}: the {format!r} loader has no option {bad[0]!r} (its options: "
+                         f"{', '.join(known)})")
+
+
+def _make_dataset(format: str, path, num_views: int, size, options: dict[str, Any], option: str = "--option"):
+    """``make_dataset``, with a keyword it does not take (a TypeError) turned into a ValueError naming it."""
+    import re
+
+    from fmnet.data import make_dataset
+
+    try:
+        return make_dataset(format, path, num_views=num_views, size=size, **options)
+    except TypeError as exc:
+        m = re.search(r"unexpected keyword argument '([^']+)'", str(exc))
+        if m is None or m[1] not in options:
+            raise
+        known = dataset_options(format)
+        raise ValueError(f"{option} {m[1]}: the {format!r} loader has no option {m[1]!r}"
+                         + (f" (its options: {', '.join(known)})" if known else "")) from None
+
+
 def run_evaluation(args: argparse.Namespace, method_names: list[str], views: list[int],
                    records: list[dict] | None = None) -> dict:
     """Builds the dataset for each number of views and evaluates all methods on the same samples (per-sample
@@ -192,12 +261,11 @@ def run_evaluation(args: argparse.Namespace, method_names: list[str], views: lis
     if resamples < 0:
         raise ValueError(f"--bootstrap must be >= 0, got {resamples}")
     options = parse_options(args.option)
+    check_dataset_options(args.format, options)  # before the model loads
     methods = build_methods(method_names, args.weights, args.device, getattr(args, "precision", "fp32"))
-    from fmnet.data import make_dataset
-
     parts = []
     for v in views:
-        dataset = make_dataset(args.format, args.data, num_views=v, size=size, **options)
+        dataset = _make_dataset(args.format, args.data, v, size, options)
         if len(dataset) == 0:
             log.warning("%s at %s has no samples with %d views; skipped", args.format, args.data, v)
             continue

@@ -70,12 +70,14 @@ def run(args: argparse.Namespace) -> int:
     W, H = args.size
     check_data = None
     if args.check_data is not None:  # checked before the (slow) export: a wrong path fails at once
-        from fmnet.cli._evalcommon import parse_options
+        from fmnet.cli._evalcommon import check_dataset_options, parse_options
 
         if not Path(args.check_data).exists():
             raise FileNotFoundError(f"--check-data: {args.check_data} does not exist")
+        check_options = parse_options(args.check_option)
+        check_dataset_options(args.check_format, check_options, "--check-option")
         check_data = check_inputs_from_dataset(args.check_format, args.check_data, H, W, args.views,
-                                               limit=args.check_limit, **parse_options(args.check_option))
+                                               limit=args.check_limit, **check_options)
     model = fmnet.load(args.weights)
     path = export_onnx(model, args.onnx, width=W, height=H, views=args.views, opset=args.opset or DEFAULT_OPSET)
     print(f"wrote {path} ({W}x{H}, {args.views} target view{'s' if args.views > 1 else ''})")

@@ -127,3 +127,55 @@ def test_failed_reexport_keeps_the_good_file(tmp_path, monkeypatch):
         export_onnx(fmnet.FMD(tiny_config()), path, width=64, height=32)
     assert path.read_bytes() == b"a good earlier export"
     assert [p.name for p in tmp_path.iterdir()] == ["m.onnx"], "the partial file was left"
+
+
+@pytest.fixture
+def no_methods(monkeypatch):
+    """Building the methods (loading a model) fails loudly: the options must be checked first."""
+    import fmnet.cli._evalcommon as common
+
+    def work(*args, **kwargs):
+        raise AssertionError("the methods were built before the options were checked")
+
+    monkeypatch.setattr(common, "build_methods", work)
+
+
+class TestDatasetOptions:
+    """Issue 23: ``--option bogus=1`` was a TypeError traceback from make_dataset's keyword arguments."""
+
+    @pytest.mark.parametrize("command", ["eval", "compare"])
+    def test_unknown_option_named_before_the_work(self, tmp_path, no_methods, caplog, command):
+        args = [command, "--format", "synthetic", "--option", "bogus=1", "--quiet"]
+        args += ["--out", str(tmp_path / "o"), "--methods", "trivial"] if command == "compare" else []
+        with caplog.at_level(logging.ERROR):
+            assert main(args) == 2
+        _one_error(caplog, "--option bogus", "'synthetic' loader has no option 'bogus'", "seed", "length")
+
+    def test_fixed_option_refused(self, no_methods, caplog):
+        with caplog.at_level(logging.ERROR):
+            assert main(["eval", "--format", "synthetic", "--option", "size=[64, 32]", "--quiet"]) == 2
+        _one_error(caplog, "--option size", "--size")
+
+    def test_options_of_a_sequence_loader_include_its_bases(self):
+        from fmnet.cli._evalcommon import dataset_options
+
+        opts = dataset_options("7scenes")
+        assert "gap" in opts and "K" in opts and "path" not in opts and "num_views" not in opts
+
+    def test_type_error_from_make_dataset_is_a_value_error(self, monkeypatch):
+        import fmnet.cli._evalcommon as common
+        import fmnet.data
+
+        def strict(format, path=None, num_views=2, size=(320, 256), **kw):
+            raise TypeError(f"__init__() got an unexpected keyword argument '{next(iter(kw))}'")
+
+        monkeypatch.setattr(fmnet.data, "make_dataset", strict)
+        with pytest.raises(ValueError, match="--option colour: the 'synthetic' loader has no option 'colour'"):
+            common._make_dataset("synthetic", None, 2, (64, 32), {"colour": 1})
+
+    def test_export_check_option(self, tmp_path, caplog):
+        with caplog.at_level(logging.ERROR):
+            assert main(["export", "--onnx", str(tmp_path / "m.onnx"), "--size", "64x32", "--check-data",
+                         str(tmp_path), "--check-format", "7scenes", "--check-option", "gapp=2", "--quiet"]) == 2
+        _one_error(caplog, "--check-option gapp", "gap")
+        assert not (tmp_path / "m.onnx").exists()
