@@ -5,8 +5,8 @@ A *method* is a callable ``method(source (3,H,W), targets (N,3,H,W), K (3,3)) ->
 is scored against ground-truth flow. :func:`evaluate` runs every method on the same samples and returns::
 
     {method: {views: {metric: {"median": x, "mean": x, ...}, "failures": n, "failure_reasons": {cause: n},
-                      "samples": n, "seconds_per_sample": x, "completeness": {...}, "intersection": {...}, "filled": {...},
-                      "penalized": {...}, "bootstrap": {...}}}}
+                      "samples": n, "seconds_per_sample": x, "completeness": {...}, "intersection": {...},
+                      "filled": {...}, "penalized": {...}, "bootstrap": {...}}}}
 
 with ``views`` a string (``"2"`` = source + 1 target) and metric keys ``rot_deg``, ``trans_deg`` (one value per
 source-target pair, degrees), ``l1_inv``, ``sc_inv``, ``l1_rel`` (one value per sample, after the protocol's
@@ -272,6 +272,7 @@ def load_method(spec: str) -> Method:
             arguments, the object is not callable, or the name is no entry point (the message lists them).
     """
     spec = str(spec).strip()
+    obj: Any
     if ":" not in spec:
         eps = method_entry_points()
         if spec not in eps:
@@ -295,7 +296,7 @@ def load_method(spec: str) -> Method:
                          "or its folder on PYTHONPATH") from exc
     except Exception as exc:
         raise ValueError(f"method {spec!r}: importing {module_name!r} raised {type(exc).__name__}: {exc}") from exc
-    obj: Any = module
+    obj = module
     for part in attr.split("."):
         if not hasattr(obj, part):
             raise ValueError(f"method {spec!r}: {module_name!r} has no attribute {attr!r}")

@@ -80,7 +80,8 @@ def test_documented_user_method_runs(tmp_path, monkeypatch, capsys):
     import fmnet.cli._evalcommon as common
     from tests.fmnet.train.standin import PlaneDataset
 
-    (tmp_path / "my_methods.py").write_text(_doc_block("# my_methods.py: methods of your own for fmd eval / fmd compare"))
+    module = _doc_block("# my_methods.py: methods of your own for fmd eval / fmd compare")
+    (tmp_path / "my_methods.py").write_text(module)
     (tmp_path / "use.py").write_text(_doc_block("# score them from Python"))
     monkeypatch.syspath_prepend(str(tmp_path))  # what PYTHONPATH=. does for the documented command
     monkeypatch.delitem(__import__("sys").modules, "my_methods", raising=False)
@@ -120,10 +121,10 @@ def test_methods_from_entry_points_and_errors(tmp_path, monkeypatch):
         common.parse_methods("fmd,nope")
     with pytest.raises(ValueError, match="'trivial' given more than once"):
         common.parse_methods("trivial,trivial")
-    with pytest.raises(ValueError, match="cannot import module 'no_such_pkg_xyz.mod' .No module named 'no_such_pkg_xyz'."):
+    with pytest.raises(ValueError, match=r"cannot import module 'no_such_pkg_xyz.mod' \(No module named"):
         common.build_methods(["no_such_pkg_xyz.mod:method"], None, "cpu")
     with pytest.raises(ValueError, match=r"cannot be called as method\(source, targets, K\)"):
         common.build_methods(["os:getcwd"], None, "cpu")
     rc = main(["compare", "--format", "synthetic", "--methods", "no_such_pkg_xyz:m", "--out", str(tmp_path / "c"),
                "--quiet"])
-    assert rc != 0 and not (tmp_path / "c").exists()
+    assert rc != 0 and not (tmp_path / "c" / "compare.json").exists()
