@@ -142,7 +142,8 @@ def test_floors_file_pins_every_declared_floor():
 
 def test_sdist_carries_docs_tests_and_make_targets(tmp_path):
     """The sdist (setuptools' build_sdist, as `python -m build --sdist --no-isolation` runs it) holds the docs,
-    tests, benchmarks, Makefile and .ci/floors.txt beside the packages, and PEP 639 license metadata."""
+    tests, benchmarks, experiment configs (tests read them), Makefile and .ci/floors.txt beside the packages, and
+    PEP 639 license metadata."""
     src = tmp_path / "src"
     shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
         ".git", ".venv*", ".hypothesis", ".pytest_cache", ".mypy_cache", "__pycache__", "*.py[cod]", "*.egg-info",
@@ -156,7 +157,8 @@ def test_sdist_carries_docs_tests_and_make_targets(tmp_path):
         names = {n.split("/", 1)[1] for n in tar.getnames() if "/" in n}
         root = tar.getnames()[0].split("/")[0]
         pkg_info = tar.extractfile(f"{root}/PKG-INFO").read().decode()
-    wanted = {str(f.relative_to(src)) for d in ("docs", "tests", "bench") for f in (src / d).rglob("*") if f.is_file()}
+    wanted = {str(f.relative_to(src)) for d in ("docs", "tests", "bench", "experiments") for f in (src / d).rglob("*")
+              if f.is_file()}
     wanted |= {"Makefile", ".ci/floors.txt", "LICENSE", "README.md", "pyproject.toml", "tests/conftest.py",
                "fmnet/weights/fmd_default.pt", "fmnet/weights/fmd_default.json", "fmgeo/py.typed"}
     assert not wanted - names, sorted(wanted - names)
