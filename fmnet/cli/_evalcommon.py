@@ -88,6 +88,15 @@ def _fmd_factory(gt_pose: bool = False, classic_poses: bool = False) -> MethodFa
     return factory
 
 
+def _fmd_auto(weights: str | None, device: str, precision: str) -> Callable:
+    """The default pipeline (``fmd infer --poses auto``): ``fmnet.pipeline.auto.AutoMethod``."""
+    from fmnet.model import load_any_model
+    from fmnet.pipeline.auto import AutoMethod
+
+    model = load_any_model(weights, device=device)
+    return AutoMethod(model, precision=precision)
+
+
 def _classic(weights: str | None, device: str, precision: str) -> Callable:
     from baselines.classic import ClassicMethod
 
@@ -110,6 +119,7 @@ def _trivial(weights: str | None, device: str, precision: str) -> Callable:
 # built-in method is one entry here; METHODS follows.
 METHOD_FACTORIES: dict[str, MethodFactory] = {
     "fmd": _fmd_factory(),
+    "fmd-auto": _fmd_auto,
     "fmd-gtpose": _fmd_factory(gt_pose=True),
     "fmd-classic": _fmd_factory(classic_poses=True),
     "classic": _classic,
@@ -131,7 +141,9 @@ def build_methods(names: list[str], weights: str | None, device: str,
                   precision: str = "fp32") -> dict[str, Callable]:
     """Method callables by name, in order.
 
-    A name is a built-in method (:data:`METHOD_FACTORIES`: ``fmd`` = ``FMDMethod``, ``fmd-gtpose`` = ``FMDMethod``
+    A name is a built-in method (:data:`METHOD_FACTORIES`: ``fmd`` = ``FMDMethod`` (the network's own poses),
+    ``fmd-auto`` = ``fmnet.pipeline.auto.AutoMethod`` (the default pipeline of ``fmd infer``),
+    ``fmd-gtpose`` = ``FMDMethod``
     given the ground-truth poses, ``fmd-classic`` = ``FMDMethod`` given the classic pipeline's poses,
     ``classic``, ``colmap``, ``trivial`` = ``fmnet.evaluate.TrivialMethod``), an entry point of the
     ``fmd.methods`` group, or ``module:callable`` (``fmnet.evaluate.load_method``: a class is instantiated with no

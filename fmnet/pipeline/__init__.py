@@ -14,6 +14,8 @@ Modules, one concept each:
 - :mod:`~fmnet.pipeline.jobs`: which images are sources and targets (:func:`make_jobs`), reading them;
 - :mod:`~fmnet.pipeline.camera`: the intrinsics and their plausibility;
 - :mod:`~fmnet.pipeline.poses`: known poses (a file, a COLMAP model, an array, the classic pipeline);
+- :mod:`~fmnet.pipeline.auto`: the default poses (``--poses auto``): per target the best source that passes its
+  checks (classic, a joint SIFT + flow solve, the network), and the ``fmd-auto`` evaluation method;
 - :mod:`~fmnet.pipeline.resources`: device, memory estimate, output folder;
 - :mod:`~fmnet.pipeline.weights`: loading a checkpoint and its training size;
 - :mod:`~fmnet.pipeline.predict`: one source through the network on one scale (:func:`predict_views`);
@@ -22,6 +24,7 @@ Modules, one concept each:
 - :mod:`~fmnet.pipeline.demo`: the scenario of ``fmd demo`` (:func:`run_demo`).
 """
 
+from fmnet.pipeline.auto import AutoConfig, AutoMethod, TargetPose, auto_job, auto_poses
 from fmnet.pipeline.camera import camera_from_spec, check_camera, check_camera_plausible
 from fmnet.pipeline.demo import DemoResult, errors_against_truth, run_demo
 from fmnet.pipeline.jobs import FrameCache, folder_names, make_jobs
@@ -49,6 +52,11 @@ __all__ = [
     "check_camera",
     "check_camera_plausible",
     # poses and scale
+    "AutoConfig",
+    "AutoMethod",
+    "TargetPose",
+    "auto_job",
+    "auto_poses",
     "KnownPoses",
     "pose_source",
     "predict_views",

@@ -43,6 +43,7 @@ __all__ = ["AutoConfig", "TargetPose", "AutoMethod", "auto_poses", "auto_job", "
 log = logging.getLogger("fmnet.pipeline")
 
 POSE_SOURCES = ("classic", "joint", "network")
+DEPTH_SOURCES = ("network", "triangulation")
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,10 @@ class AutoConfig:
         network_threshold_px: the Sampson distance (network pixels) within which the network's flow counts as
             explained by its own pose (its ``confidence``).
         seed: OpenCV's RNG seed for the joint solve (reproducible results).
+        depth: ``"network"``: the depth network's output along the chosen poses; ``"triangulation"``: where
+            the flow along the chosen poses triangulates (:func:`fmgeo.triangulate_depth` of the first target,
+            parallax at least ``min_parallax_deg``) that depth, elsewhere the network's.
+        min_parallax_deg: the parallax a triangulated pixel needs with ``depth = "triangulation"``.
     """
 
     sources: tuple[str, ...] = POSE_SOURCES
@@ -68,8 +73,12 @@ class AutoConfig:
     joint_min_inlier_ratio: float = 0.3
     network_threshold_px: float = 1.0
     seed: int = 0
+    depth: str = "network"
+    min_parallax_deg: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.depth not in DEPTH_SOURCES:
+            raise ValueError(f"AutoConfig.depth: expected one of {DEPTH_SOURCES}, got {self.depth!r}")
         bad = [s for s in self.sources if s not in POSE_SOURCES]
         if bad or not self.sources:
             raise ValueError(f"AutoConfig.sources: expected a non-empty subset of {POSE_SOURCES}, got {self.sources}")
@@ -136,17 +145,10 @@ def network_pose_confidence(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor
     x1, x2 = x1[inside], x2[inside]
     if len(x1) == 0:
         return 0, 0
-    from fmgeo import fundamental_from_pose
-
     Kd = K.detach().double().cpu().reshape(1, 3, 3)
-    F = fundamental_from_pose(Kd, Kd, R.detach().double().cpu().reshape(1, 3, 3),
-                              t.detach().double().cpu().reshape(1, 3))[0]
-    h1 = torch.cat([x1, torch.ones(len(x1), 1, dtype=torch.float64)], 1)
-    h2 = torch.cat([x2, torch.ones(len(x2), 1, dtype=torch.float64)], 1)
-    Fx1, Ftx2 = h1 @ F.T, h2 @ F
-    num = (h2 * Fx1).sum(1) ** 2
-    den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
-    err = num / den.clamp_min(1e-18)
+    F = fmgeo.fundamental_from_pose(Kd, Kd, R.detach().double().cpu().reshape(1, 3, 3),
+                                    t.detach().double().cpu().reshape(1, 3))
+    err = fmgeo.sampson_distance(x1[None], x2[None], F)[0]
     return int((err < threshold_px ** 2).sum()), int(len(x1))
 
 
@@ -427,6 +429,11 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
             T[:, :3, 3] *= scales[:, None]
             depth, flows, T_out = predict_views(model, source_net, targets_net, K_net, T_known=T,
                                                 precision=precision)
+    config = config or AutoConfig()
+    if config.depth == "triangulation":
+        d, ok = fmgeo.triangulate_depth(flows[:1].double(), K_net.double()[None], T_out[:1, :3, :3],
+                                        T_out[:1, :3, 3], min_parallax_deg=config.min_parallax_deg)
+        depth = torch.where(ok[0], d[0].float(), depth)
     if baseline is not None:
         depth, T_out = depth * float(baseline), T_out.clone()
         T_out[:, :3, 3] *= float(baseline)
