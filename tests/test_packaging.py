@@ -211,13 +211,22 @@ print("RC", rc)
 @pytest.mark.parametrize("missing, extra", [("h5py", "cli"), ("onnx", "export")])
 @pytest.mark.parametrize("args", [[], ["--help"], ["-h"], ["--out", "DIR"], ["--out=DIR", "a.png"],
                                   ["a.png", "--bogus", "1", "--", "-x"]], ids=" ".join)
-def test_cli_stand_in_names_the_extra_for_any_arguments(monkeypatch, caplog, capsys, missing, extra, args):
-    """Every subcommand whose module cannot import (simulated) names the extra, whatever options follow it (the
-    stand-in parser once ended 'fmd demo --out DIR' with 'unrecognized arguments: --out')."""
+@pytest.mark.parametrize("where", ["import", "add_parser"])
+def test_cli_stand_in_names_the_extra_for_any_arguments(monkeypatch, caplog, capsys, missing, extra, args, where):
+    """Every subcommand whose module cannot import, or whose add_parser imports what is missing (simulated), names
+    the extra, whatever options follow it (the stand-in parser once ended 'fmd demo --out DIR' with 'unrecognized
+    arguments: --out'; fmd reconstruct's add_parser once stopped every subcommand with a traceback)."""
     import_module = importlib.import_module
+
+    class _NeedsExtra:
+        @staticmethod
+        def add_parser(sub, name, help):
+            raise ModuleNotFoundError(f"No module named {missing!r}", name=missing)
 
     def without_extra(name, package=None):
         if name.startswith("fmnet.cli."):
+            if where == "add_parser":
+                return _NeedsExtra
             raise ModuleNotFoundError(f"No module named {missing!r}", name=missing)
         return import_module(name, package)
 

@@ -44,13 +44,12 @@ def _build_parser() -> argparse.ArgumentParser:
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         try:
             module = importlib.import_module(module_name)
+            module.add_parser(sub, name=name, help=help_text)  # some import their extra's modules only here
         except ModuleNotFoundError as exc:
             hint = missing_extra_message(exc)
-            if hint is None:
+            if hint is None or name in sub.choices:
                 raise
             _add_unavailable(sub, name, help_text, hint)  # fails with the install hint when it is run
-            continue
-        module.add_parser(sub, name=name, help=help_text)
     return parser
 
 
