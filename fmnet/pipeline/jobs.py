@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fmnet.io import IMAGE_EXTENSIONS, default_size, list_images, read_image, resize_image, safe_stem
+from fmnet.io import (IMAGE_EXTENSIONS, default_size, is_result_folder, list_images, read_image, resize_image,
+                      safe_stem)
+from fmnet.io.outputs import SUMMARY_NAME
 from fmnet.pipeline.options import DEFAULT_NEIGHBOURS, MIN_IMAGE_SIDE
 
 __all__ = ["make_jobs", "folder_names", "FrameCache", "Job"]
@@ -108,10 +110,13 @@ def folder_names(jobs: list[Job], out: str | os.PathLike | None = None) -> list[
 
     Args:
         jobs: the jobs of :func:`make_jobs`.
-        out: optional output folder: every ``out / name`` is checked to resolve to a direct child of ``out``.
+        out: optional output folder: every ``out / name`` is checked, before any work, to resolve to a direct child
+            of ``out`` and to be absent, empty or a complete earlier result (:func:`fmnet.io.is_result_folder`),
+            the only folders :func:`fmnet.io.atomic_folder` replaces.
 
     Raises:
-        ValueError: a name that would leave ``out`` (a symbolic link inside ``out`` pointing elsewhere).
+        ValueError: a name that would leave ``out`` (a symbolic link inside ``out``), or whose folder exists and
+            is a file or not an fmd result.
     """
     stems = [safe_stem(src.name, "source") for src, _ in jobs]
     names: list[str] = [""] * len(stems)
@@ -131,10 +136,15 @@ def folder_names(jobs: list[Job], out: str | os.PathLike | None = None) -> list[
     if out is not None:
         root = Path(out).resolve()
         for name in names:
-            where = (root / name).resolve()
-            if where.parent != root:
-                raise ValueError(f"output folder {str(Path(out) / name)!r} resolves to {str(where)!r}, outside "
-                                 f"--out {str(out)!r} (a symbolic link?); not writing there")
+            where, dest = (root / name).resolve(), Path(out) / name
+            if where.parent != root or dest.is_symlink():
+                raise ValueError(f"output folder {str(dest)!r} resolves to {str(where)!r}, outside --out "
+                                 f"{str(out)!r} (a symbolic link?); not writing there")
+            if dest.exists() and not dest.is_dir():
+                raise ValueError(f"output {str(dest)!r} exists and is not a folder; choose another --out")
+            if dest.is_dir() and any(dest.iterdir()) and not is_result_folder(dest):
+                raise ValueError(f"output folder {str(dest)!r} exists and is not an fmd result (no valid "
+                                 f"{SUMMARY_NAME}); not replacing it: choose another --out")
     return names
 
 

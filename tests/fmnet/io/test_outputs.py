@@ -143,3 +143,17 @@ def test_check_output_folder_restores_every_interrupted_result(tmp_path):
     check_output_folder(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]
     assert (tmp_path / "b" / "depth.npy").read_text() == "b"
+
+
+def test_folder_names_with_out_refuse_a_users_folder_before_the_work(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "poses.txt").write_text("mine")
+    (tmp_path / "b").write_text("a file")
+    _result(tmp_path / "c")
+    (tmp_path / "d").mkdir()
+    with pytest.raises(ValueError, match="not an fmd result"):
+        folder_names([(Path("a.png"), [])], out=tmp_path)
+    with pytest.raises(ValueError, match="is not a folder"):
+        folder_names([(Path("b.png"), [])], out=tmp_path)
+    assert folder_names([(Path("c.png"), []), (Path("d.png"), []), (Path("e.png"), [])], out=tmp_path) == \
+        ["c", "d", "e"]
