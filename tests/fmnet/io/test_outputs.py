@@ -157,3 +157,21 @@ def test_folder_names_with_out_refuse_a_users_folder_before_the_work(tmp_path):
         folder_names([(Path("b.png"), [])], out=tmp_path)
     assert folder_names([(Path("c.png"), []), (Path("d.png"), []), (Path("e.png"), [])], out=tmp_path) == \
         ["c", "d", "e"]
+
+
+def test_interleaved_runs_leave_one_complete_result(tmp_path):
+    """Two runs writing the same folder at once (interleaved here): the last to finish wins, nothing is left over."""
+    dest = _result(tmp_path / "x", "first")
+
+    def fill(tmp, tag):
+        record = {"format": "fmd-infer", "version": 1, "complete": True, "source": tag, "files": ["depth.npy"]}
+        (tmp / "depth.npy").write_text(tag)
+        (tmp / "summary.json").write_text(json.dumps(record))
+
+    with atomic_folder(dest) as a:
+        fill(a, "run a")
+        with atomic_folder(dest) as b:
+            fill(b, "run b")
+        assert (dest / "depth.npy").read_text() == "run b"
+    assert (dest / "depth.npy").read_text() == "run a" and is_result_folder(dest)
+    assert [p.name for p in tmp_path.iterdir()] == ["x"]
