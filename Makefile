@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test typecheck test-floors bench clean
+.PHONY: setup demo test test-fast typecheck test-floors bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -20,6 +20,12 @@ demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
 test: $(STAMP) typecheck
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
+	# the heavy cases, marked slow (the shipped network's ONNX export, ...): a second call, so CI (make test) runs them
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m slow --durations=5
+
+# the suite without the slow group (what a change's author runs between edits)
+test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
 
 # fmgeo's types, strict (it ships py.typed), and its overloads as a user sees them: [tool.mypy] in pyproject.toml.
