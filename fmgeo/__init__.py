@@ -21,6 +21,8 @@ from .metrics import depth_metrics, flow_epe
 from .pose import (axis_angle_to_matrix, invert_pose, matrix_to_axis_angle, matrix_to_quaternion, pose_from_rt,
                    quaternion_to_matrix, relative_pose, rotation_error_deg, rt_from_pose, translation_error_deg)
 from .rotation_only import rotation_from_correspondences, rotation_transfer_error
+from .degeneracy import (DEGENERACY_MAX_RATIO, TwoViewDegeneracy, degeneracy_from_flow, homography_from_correspondences,
+                         homography_transfer_error, two_view_degeneracy)
 from .triangulation import rigid_flow, triangulate_depth, triangulation_layer
 from .kornia_interop import (camera_from_fmgeo, intrinsics_from_camera, pose_from_camera, pose_from_se3,
                              relative_pose_from_cameras, se3_from_pose)
@@ -84,6 +86,13 @@ __all__ = [
     "sampson_distance",
     "rotation_from_correspondences",
     "rotation_transfer_error",
+    # degenerate two-view geometry (essential vs homography vs rotation)
+    "TwoViewDegeneracy",
+    "two_view_degeneracy",
+    "degeneracy_from_flow",
+    "homography_from_correspondences",
+    "homography_transfer_error",
+    "DEGENERACY_MAX_RATIO",
     # cost volumes
     "epipolar_cost_volume",
     "window_cost_volume",

@@ -463,7 +463,7 @@ def _pose_cf(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor, iterations: in
 
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
                    iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0,
-                   stride: int = 1, implicit_grad: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
+                   stride: int = 1, implicit_grad: bool = False, return_degeneracy: bool = False):
     """Relative pose from a dense flow field and intrinsics (every pixel a correspondence).
 
     Pixels whose target ``x + w`` falls outside the image get weight 0.
@@ -478,9 +478,13 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         stride: use every ``stride``-th pixel in each direction (1 = all): the solve's cost falls with
             ``stride**2`` while a dense flow field keeps far more correspondences than the 5 unknowns need.
         implicit_grad: see :func:`pose_from_correspondences` (only with ``refine_steps > 0``).
+        return_degeneracy: also return the model selection of :func:`fmgeo.degeneracy_from_flow` (essential vs
+            homography vs pure rotation, noise-adapted thresholds of at least 1 px): whether the flow determines
+            this pose at all (not on one plane, nor a pure rotation).
 
     Returns:
-        ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``.
+        ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``; with ``return_degeneracy``,
+        ``(R, t, degeneracy)`` with a :class:`fmgeo.TwoViewDegeneracy` (``degenerate (B,)``, ``kind``).
     """
     if not isinstance(flow, torch.Tensor) or flow.dim() != 4 or flow.shape[1] != 2:
         got = tuple(flow.shape) if isinstance(flow, torch.Tensor) else type(flow).__name__
@@ -501,6 +505,7 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
     if n_points < 8:
         raise ValueError(f"the 8-point solve needs at least 8 correspondences, got N = {n_points} "
                          f"({H}x{W} pixels, stride {stride})")
+    full_weights = weights
     with torch.autocast(device_type=flow.device.type, enabled=False):
         flow = flow.float() if flow.dtype in (torch.float16, torch.bfloat16) else flow
         K = K.to(flow.dtype)
@@ -523,4 +528,8 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         h1, h2 = torch.cat([x1.double(), ones], dim=1), torch.cat([x2.double(), ones], dim=1)
         R, t = _pose_cf(h1, h2, w.double().clamp_min(0.0), iterations, _robust_s2(sigma, h1), refine_steps,
                         implicit_grad)
+    if return_degeneracy:
+        from fmgeo.degeneracy import degeneracy_from_flow
+
+        return R.to(flow.dtype), t.to(flow.dtype), degeneracy_from_flow(flow, K, R, t, full_weights)
     return R.to(flow.dtype), t.to(flow.dtype)
