@@ -63,6 +63,10 @@ class FlowMotionConfig:
             levels (default 4096: at 320x256 level 1 is solved on every third pixel, level 2 on every second; pose
             errors unchanged within noise on 7-Scenes, KITTI, TUM and held-out scenes, docs/performance.md); 0 =
             every pixel. Parameter-free, so it can be changed for trained weights.
+        pose_eval_refine: with ``pose_solver = "essential"`` and ``pose_refine_steps > 0``, where the Gauss-Newton
+            refinement runs in eval mode (``predict``, evaluation): ``"all"`` pose levels, as in training, or the
+            ``"finest"`` only (the coarser levels keep the 8-point + IRLS pose; cheaper, docs/performance.md has
+            the speed and accuracy). Training always refines at every pose level. Parameter-free.
         project_flow: at the epipolar levels, project the upsampled coarser flow onto the epipolar lines of the
             coarser pose (``fmgeo.regularize_flow``, the paper) before searching around it. With it, levels 2 and 1
             return the pose they are given (docs/experiments.md, "Where the pose is decided"); ``False`` searches the
@@ -93,6 +97,7 @@ class FlowMotionConfig:
     pose_refine_steps: int = 0
     pose_max_points: int = 4096
     project_flow: bool = True
+    pose_eval_refine: str = "all"
 
     def __post_init__(self) -> None:
         if not isinstance(self.project_flow, bool):
@@ -101,6 +106,9 @@ class FlowMotionConfig:
             raise ValueError(f"FlowMotionConfig.pose_max_points must be an int >= 0, got {self.pose_max_points!r}")
         if not isinstance(self.pose_refine_steps, int) or self.pose_refine_steps < 0:
             raise ValueError(f"FlowMotionConfig.pose_refine_steps must be an int >= 0, got {self.pose_refine_steps!r}")
+        if self.pose_eval_refine not in ("all", "finest"):
+            raise ValueError("FlowMotionConfig.pose_eval_refine must be 'all' or 'finest', "
+                             f"got {self.pose_eval_refine!r}")
         if self.pose_solver not in POSE_SOLVERS:
             raise ValueError(f"FlowMotionConfig.pose_solver must be one of {POSE_SOLVERS}, got {self.pose_solver!r}")
         for name in ("pyramid_channels", "estimator_channels", "h_max", "v_max"):

@@ -85,9 +85,11 @@ class FlowMotionNet(nn.Module):
                                 upfeat_out, slope)
             self.estimators[str(level)] = est
             if level in self.pose_levels and cfg.pose_solver == "essential":
+                coarse_eval = cfg.pose_eval_refine == "finest" and level != self.pose_levels[-1]
                 self.pose_heads[str(level)] = EssentialPoseHead(est.out_channels, cfg.pose_feature_channels,
                                                                 slope=slope, refine_steps=cfg.pose_refine_steps,
-                                                                max_points=cfg.pose_max_points)
+                                                                max_points=cfg.pose_max_points,
+                                                                eval_refine_steps=0 if coarse_eval else None)
             elif level in self.pose_levels:
                 self.pose_heads[str(level)] = PoseHead(est.out_channels, cfg.pose_feature_channels,
                                                        cfg.pose_conv_channels, cfg.pose_fc_channels, slope)

@@ -1,0 +1,203 @@
+"""Benchmark: ``FMD.predict`` of the shipped network, variants side by side (code trees and pose settings).
+
+Each *variant* is a code tree and optional ``FlowMotionConfig`` overrides of the shipped network's parameter-free
+settings (``fmnet.checkpoint.PARAMETER_FREE_FIELDS``), and runs in a worker process of its own (the tree first on
+``PYTHONPATH``). The workers take turns, one predict at a time, in a rotated order every round, so a change of load
+on a shared machine hits every variant alike; the table gives the median over the rounds of:
+
+- ``wall ms``: wall-clock time of one ``FMD.predict`` (one source and ``--targets`` targets, fp32);
+- ``cpu ms``: the worker's own CPU time for it (all its threads; with 2 threads on busy cores this includes
+  the spinning of a thread waiting for a pre-empted one, so read it beside ``wall``);
+- ``/ ref``: the ratio of each median to the first variant's (the reference);
+- agreement with the reference on the same inputs: the largest rotation and translation difference over the
+  targets (degrees) and the median over pixels of ``|log(depth / depth_ref)|``.
+
+The inputs are a generated held-out scene (``--format synthetic --option preset=heldout``, seed 2000), made once
+by this process and read by every worker, at ``--size``.
+
+Variants: ``CODE[:FIELD=VALUE[,FIELD=VALUE...]]`` with CODE ``new`` (this tree) or the path of another tree (a
+``git worktree`` of the commit before), FIELD a ``FlowMotionConfig`` field (TOML-typed value, e.g.
+``new:pose_eval_refine="finest"``).
+
+Usage:
+    git worktree add --detach /tmp/fmd_base <commit before>
+    python bench/predict_speed.py --threads 2 --rounds 9 \\
+        --variants /tmp/fmd_base 'new' 'new:pose_eval_refine="finest"'
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+
+
+def _parse_variant(spec: str) -> tuple[str, dict]:
+    code, _, rest = spec.partition(":")
+    over = {}
+    for item in filter(None, rest.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"variant {spec!r}: override {item!r} is not FIELD=VALUE")
+        over[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+    tree = ROOT if code == "new" else Path(code).resolve()
+    if not (tree / "fmnet" / "__init__.py").is_file():
+        raise SystemExit(f"variant {spec!r}: {tree} is not an fmd code tree (no fmnet/__init__.py)")
+    return str(tree), over
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# worker: one variant, commands on stdin ("run N", "save N PATH", "quit"), one JSON line out per command
+
+def _worker(args: argparse.Namespace) -> int:
+    import dataclasses
+    import time
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    import fmnet
+
+    model = fmnet.load()
+    over = json.loads(args.overrides)
+    if over:
+        config = model.config.replace(flow=dataclasses.replace(model.config.flow, **over))
+        tuned = fmnet.FMD(config)
+        tuned.load_state_dict(model.state_dict())
+        model = tuned.eval()
+    inputs = torch.load(args.inputs, weights_only=True)
+
+    def predict(n: int):
+        return model.predict(inputs["source"], inputs["targets"][:, :n], inputs["K"])
+
+    for n in args.targets:  # warm-up
+        predict(n)
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:
+        cmd = line.split()
+        if cmd[0] == "quit":
+            break
+        n = int(cmd[1])
+        if cmd[0] == "run":
+            c0, w0 = time.process_time(), time.perf_counter()
+            predict(n)
+            print(json.dumps({"wall": time.perf_counter() - w0, "cpu": time.process_time() - c0}), flush=True)
+        elif cmd[0] == "save":
+            r = predict(n)
+            torch.save({"R": r.R, "t": r.t, "depth": r.depth}, cmd[2])
+            print(json.dumps({"saved": cmd[2]}), flush=True)
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------------------------
+
+def _make_inputs(path: str, size: tuple[int, int], targets: int) -> None:
+    import torch
+
+    from fmnet.data import make_dataset
+
+    ds = make_dataset("synthetic", num_views=1 + targets, size=size, preset="heldout", seed=2000)
+    s = ds[0]
+    torch.save({"source": s["source"][None], "targets": s["targets"][None], "K": s["K"][None]}, path)
+
+
+def _agreement(ref: dict, other: dict) -> tuple[float, float, float]:
+    import torch
+
+    import fmgeo
+
+    R0, R1 = ref["R"].flatten(0, 1).double(), other["R"].flatten(0, 1).double()
+    t0, t1 = ref["t"].flatten(0, 1).double(), other["t"].flatten(0, 1).double()
+    dR = fmgeo.rotation_error_deg(R1, R0).max().item()
+    dt = fmgeo.translation_error_deg(t1, t0).max().item()
+    d0, d1 = ref["depth"].double(), other["depth"].double()
+    ok = (d0 > 0) & (d1 > 0) & torch.isfinite(d0) & torch.isfinite(d1)
+    dd = (d1[ok].log() - d0[ok].log()).abs().median().item()
+    return dR, dt, dd
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variants", nargs="+", default=["new"], help="CODE[:FIELD=VALUE,...] (first = reference)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads per worker (default 2)")
+    p.add_argument("--rounds", type=int, default=7, help="interleaved rounds (default 7)")
+    p.add_argument("--size", default="320x256", help="WxH (default 320x256)")
+    p.add_argument("--targets", type=int, nargs="+", default=[1], help="numbers of targets to time (default 1)")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
+    p.add_argument("--inputs", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker:
+        return _worker(args)
+    if args.rounds < 1 or args.threads < 1 or min(args.targets) < 1:
+        raise SystemExit("--rounds, --threads and --targets must be >= 1")
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    variants = [(spec, *_parse_variant(spec)) for spec in args.variants]
+    with tempfile.TemporaryDirectory() as tmp:
+        inputs = os.path.join(tmp, "inputs.pt")
+        _make_inputs(inputs, (w, h), max(args.targets))
+        workers = []
+        for spec, tree, over in variants:
+            env = dict(os.environ, PYTHONPATH=os.pathsep.join([tree, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+            cmd = [sys.executable, str(HERE / "predict_speed.py"), "--worker", "--threads", str(args.threads),
+                   "--overrides", json.dumps(over), "--inputs", inputs, "--targets", *map(str, args.targets)]
+            workers.append(subprocess.Popen(cmd, env=env, cwd=tmp, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                            text=True))
+
+        def ask(i: int, line: str) -> dict:
+            workers[i].stdin.write(line + "\n")
+            workers[i].stdin.flush()
+            out = workers[i].stdout.readline()
+            if not out:
+                raise SystemExit(f"worker of variant {variants[i][0]!r} ended (see its error above)")
+            return json.loads(out)
+
+        for i, wk in enumerate(workers):
+            if not json.loads(wk.stdout.readline() or "{}").get("ready"):
+                raise SystemExit(f"worker of variant {variants[i][0]!r} did not start (see its error above)")
+        times = {(i, n): [] for i in range(len(variants)) for n in args.targets}
+        for r in range(args.rounds):
+            order = list(range(len(variants)))
+            order = order[r % len(order):] + order[:r % len(order)]
+            for n in args.targets:
+                for i in order:
+                    times[i, n].append(ask(i, f"run {n}"))
+        import torch
+
+        outs = {}
+        for i in range(len(variants)):
+            for n in args.targets:
+                path = os.path.join(tmp, f"out_{i}_{n}.pt")
+                ask(i, f"save {n} {path}")
+                outs[i, n] = torch.load(path, weights_only=True)
+            ask_quit = workers[i]
+            ask_quit.stdin.write("quit\n")
+            ask_quit.stdin.close()
+            ask_quit.wait()
+    print(f"predict {w}x{h}, {args.threads} thread(s), median of {args.rounds} interleaved rounds")
+    print("| variant | targets | wall ms | / ref | cpu ms | / ref | rot. diff deg | transl. diff deg | "
+          "depth med abs log ratio |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for n in args.targets:
+        ref_w = statistics.median(x["wall"] for x in times[0, n])
+        ref_c = statistics.median(x["cpu"] for x in times[0, n])
+        for i, (spec, _, _) in enumerate(variants):
+            wall = statistics.median(x["wall"] for x in times[i, n])
+            cpu = statistics.median(x["cpu"] for x in times[i, n])
+            dR, dt, dd = _agreement(outs[0, n], outs[i, n])
+            print(f"| {spec} | {n} | {1e3 * wall:.0f} | {wall / ref_w:.2f} | {1e3 * cpu:.0f} | {cpu / ref_c:.2f} | "
+                  f"{dR:.2g} | {dt:.2g} | {dd:.2g} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
