@@ -100,3 +100,22 @@ def test_bad_input_is_refused():
         fmgeo.homography_from_correspondences(torch.zeros(1, 3, 2), torch.zeros(1, 3, 2))
     with pytest.raises(ValueError, match="threshold_px"):
         fmgeo.degeneracy_from_flow(flow, K, R, T, threshold_px=0.0)
+
+
+def test_api_fmgeo_examples_print_what_the_doc_says(tmp_path):
+    """docs/api_fmgeo.md's examples run in order, and the pose example is no longer a degenerate plane."""
+    import re
+    import runpy
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "api_fmgeo.md").read_text()
+    script = tmp_path / "api_fmgeo_examples.py"
+    script.write_text("\n".join(re.findall(r"```python\n(.*?)```", text, flags=re.S)))
+    ns = runpy.run_path(str(script))
+    rot = float(fmgeo.rotation_error_deg(ns["R_est"], ns["R"]))
+    trans = float(fmgeo.translation_error_deg(ns["t_est"], ns["t"]))
+    assert rot < 1e-3 and trans < 1e-3, f"the documented pose is {rot:.3g} / {trans:.3g} deg off"
+    assert ns["info"].kind == ["planar"]
+    assert abs(float(fmgeo.rotation_error_deg(ns["R_w"], ns["R"])) - 11.357) < 0.01
+    assert abs(float(fmgeo.flow_epe(ns["noisy"], ns["flow"])) - 1.258) < 1e-3
+    assert abs(float(ns["d"][0, 0, 64, 80]) - 4.0002) < 1e-3
