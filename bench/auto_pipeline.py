@@ -49,6 +49,7 @@ def main() -> None:
         "fmd": lambda: FMDMethod(model),
         "fmd-auto": lambda: AutoMethod(model, precision="fp32"),
         "auto-tri": lambda: AutoMethod(model, AutoConfig(depth="triangulation"), precision="fp32"),
+        "auto-sweep": lambda: AutoMethod(model, AutoConfig(depth="sweep"), precision="fp32"),
         "auto-nojoint": lambda: AutoMethod(model, AutoConfig(sources=("classic", "network")), precision="fp32"),
         "joint": lambda: AutoMethod(model, AutoConfig(sources=("joint", "network")), precision="fp32"),
         "classic": lambda: ClassicMethod(),

@@ -43,7 +43,7 @@ __all__ = ["AutoConfig", "TargetPose", "AutoMethod", "auto_poses", "auto_job", "
 log = logging.getLogger("fmnet.pipeline")
 
 POSE_SOURCES = ("classic", "joint", "network")
-DEPTH_SOURCES = ("network", "triangulation")
+DEPTH_SOURCES = ("network", "triangulation", "sweep")
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,9 @@ class AutoConfig:
         depth: ``"network"``: the depth network's output along the chosen poses; ``"triangulation"``: where
             the flow along the chosen poses triangulates (:func:`fmgeo.triangulate_depth` of the first target,
             parallax at least ``min_parallax_deg``) that depth, elsewhere the network's.
+            ``"sweep"``: the classic plane sweep + SGM (:func:`baselines.classic.plane_sweep_sgm`, at the
+            network size, along the chosen poses) where it is confident (textured, unique, photo-consistent),
+            elsewhere the network's, put on the sweep's scale by the median ratio over the pixels both cover.
         min_parallax_deg: the parallax a triangulated pixel needs with ``depth = "triangulation"``.
     """
 
@@ -430,6 +433,8 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
             depth, flows, T_out = predict_views(model, source_net, targets_net, K_net, T_known=T,
                                                 precision=precision)
     config = config or AutoConfig()
+    if config.depth == "sweep":
+        depth = sweep_fused_depth(depth, source_net, targets_net, K_net, T_out, records)
     if config.depth == "triangulation":
         d, ok = fmgeo.triangulate_depth(flows[:1].double(), K_net.double()[None], T_out[:1, :3, :3],
                                         T_out[:1, :3, 3], min_parallax_deg=config.min_parallax_deg)
@@ -438,6 +443,46 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
         depth, T_out = depth * float(baseline), T_out.clone()
         T_out[:, :3, 3] *= float(baseline)
     return depth, flows, T_out, records
+
+
+def sweep_fused_depth(depth: torch.Tensor, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                      T: torch.Tensor, records: list[TargetPose] | None = None,
+                      max_ratio: float = 2.0) -> torch.Tensor:
+    """The classic plane sweep's depth where it is confident, the network's elsewhere, on one scale.
+
+    Args:
+        depth: ``(1, h, w)`` the network's depth along the poses ``T``.
+        source: ``(3, h, w)``; ``targets``: ``(N, 3, h, w)``; ``K``: ``(3, 3)``; ``T``: ``(N, 4, 4)`` in the
+            depth's units.
+        records: the poses' records (the first target's classic inlier depths bound the sweep when present; else
+            the network depth's 2nd-98th percentiles do).
+        max_ratio: the network depth is rescaled to the sweep's only when their median ratio is within
+            ``[1 / max_ratio, max_ratio]`` (else the sweep is distrusted and the network depth returned as is).
+
+    Returns:
+        ``(1, h, w)`` float32.
+    """
+    try:
+        from baselines.classic import plane_sweep_sgm
+    except ImportError:  # the core install
+        return depth
+    d = depth[0].double()
+    g = records[0].geometry if records else None
+    z = g.depth[g.depth > 0].double() if g is not None else d[d > 0]
+    if z.numel() < 8 or not bool(torch.isfinite(z).all()):
+        return depth
+    scale = float(T[0, :3, 3].norm()) if g is not None else 1.0  # classic inlier depths are per unit translation
+    lo, hi = np.percentile(z.numpy() * scale, (2.0, 98.0))
+    sweep = plane_sweep_sgm(source, targets, K.double(), T[:, :3, :3].double(), T[:, :3, 3].double(),
+                            min_depth=float(lo) / 1.5, max_depth=float(hi) * 1.5).double()
+    both = (sweep > 0) & (d > 0) & torch.isfinite(d)
+    if int(both.sum()) < 50:
+        return depth
+    ratio = float((sweep[both] / d[both]).median())
+    if not (1.0 / max_ratio <= ratio <= max_ratio):
+        log.warning("the plane sweep's depth disagrees with the network's by %.2fx; kept the network's", ratio)
+        return depth
+    return torch.where(sweep > 0, sweep, d * ratio).float()[None]
 
 
 class AutoMethod:

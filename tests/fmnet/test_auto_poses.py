@@ -164,3 +164,20 @@ def test_auto_method_contract(scene):
     assert abs(float(out["t"][1].norm() / out["t"][0].norm()) / true - 1) < 0.1
     with pytest.raises(ValueError, match="targets"):
         AutoMethod(model)(scene["source"], scene["targets"][:, :, :10], scene["K"])
+
+
+def test_sweep_fused_depth_takes_the_sweep_where_confident(scene):
+    from fmnet.pipeline.auto import sweep_fused_depth
+
+    T = scene["T_tgt_src"].double()
+    gt = scene["depth"].double()
+    flat = torch.full_like(scene["depth"], float(gt[gt > 0].median()))  # a "network" that knows nothing
+    recs = auto_poses(scene["source"], scene["targets"], scene["K"], network=None)
+    fused = sweep_fused_depth(flat, scene["source"], scene["targets"], scene["K"], T, recs)
+    assert fused.shape == flat.shape and torch.isfinite(fused).all() and (fused > 0).all()
+    filled = fused.flatten().mode().values  # the network's (constant) depth, put on the sweep's scale
+    moved = (fused - filled).abs() > 1e-6  # the sweep's pixels
+    assert 0.2 < float(moved.float().mean()) < 1.0
+    rel = ((fused.double() - gt).abs() / gt)[moved & (gt > 0)]
+    flat_rel = ((flat.double() - gt).abs() / gt)[moved & (gt > 0)]
+    assert float(rel.median()) < 0.05 and float(rel.median()) < 0.5 * float(flat_rel.median())
