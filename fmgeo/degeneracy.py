@@ -75,7 +75,7 @@ class TwoViewDegeneracy:
 def _check_pts(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor], least: int) -> None:
     for name, x in (("x1", x1), ("x2", x2)):
         if not isinstance(x, torch.Tensor) or x.dim() != 3 or x.shape[-1] != 2 or not x.is_floating_point():
-            got = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
+            got: object = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
             raise ValueError(f"{name} must be a (B, N, 2) float tensor of calibrated points, got {got}")
     if x1.shape != x2.shape:
         raise ValueError(f"x1 and x2 must have the same shape, got {tuple(x1.shape)} and {tuple(x2.shape)}")
@@ -110,7 +110,7 @@ def _dlt(x1: torch.Tensor, x2: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     M = (A * (ww / ww.sum(1, keepdim=True).clamp_min(_EPS))[..., None]).transpose(1, 2) @ A
     _, V = torch.linalg.eigh(M)
     Hn = V[..., 0].reshape(-1, 3, 3)
-    H = torch.linalg.inv(T2) @ Hn @ T1
+    H: torch.Tensor = torch.linalg.inv(T2) @ Hn @ T1  # (torch.linalg is not annotated)
     return H / H.pow(2).sum((-2, -1), keepdim=True).sqrt().clamp_min(_EPS)
 
 

@@ -27,13 +27,16 @@ Example:
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Optional, Tuple
+from typing import TYPE_CHECKING, Any, Literal, Optional, Tuple, Union, overload
 
 import torch
 
 from fmgeo._checks import check_intrinsics
 from fmgeo._ops import cross, vector_norm
 from fmgeo.camera import pixel_grid
+
+if TYPE_CHECKING:  # for the annotations only: pose_from_flow imports fmgeo.degeneracy when it is asked for
+    from fmgeo.degeneracy import TwoViewDegeneracy
 
 __all__ = ["essential_from_correspondences", "motion_from_essential", "pose_from_correspondences",
            "pose_from_flow", "refine_pose_sampson", "sampson_distance"]
@@ -461,9 +464,33 @@ def _pose_cf(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor, iterations: in
     return R, t
 
 
+@overload
+def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
+                   iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0, stride: int = 1,
+                   implicit_grad: bool = False, return_degeneracy: Literal[False] = False
+                   ) -> Tuple[torch.Tensor, torch.Tensor]: ...
+
+
+@overload
+def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
+                   iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0, stride: int = 1,
+                   implicit_grad: bool = False, *, return_degeneracy: Literal[True]
+                   ) -> Tuple[torch.Tensor, torch.Tensor, TwoViewDegeneracy]: ...
+
+
+@overload
+def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
+                   iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0, stride: int = 1,
+                   implicit_grad: bool = False, return_degeneracy: bool = False
+                   ) -> Union[Tuple[torch.Tensor, torch.Tensor],
+                              Tuple[torch.Tensor, torch.Tensor, TwoViewDegeneracy]]: ...
+
+
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
                    iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0,
-                   stride: int = 1, implicit_grad: bool = False, return_degeneracy: bool = False):
+                   stride: int = 1, implicit_grad: bool = False, return_degeneracy: bool = False
+                   ) -> Union[Tuple[torch.Tensor, torch.Tensor],
+                              Tuple[torch.Tensor, torch.Tensor, TwoViewDegeneracy]]:
     """Relative pose from a dense flow field and intrinsics (every pixel a correspondence).
 
     Pixels whose target ``x + w`` falls outside the image get weight 0.

@@ -2,8 +2,8 @@
 
 ``make test`` type-checks this file together with fmgeo (``python -m mypy``, strict, ``[tool.mypy]`` in
 pyproject.toml): each ``assert_type`` fails that run when an overload is missing or gives the wrong type (without
-them ``rigid_flow`` returned ``Tensor | tuple[Tensor, Tensor]`` and ``triangulate_depth`` ``Any``). pytest runs the
-same calls and checks that the values have the types the overloads promise.
+them ``rigid_flow`` returned ``Tensor | tuple[Tensor, Tensor]``, ``triangulate_depth`` and ``pose_from_flow`` ``Any``).
+pytest runs the same calls and checks that the values have the types the overloads promise.
 """
 
 from __future__ import annotations
@@ -50,3 +50,15 @@ def test_triangulate_depth_overloads() -> None:
     positional = fmgeo.triangulate_depth(flow, K, R, t, 1.0, True)
     assert_type(positional, tuple[torch.Tensor, torch.Tensor, torch.Tensor])
     assert len(positional) == 3
+
+
+def test_pose_from_flow_overloads() -> None:
+    depth, K, R, t = _scene()
+    depth = depth + torch.rand_like(depth)  # not a plane
+    flow = fmgeo.rigid_flow(depth, K, R, t)
+    pose = fmgeo.pose_from_flow(flow, K)
+    assert_type(pose, tuple[torch.Tensor, torch.Tensor])
+    assert len(pose) == 2 and pose[0].shape == (1, 3, 3)
+    with_degeneracy = fmgeo.pose_from_flow(flow, K, return_degeneracy=True)
+    assert_type(with_degeneracy, tuple[torch.Tensor, torch.Tensor, fmgeo.TwoViewDegeneracy])
+    assert isinstance(with_degeneracy[2], fmgeo.TwoViewDegeneracy)
