@@ -140,11 +140,12 @@ def _prepare(images, out, options: PipelineOptions, model) -> _Plan:
     biggest = max(frames.sizes.values(), key=lambda s: s[0] * s[1])
     check_memory(frames.net_size, biggest, max_targets, device)
     out = check_output_folder(out) if out is not None else None
+    names = folder_names(jobs, out)  # safe, unique, and replaceable where they exist: before any work
     if model is None:
-        from fmnet.train.export import load_any_model
+        from fmnet.model import load_any_model
 
         model = load_any_model(options.weights, device=device)
-    return _Plan(options, jobs, folder_names(jobs), frames, K_disk, poses, out, model)
+    return _Plan(options, jobs, names, frames, K_disk, poses, out, model)
 
 
 def _run_job(plan: _Plan, k: int) -> SourceResult:
