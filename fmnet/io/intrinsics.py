@@ -25,7 +25,8 @@ import numpy as np
 
 from fmnet.io.textfile import MAX_INTRINSICS_BYTES, read_text_file
 
-__all__ = ["intrinsics_from_values", "intrinsics_from_text", "intrinsics_from_colmap", "read_intrinsics"]
+__all__ = ["intrinsics_from_values", "intrinsics_from_text", "intrinsics_from_colmap", "read_intrinsics",
+           "colmap_image_cameras"]
 
 log = logging.getLogger(__name__)
 
@@ -175,6 +176,26 @@ def intrinsics_from_colmap(path: str | Path, camera_id: int | None = None, image
     K[0, 2] -= 0.5
     K[1, 2] -= 0.5
     return _check_k(K, f"COLMAP camera {camera_id} of {str(path)!r}"), (int(cam.width), int(cam.height))
+
+
+def colmap_image_cameras(path: str | Path, image_names) -> tuple[dict[str, int], int]:
+    """The camera id of each named image a COLMAP model holds, and how many cameras the model's images use.
+
+    Args:
+        path: a COLMAP model folder (or its parent holding ``sparse/0``), or a ``cameras.txt`` / ``cameras.bin``
+            (which holds no images: the result is then empty).
+        image_names: file names to look up (by the model's name or its last path component).
+
+    Returns:
+        ``({name: camera_id} for the names found, number of distinct cameras of the model's images)``.
+    """
+    rec = _load_colmap_cameras(Path(path))
+    by_name: dict[str, int] = {}
+    for im in rec.images.values():
+        by_name.setdefault(im.name, im.camera_id)
+        by_name.setdefault(Path(im.name).name, im.camera_id)
+    found = {n: by_name[Path(n).name] for n in image_names if Path(n).name in by_name}
+    return found, len({im.camera_id for im in rec.images.values()})
 
 
 def read_intrinsics(spec: str | Path, image_name: str | None = None) -> tuple[np.ndarray, tuple[int, int] | None]:
