@@ -93,6 +93,10 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
                         "SIFT + 8-point pipeline; targets it fails on keep the network's pose), a file of 4x4 "
                         "T_tgt_src matrices, one per target in order (the poses.txt format), or a COLMAP model folder "
                         "(images found by name); metric translations give metric depth")
+    p.add_argument("--depth", choices=("fused", "network"), default="fused",
+                   help="fused (default): where the poses are not the network's own, the classic plane sweep's depth "
+                        "where it is confident and the network's elsewhere, on one scale (summary.json: depth_from); "
+                        "network: the depth network's output only")
     p.add_argument("--source", metavar="NAME", help="with a folder: the file name of the source (default: first)")
     p.add_argument("--glob", metavar="PATTERN", help="with a folder: only the images whose name matches, e.g. "
                    "'*.color.jpg'")
@@ -109,7 +113,8 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
     """The :class:`PipelineOptions` of parsed ``fmd infer`` arguments (checked: a bad value raises ValueError)."""
     return PipelineOptions(intrinsics=args.intrinsics, colmap=args.colmap, weights=args.weights, size=args.size,
                            device=args.device, precision=args.precision, baseline=args.baseline, poses=args.poses,
-                           source=args.source, glob=args.glob, sequence=args.sequence, neighbours=args.neighbours)
+                           depth=args.depth, source=args.source, glob=args.glob, sequence=args.sequence,
+                           neighbours=args.neighbours)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -60,7 +60,8 @@ class AutoConfig:
         network_threshold_px: the Sampson distance (network pixels) within which the network's flow counts as
             explained by its own pose (its ``confidence``).
         seed: OpenCV's RNG seed for the joint solve (reproducible results).
-        depth: ``"network"``: the depth network's output along the chosen poses; ``"triangulation"``: where
+        depth: ``"sweep"`` (default): see below; ``"network"``: the depth network's output along the chosen
+            poses; ``"triangulation"``: where
             the flow along the chosen poses triangulates (:func:`fmgeo.triangulate_depth` of the first target,
             parallax at least ``min_parallax_deg``) that depth, elsewhere the network's.
             ``"sweep"``: the classic plane sweep + SGM (:func:`baselines.classic.plane_sweep_sgm`, at the
@@ -76,7 +77,7 @@ class AutoConfig:
     joint_min_inlier_ratio: float = 0.3
     network_threshold_px: float = 1.0
     seed: int = 0
-    depth: str = "network"
+    depth: str = "sweep"
     min_parallax_deg: float = 1.0
 
     def __post_init__(self) -> None:
@@ -446,8 +447,8 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
 
 
 def sweep_fused_depth(depth: torch.Tensor, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
-                      T: torch.Tensor, records: list[TargetPose] | None = None,
-                      max_ratio: float = 2.0) -> torch.Tensor:
+                      T: torch.Tensor, records: list[TargetPose] | None = None, max_ratio: float = 2.0,
+                      return_mask: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """The classic plane sweep's depth where it is confident, the network's elsewhere, on one scale.
 
     Args:
@@ -458,31 +459,37 @@ def sweep_fused_depth(depth: torch.Tensor, source: torch.Tensor, targets: torch.
             the network depth's 2nd-98th percentiles do).
         max_ratio: the network depth is rescaled to the sweep's only when their median ratio is within
             ``[1 / max_ratio, max_ratio]`` (else the sweep is distrusted and the network depth returned as is).
+        return_mask: also return where the depth is the sweep's.
 
     Returns:
-        ``(1, h, w)`` float32.
+        ``(1, h, w)`` float32 (and the ``(1, h, w)`` bool mask of the sweep's pixels with ``return_mask``).
     """
+    none = torch.zeros_like(depth, dtype=torch.bool)
+
+    def out(d: torch.Tensor, mask: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        return (d, mask) if return_mask else d
+
     try:
         from baselines.classic import plane_sweep_sgm
     except ImportError:  # the core install
-        return depth
+        return out(depth, none)
     d = depth[0].double()
     g = records[0].geometry if records else None
-    z = g.depth[g.depth > 0].double() if g is not None else d[d > 0]
+    z = g.depth[g.depth > 0].double() if g is not None else d[(d > 0) & torch.isfinite(d)]
     if z.numel() < 8 or not bool(torch.isfinite(z).all()):
-        return depth
+        return out(depth, none)
     scale = float(T[0, :3, 3].norm()) if g is not None else 1.0  # classic inlier depths are per unit translation
     lo, hi = np.percentile(z.numpy() * scale, (2.0, 98.0))
     sweep = plane_sweep_sgm(source, targets, K.double(), T[:, :3, :3].double(), T[:, :3, 3].double(),
                             min_depth=float(lo) / 1.5, max_depth=float(hi) * 1.5).double()
     both = (sweep > 0) & (d > 0) & torch.isfinite(d)
     if int(both.sum()) < 50:
-        return depth
+        return out(depth, none)
     ratio = float((sweep[both] / d[both]).median())
     if not (1.0 / max_ratio <= ratio <= max_ratio):
         log.warning("the plane sweep's depth disagrees with the network's by %.2fx; kept the network's", ratio)
-        return depth
-    return torch.where(sweep > 0, sweep, d * ratio).float()[None]
+        return out(depth, none)
+    return out(torch.where(sweep > 0, sweep, d * ratio).float()[None], (sweep > 0)[None])
 
 
 class AutoMethod:

@@ -67,6 +67,10 @@ class PipelineOptions:
             COLMAP model folder (images found by name); or, from Python, an ``(N, 4, 4)`` array of ``T_tgt_src``
             for the N targets of one source. With every source except a file, a model or an array the network
             estimates flow and depth along the chosen poses' epipolar lines. ``--poses``.
+        depth: ``"fused"`` (default): where the poses are not the network's own (every ``poses`` but
+            ``"network"``), the classic plane sweep + SGM along them (at the network size) where it is confident,
+            the network's depth elsewhere on the sweep's scale (:func:`fmnet.pipeline.auto.sweep_fused_depth`;
+            ``summary.json`` says the share of each); ``"network"``: the depth network's output only. ``--depth``.
         source: with a folder, the file name of the source (default: its first image). ``--source``.
         glob: with a folder, only the images whose name matches (``"*.color.png"``). ``--glob``.
         sequence: every image is a source in turn, its ``neighbours`` nearest frames its targets. ``--sequence``.
@@ -85,6 +89,7 @@ class PipelineOptions:
     precision: str | None = "auto"
     baseline: float | None = None
     poses: str | os.PathLike | tuple | None = "auto"
+    depth: str = "fused"
     source: str | None = None
     glob: str | None = None
     sequence: bool = False
@@ -107,6 +112,8 @@ class PipelineOptions:
             raise ValueError("--neighbours only applies with --sequence")
         if self.size is not None and min(self.size) < MIN_IMAGE_SIDE:
             raise ValueError(f"--size {self.size[0]}x{self.size[1]}: both sides must be at least {MIN_IMAGE_SIDE}")
+        if self.depth not in ("fused", "network"):
+            raise ValueError(f"--depth must be 'fused' or 'network', got {self.depth!r}")
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 

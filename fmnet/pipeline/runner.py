@@ -9,6 +9,7 @@ resolution. With ``out``, each source's files (:func:`fmnet.io.write_prediction`
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from collections.abc import Iterator, Sequence
@@ -21,7 +22,7 @@ import torch
 
 from fmgeo import rotation_error_deg, scale_intrinsics
 from fmnet.io import tensor_from_image, upsample_prediction, write_prediction
-from fmnet.pipeline.auto import auto_job
+from fmnet.pipeline.auto import auto_job, sweep_fused_depth
 from fmnet.pipeline.camera import camera_from_spec, check_camera
 from fmnet.pipeline.jobs import FrameCache, Job, folder_names, make_jobs
 from fmnet.pipeline.options import DEFAULT_PIXELS, PipelineOptions
@@ -166,10 +167,11 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
     K_full = scale_intrinsics(torch.as_tensor(plan.K_disk, dtype=torch.float64), W / W0, H / H0)
     src_full = tensor_from_image(frames.original(src))
     tgt_full = tensor_from_image(np.stack([frames.original(p, (W, H)) for p in tgts]))
+    records = None
     if plan.poses.origin == "auto":
         depth, flows, T, records = auto_job(plan.model, source_t, targets_t, K_net, src_full, tgt_full, K_full,
                                             baseline=options.baseline, precision=options.precision,
-                                            config=plan.poses.auto)
+                                            config=dataclasses.replace(plan.poses.auto, depth="network"))
         pose_records = [r.to_dict() for r in records]
     else:
         T_known, known, scale = plan.poses.for_job(k, source_t, targets_t, K_net)
@@ -178,6 +180,11 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
         given = plan.poses.origin
         pose_records = [{"pose_source": given if T_known is not None and (known is None or bool(known[i]))
                          else "network"} for i in range(len(tgts))]
+    depth_from = {"network": 1.0}
+    if options.depth == "fused" and pose_records[0]["pose_source"] != "network":
+        depth, from_sweep = sweep_fused_depth(depth, source_t, targets_t, K_net, T, records, return_mask=True)
+        share = float(from_sweep.float().mean())
+        depth_from = {"plane_sweep": share, "network": 1.0 - share}
     valid, info, warnings = source_validity(flows, K_net, T, names, src.name, source_t, targets_t,
                                             originals=(src_full, tgt_full, K_full))
     depth_full, flows_full, valid_full = upsample_prediction(depth, flows, valid, (W, H))
@@ -193,7 +200,7 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
             log.info("%s -> %s: pose from the network (%s)", src.name, entry.get("name", "?"),
                      "; ".join(f"{k}: {v}" for k, v in rec.get("rejected", {}).items()))
     summary = {"image_size": [W, H], "network_size": [net_w, net_h], "poses_from": plan.poses.origin,
-               "depth_unit": depth_unit, "warnings": warnings, **info}
+               "depth_from": depth_from, "depth_unit": depth_unit, "warnings": warnings, **info}
     result = SourceResult(source=src, targets=list(tgts), name=name, depth=depth_full, valid=valid_full,
                           flows=flows_full, T_tgt_src=T, K=K_full, image_size=(W, H), network_size=(net_w, net_h),
                           unit=unit, depth_unit=depth_unit, poses_from=plan.poses.origin, summary=summary,
