@@ -29,6 +29,7 @@ from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
 from fmnet.flow_motion import FlowMotionNet
 from fmnet.padding import InputPadder
+from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, rotation_photometric_ratio
 from fmnet.precision import autocast as precision_autocast
 from fmnet.precision import resolve_precision
 
@@ -56,11 +57,23 @@ class FMDResult:
         T_tgt_src: ``(B, N, 4, 4)`` the same poses as matrices.
         valid: ``(B, 1, H, W)`` bool: pixels whose depth the motion determines, i.e. where
             :func:`fmgeo.triangulate_depth` of the flow and pose to at least one (unmasked) target succeeds:
-            finite, in front of both cameras, parallax at least :data:`MIN_PARALLAX_DEG`. False everywhere for a
-            target identical to the source or a pure rotation. ``depth`` itself is the network's value at every
-            pixel; files written by ``fmd infer`` put 0 where ``valid`` is False.
+            finite, in front of both cameras, parallax at least :data:`MIN_PARALLAX_DEG`. A target counts only
+            when the images support its flow and pose (:attr:`overlap` at least
+            :data:`fmnet.photometric.MIN_OVERLAP`, :attr:`translation_observable`): so ``valid`` is False
+            everywhere for a target identical to the source, a pure rotation, or images that show nothing in
+            common. ``depth`` itself is the network's value at every pixel; files written by ``fmd infer`` put 0
+            where ``valid`` is False.
         parallax_deg: ``(B, 1, H, W)`` the largest parallax angle over the targets (degrees; 0 where the flow does
             not triangulate): the angle between the source ray and the target ray of ``x + w(x)``.
+        overlap: ``(B, N)`` share of the source's textured pixels whose 7x7 patch matches the target warped by the
+            flow (NCC >= 0.6, :func:`fmnet.photometric.flow_overlap`): about 0.4-0.8 for two views of one scene,
+            near 0 for unrelated images, noise or a blank view (docs/results.md, "Answers that say when").
+        translation_observable: ``(B, N)`` bool, False where the images say the translation is unobservable: for a
+            target whose pose the network estimated, one pure rotation's warp explains the images at least as well
+            as the flow (:func:`fmnet.photometric.rotation_photometric_ratio` <= 1), or the pose solve's own model
+            selection (:func:`fmgeo.degeneracy_from_flow`) calls the flow a pure rotation. True for known poses.
+        degeneracy: ``B`` lists of N kinds from :func:`fmgeo.degeneracy_from_flow` of the final flow and pose
+            (``"rotation"``, ``"planar"`` or ``"none"``), for information.
     """
 
     depth: torch.Tensor
@@ -70,6 +83,9 @@ class FMDResult:
     T_tgt_src: torch.Tensor
     valid: torch.Tensor | None = None
     parallax_deg: torch.Tensor | None = None
+    overlap: torch.Tensor | None = None
+    translation_observable: torch.Tensor | None = None
+    degeneracy: list | None = None
 
 
 def _triangulate_targets(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
@@ -171,6 +187,29 @@ def triangulation_scale(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tenso
             if torch.isfinite(r) and r > 0:
                 scales[b] = r.to(depth.dtype)
     return scales
+
+
+def _target_support(source: torch.Tensor, targets: torch.Tensor, flows: torch.Tensor, K: torch.Tensor,
+                    R: torch.Tensor, t: torch.Tensor, pose_known: torch.Tensor | None
+                    ) -> tuple[torch.Tensor, torch.Tensor, list]:
+    """Whether the images support each target's flow and pose: ``overlap (B, N)``, ``observable (B, N)`` bool and
+    the kinds of :func:`fmgeo.degeneracy_from_flow` (see :class:`FMDResult`)."""
+    B, N = flows.shape[:2]
+    H, W = flows.shape[-2:]
+    src = source.float()[:, None].expand(B, N, *source.shape[1:]).reshape(B * N, -1, H, W)
+    tgt = targets.float().reshape(B * N, -1, H, W)
+    f = flows.float().reshape(B * N, 2, H, W)
+    Kn = K.float()[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3)
+    _, overlap = flow_overlap(src, tgt, f)
+    ratio, _ = rotation_photometric_ratio(src, tgt, f, Kn)
+    deg = fmgeo.degeneracy_from_flow(f.double(), Kn.double(), R.reshape(B * N, 3, 3).double(),
+                                     t.reshape(B * N, 3).double())
+    rotation = torch.tensor([k == "rotation" for k in deg.kind], device=ratio.device)
+    observable = ~((ratio <= MAX_ROTATION_RATIO) | rotation)
+    if pose_known is not None:
+        observable = observable | pose_known.reshape(-1).to(observable.device)
+    kinds = [deg.kind[b * N:(b + 1) * N] for b in range(B)]
+    return overlap.reshape(B, N).to(flows.device), observable.reshape(B, N).to(flows.device), kinds
 
 
 def _check_bool(x: object, name: str, B: int, N: int) -> torch.Tensor:
@@ -395,11 +434,15 @@ class FMD(nn.Module):
         T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
         flows = padder.unpad(flow)
         tri = _triangulate_targets(flows, K, R, t, MIN_PARALLAX_DEG)  # one triangulation for both uses
-        valid, parallax = parallax_validity(flows, K, R, t, view_mask, triangulated=tri)
+        overlap, observable, kinds = _target_support(source, targets, flows, K, R, t, pose_known)
+        usable = (overlap >= MIN_OVERLAP) & observable
+        valid, parallax = parallax_validity(flows, K, R, t, usable if view_mask is None else view_mask & usable,
+                                            triangulated=tri)
         depth = padder.unpad(out["depth"])
         if depth_scale == "triangulation":
             depth = depth * triangulation_scale(depth, flows, K, R, t, view_mask, triangulated=tri)[:, None, None, None]
-        return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax)
+        return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax,
+                         overlap=overlap, translation_observable=observable, degeneracy=kinds)
 
     def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:
         """Write a checkpoint (see :func:`fmnet.checkpoint.save_checkpoint`)."""

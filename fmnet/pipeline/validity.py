@@ -12,6 +12,7 @@ import torch
 
 from fmgeo import scale_intrinsics
 from fmnet.model import MIN_PARALLAX_DEG, parallax_validity
+from fmnet.photometric import MIN_OVERLAP, flow_overlap
 
 __all__ = ["source_validity", "image_detail_ratio", "MIN_VALID_FRACTION", "IDENTICAL_MEAN_ABS", "MIN_DETAIL_RATIO"]
 
@@ -75,8 +76,12 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
     half a grey level) is not usable whatever flow the network returns for it: its baseline is zero. Nor is a target
     for which the classic model selection (:func:`baselines.classic.translation_observability`: SIFT matches, one
     pure rotation explaining at least 80% of the RANSAC consensus) finds the translation unobservable, because the
-    network's flow of a pure rotation triangulates its own noise. The warnings (a copy, an unobservable
-    translation, less than 5% of usable pixels, a source with almost no detail) are logged and returned.
+    network's flow of a pure rotation triangulates its own noise. Nor is a target that does not overlap the source:
+    fewer than :data:`fmnet.photometric.MIN_OVERLAP` of the source's textured pixels match the target warped by the
+    flow (:func:`fmnet.photometric.flow_overlap`, 7x7 NCC): unrelated images, noise or a blank view, for which the
+    network still returns a smooth flow that triangulates everywhere. The warnings (a copy, no overlap, an
+    unobservable translation, less than 5% of usable pixels, a source with almost no detail) are logged and
+    returned.
 
     Args:
         flows: ``(N, 2, h, w)`` source -> target flows in pixels of the network size.
@@ -90,8 +95,9 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
     Returns:
         ``(valid (1, h, w) bool, info, warnings)``: ``info`` holds ``valid_fraction_network``, ``usable_parallax``,
         ``min_parallax_deg``, ``median_parallax_deg`` and ``per_target`` (``name``, ``valid_fraction``,
-        ``median_parallax_deg``, ``identical_to_source``, ``translation_observable`` (None: too few matches to tell),
-        ``rotation_inlier_ratio`` each), ``detail_ratio``, ``low_detail``: the entries of ``summary.json``.
+        ``median_parallax_deg``, ``identical_to_source``, ``overlap``, ``overlapping``, ``translation_observable``
+        (None: too few matches to tell), ``rotation_inlier_ratio`` each), ``detail_ratio``, ``low_detail``,
+        ``min_overlap``, ``overlapping_targets``: the entries of ``summary.json``.
     """
     R, t = T[:, :3, :3], T[:, :3, 3]
     f = flows[None].double()
@@ -102,6 +108,10 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
     if source_t is not None and targets_t is not None:
         observability = (_observability(*originals) if originals is not None else
                          _observability(source_t, targets_t, K))
+    overlaps = None
+    if source_t is not None and targets_t is not None:
+        src = source_t.float()[None].expand(n, *source_t.shape)
+        overlaps = flow_overlap(src, targets_t.float(), flows.float())[1].tolist()
     for i, name in enumerate(names):
         v_i, p_i = parallax_validity(f[:, i:i + 1], K[None].double(), R[None, i:i + 1], t[None, i:i + 1])
         maps.append((v_i, p_i))
@@ -115,7 +125,17 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
             warnings.append(f"{source} -> {name}: the target is a copy of the source (zero baseline): it gives no "
                             "parallax and is left out of the depth's validity")
         obs = {"observable": None} if same or observability is None else observability[i]
-        if obs.get("observable") is False:
+        overlap = None if overlaps is None else float(overlaps[i])
+        overlapping = overlap is None or overlap >= MIN_OVERLAP
+        if not same and not overlapping:
+            usable[i] = False
+            frac = 0.0
+            warnings.append(f"{source} -> {name}: the images do not overlap: only {overlap:.0%} of the source's "
+                            f"textured pixels match the target warped by the flow (at least {MIN_OVERLAP:.0%} for "
+                            "two views of one scene): unrelated images, noise, a blank view, or a motion the network's "
+                            "flow does not follow; this target gives no depth and is left out of the depth's "
+                            "validity")
+        elif obs.get("observable") is False:
             usable[i] = False
             frac = 0.0
             warnings.append(f"{source} -> {name}: translation unobservable: one pure rotation explains "
@@ -126,7 +146,8 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
             warnings.append(f"{source} -> {name}: no usable parallax ({frac:.1%} of pixels reach "
                             f"{MIN_PARALLAX_DEG} deg): a copy of the source, a pure rotation or too short a baseline")
         per_target.append({"name": name, "valid_fraction": frac, "median_parallax_deg": med,
-                           "identical_to_source": bool(same), "translation_observable": obs.get("observable"),
+                           "identical_to_source": bool(same), "overlap": overlap, "overlapping": bool(overlapping),
+                           "translation_observable": obs.get("observable"),
                            "rotation_inlier_ratio": obs.get("rotation_inlier_ratio")})
     valid = torch.zeros_like(maps[0][0])
     parallax = torch.zeros_like(maps[0][1])
@@ -146,7 +167,8 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
         log.warning("%s", w)
     info = {"valid_fraction_network": frac, "usable_parallax": frac >= MIN_VALID_FRACTION,
             "detail_ratio": detail, "low_detail": detail is not None and detail < MIN_DETAIL_RATIO,
-            "min_parallax_deg": MIN_PARALLAX_DEG,
+            "min_parallax_deg": MIN_PARALLAX_DEG, "min_overlap": MIN_OVERLAP,
+            "overlapping_targets": sum(bool(p["overlapping"]) for p in per_target),
             "median_parallax_deg": float(parallax[valid].median()) if bool(valid.any()) else 0.0,
             "per_target": per_target}
     return valid[0], info, warnings

@@ -1,0 +1,161 @@
+"""Answers that say when they cannot be trusted: overlap of unrelated images, an unobservable translation in
+FMD.predict, and both in the pipeline's validity."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import fmgeo
+import fmnet
+from fmnet.data import make_dataset
+from fmnet.model import DEFAULT_WEIGHTS
+from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, rotation_photometric_ratio
+from fmnet.pipeline.validity import source_validity
+
+SIZE = (160, 128)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """Two generated scenes (different seeds): a source, a translating target with its true flow, and K."""
+    a = make_dataset("synthetic", num_views=2, size=SIZE, seed=0, length=1)[0]
+    b = make_dataset("synthetic", num_views=2, size=SIZE, seed=7, length=1)[0]
+    return a, b
+
+
+@pytest.fixture(scope="module")
+def scene320():
+    """A generated scene at 320x240 (the shipped network's flow is poor at 160x128): its target 1 translates."""
+    return make_dataset("synthetic", num_views=3, size=(320, 240), seed=0, length=1)[0]
+
+
+def _turn(src: torch.Tensor, K: torch.Tensor, deg: float, axis=(0.0, 1.0, 0.15)) -> tuple[torch.Tensor, torch.Tensor]:
+    """The source seen after a pure rotation, and the rotation."""
+    a = torch.tensor(axis, dtype=torch.float64)
+    R = fmgeo.axis_angle_to_matrix(a / a.norm() * np.radians(deg))
+    img = np.ascontiguousarray(src.permute(1, 2, 0).numpy())
+    Hm = (K.double() @ R @ torch.linalg.inv(K.double())).numpy()
+    size = (src.shape[-1], src.shape[-2])
+    turned = cv2.warpPerspective(img, Hm, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return torch.from_numpy(turned).permute(2, 0, 1).float(), R
+
+
+class TestOverlap:
+    def test_same_scene_with_its_flow_overlaps(self, scenes):
+        s = scenes[0]
+        _, overlap = flow_overlap(s["source"][None], s["targets"][:1], s["flow"][:1])
+        assert float(overlap[0]) > 2 * MIN_OVERLAP, float(overlap[0])
+
+    def test_unrelated_noise_and_blank_do_not(self, scenes):
+        a, b = scenes
+        g = torch.Generator().manual_seed(0)
+        noise = torch.rand(2, 3, SIZE[1], SIZE[0], generator=g)
+        grey = torch.full((1, 3, SIZE[1], SIZE[0]), 0.5)
+        flow = a["flow"][:1]  # any smooth flow, as a network returns one
+        for name, src, tgt in (("other scene", a["source"][None], b["targets"][:1]),
+                               ("noise", noise[:1], noise[1:]), ("grey", grey, grey)):
+            _, overlap = flow_overlap(src, tgt, flow)
+            assert float(overlap[0]) < MIN_OVERLAP / 2, (name, float(overlap[0]))
+
+    def test_real_kitchen_against_office(self, real_data):
+        def read(p):
+            img = cv2.resize(cv2.imread(str(p))[:, :, ::-1], SIZE, interpolation=cv2.INTER_AREA)
+            return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float()[None] / 255
+
+        kitchen = sorted((real_data / "7scenes_redkitchen").glob("*.color.jpg"))
+        office = real_data / "tum_fr1_xyz_pairs" / "case_1" / "img_prev.png"
+        if len(kitchen) < 3 or not office.is_file():
+            pytest.skip("7-Scenes / TUM frames missing")
+        K = torch.tensor([[[146.25, 0.0, 79.75], [0.0, 146.25, 63.75], [0.0, 0.0, 1.0]]])
+        model = fmnet.load()
+        src = read(kitchen[0])
+        same = model.predict(src, read(kitchen[2])[:, None], K)
+        other = model.predict(src, read(office)[:, None], K)
+        assert float(same.overlap[0, 0]) >= MIN_OVERLAP, float(same.overlap[0, 0])
+        assert float(other.overlap[0, 0]) < MIN_OVERLAP, float(other.overlap[0, 0])
+        assert not bool(other.valid.any()), "a kitchen and an office gave valid depth"
+
+
+class TestRotationRatio:
+    def test_pure_rotation_with_a_noisy_flow_is_explained_by_the_rotation(self, scenes):
+        s = scenes[0]
+        K = s["K"][None]
+        tgt, R = _turn(s["source"], s["K"], 6.0)
+        torch.manual_seed(0)
+        depth = torch.full((1, 1, SIZE[1], SIZE[0]), 4.0, dtype=torch.float64)
+        flow = fmgeo.rigid_flow(depth, K.double(), R[None], torch.zeros(1, 3, dtype=torch.float64)).float()
+        noisy = flow + 1.5 * torch.randn_like(flow)  # about a network's flow error
+        ratio, R_fit = rotation_photometric_ratio(s["source"][None], tgt[None], noisy, K)
+        assert float(ratio[0]) <= MAX_ROTATION_RATIO * 0.8, float(ratio[0])
+        assert float(fmgeo.rotation_error_deg(R_fit.double(), R[None])) < 0.3
+
+    def test_translation_is_not(self, scenes):
+        s = scenes[0]
+        ratio, _ = rotation_photometric_ratio(s["source"][None], s["targets"][:1], s["flow"][:1], s["K"][None])
+        assert float(ratio[0]) > MAX_ROTATION_RATIO * 1.2, float(ratio[0])
+
+    def test_bad_shapes_are_refused(self, scenes):
+        s = scenes[0]
+        with pytest.raises(ValueError, match="flow must be"):
+            rotation_photometric_ratio(s["source"][None], s["targets"][:1], s["flow"][0], s["K"][None])
+        with pytest.raises(ValueError, match="K must be"):
+            rotation_photometric_ratio(s["source"][None], s["targets"][:1], s["flow"][:1], s["K"])
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
+class TestPredictSaysWhen:
+    @pytest.fixture(scope="class")
+    def model(self):
+        return fmnet.load()
+
+    def test_pure_rotation_has_no_valid_pixel(self, model, scene320):
+        s = scene320
+        tgt, _ = _turn(s["source"], s["K"], 8.0)
+        res = model.predict(s["source"][None], tgt[None, None], s["K"][None])
+        assert res.translation_observable.tolist() == [[False]], (res.translation_observable, res.degeneracy)
+        assert not bool(res.valid.any()), f"{float(res.valid.float().mean()):.0%} of a pure rotation valid"
+
+    def test_translating_pair_stays_valid(self, model, scene320):
+        s = scene320
+        res = model.predict(s["source"][None], s["targets"][None, 1:], s["K"][None])
+        assert res.translation_observable.tolist() == [[True]] and float(res.overlap[0, 0]) >= MIN_OVERLAP
+        assert float(res.valid.float().mean()) > 0.5
+
+    def test_noise_and_grey_have_no_valid_pixel(self, model):
+        g = torch.Generator().manual_seed(1)
+        K = torch.tensor([[[140.0, 0.0, 79.5], [0.0, 140.0, 63.5], [0.0, 0.0, 1.0]]])
+        noise = torch.rand(1, 2, 3, SIZE[1], SIZE[0], generator=g)
+        grey = torch.full((1, 2, 3, SIZE[1], SIZE[0]), 0.5)
+        for name, imgs in (("noise", noise), ("grey", grey)):
+            res = model.predict(imgs[:, 0], imgs[:, 1:], K)
+            assert float(res.overlap[0, 0]) < MIN_OVERLAP and not bool(res.valid.any()), name
+
+    def test_known_pose_is_trusted(self, model, scenes):
+        s = scenes[0]
+        tgt, R = _turn(s["source"], s["K"], 8.0)
+        T = torch.eye(4)[None, None].clone()
+        T[0, 0, :3, :3] = R.float()
+        T[0, 0, 0, 3] = 0.5
+        res = model.predict(s["source"][None], tgt[None, None], s["K"][None], T_tgt_src=T)
+        assert res.translation_observable.tolist() == [[True]]
+
+
+class TestPipelineValidity:
+    def test_unrelated_target_is_left_out_with_a_warning(self, scenes):
+        a, b = scenes
+        K = a["K"].double()
+        T = a["T_tgt_src"].double()
+        flows = torch.cat([a["flow"][:1], a["flow"][:1]])
+        targets = torch.cat([a["targets"][:1], b["targets"][:1]])
+        valid, info, warnings = source_validity(flows, K, T.expand(2, 4, 4), ["same", "other"], "src",
+                                                a["source"], targets)
+        same, other = info["per_target"]
+        assert same["overlapping"] and same["overlap"] >= MIN_OVERLAP and same["valid_fraction"] > 0.5
+        assert not other["overlapping"] and other["valid_fraction"] == 0.0
+        assert info["overlapping_targets"] == 1 and info["min_overlap"] == MIN_OVERLAP
+        assert any("other: the images do not overlap" in w for w in warnings), warnings
+        alone, info1, _ = source_validity(flows[1:], K, T, ["other"], "src", a["source"], targets[1:])
+        assert not bool(alone.any()) and info1["usable_parallax"] is False
