@@ -42,7 +42,9 @@ class PoseConfig:
         max_rotation_inlier_ratio: model selection as in COLMAP's two-view geometry (its ``max_H_inlier_ratio``):
             when at least this fraction of the essential inliers also fits one pure rotation, the translation is
             unobservable and the estimate fails with reason ``"rotation"`` instead of returning a confident unit
-            translation. 1.0 or more disables the check.
+            translation. 1.0 or more disables the check. Set from measurement (bench/classic_observability.py,
+            docs/results.md): 41 real wide-baseline pairs (30-70 deg) have a rotation-inlier share of at most 0.06
+            at 1 px and pure rotations 0.94-1.00, so 0.8 / 1 px refuses no wide pair and every pure rotation.
     """
 
     sift: SiftConfig = field(default_factory=SiftConfig)
