@@ -19,7 +19,11 @@ Variants: ``CODE[:FIELD=VALUE[,FIELD=VALUE...]]`` with CODE ``new`` (this tree) 
 ``git worktree`` of the commit before), FIELD a ``FlowMotionConfig`` field (TOML-typed value, e.g.
 ``new:pose_eval_refine="finest"``).
 
+``--breakdown`` instead prints where one predict's CPU time goes in this tree (forward hooks on the networks'
+modules, wrappers around fmgeo's geometry), the profile this page's figures come from.
+
 Usage:
+    python bench/predict_speed.py --breakdown --threads 1 --rounds 5
     git worktree add --detach /tmp/fmd_base <commit before>
     python bench/predict_speed.py --threads 2 --rounds 9 \\
         --variants /tmp/fmd_base 'new' 'new:pose_eval_refine="finest"'
@@ -110,6 +114,81 @@ def _make_inputs(path: str, size: tuple[int, int], targets: int) -> None:
     torch.save({"source": s["source"][None], "targets": s["targets"][None], "K": s["K"][None]}, path)
 
 
+def _breakdown(args: argparse.Namespace, inputs_path: str) -> None:
+    """Process CPU time of the parts of one predict (this tree, the shipped network, fp32), by wrapping them:
+    the networks' modules by forward hooks, fmgeo's geometry and ``FMD.predict``'s own triangulation by wrappers.
+    Nested parts are included in their parents (the ``pose heads`` row holds the confidence convs and the solve).
+    Run it with ``--threads 1``: with more threads the CPU time counts the threads' waiting."""
+    import collections
+    import time
+
+    import torch
+
+    import fmgeo
+    import fmnet
+    import fmnet.depth
+    import fmnet.model
+
+    torch.set_num_threads(args.threads)
+    model = fmnet.load()
+    inputs = torch.load(inputs_path, weights_only=True)
+    acc: dict[str, float] = collections.defaultdict(float)
+
+    def wrap(module, name: str, label: str) -> None:
+        fn = getattr(module, name)
+
+        def timed(*a, **k):
+            c0 = time.process_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[label] += time.process_time() - c0
+        setattr(module, name, timed)
+
+    def hook(module: torch.nn.Module, label: str) -> None:
+        start: list[float] = []
+        module.register_forward_pre_hook(lambda *a: start.append(time.process_time()))
+        module.register_forward_hook(lambda *a: acc.__setitem__(label, acc[label] + time.process_time() - start.pop()))
+
+    parts = {"cost volumes (window, fmgeo)": ("window_cost_volume",),
+             "cost volumes (epipolar, fmgeo; F and flow projection included)":
+                 ("epipolar_cost_volume", "regularize_flow", "fundamental_from_pose"),
+             "pose solve (fmgeo.pose_from_flow: 8-point, IRLS, cheirality, Sampson steps)": ("pose_from_flow",)}
+    for label, names in parts.items():
+        for n in names:
+            wrap(fmgeo, n, label)
+    for n in ("_triangulate_targets", "parallax_validity", "triangulation_scale"):
+        wrap(fmnet.model, n, "predict: validity and depth scale (triangulation)")
+    wrap(fmnet.depth, "triangulation_anchor_inputs", "depth: triangulation anchor")
+    fm, dn = model.flow_motion, model.depth_net
+    hook(fm.pyramid, "feature pyramids")
+    for est in fm.estimators.values():
+        hook(est, "flow estimators")
+    for head in fm.pose_heads.values():
+        hook(head, "pose heads (confidence convs + solve)")
+        hook(head.hidden, "pose: confidence convs")
+        hook(head.logit, "pose: confidence convs")
+    hook(dn, "depth network (all)")
+    hook(dn.encoder, "depth: encoder")
+    hook(dn.decoder, "depth: fusion decoder")
+    n = max(args.targets)
+    with torch.no_grad():
+        for _ in range(2):
+            model.predict(inputs["source"], inputs["targets"][:, :n], inputs["K"])
+        acc.clear()
+        total = 0.0
+        for _ in range(args.rounds):
+            c0 = time.process_time()
+            model.predict(inputs["source"], inputs["targets"][:, :n], inputs["K"])
+            total += time.process_time() - c0
+    print(f"CPU time of the parts of predict ({n} target(s), {args.threads} thread(s), mean of {args.rounds})")
+    print("| part | ms | share |")
+    print("|---|---:|---:|")
+    for label, v in sorted(acc.items(), key=lambda kv: -kv[1]):
+        print(f"| {label} | {1e3 * v / args.rounds:.1f} | {v / total:.0%} |")
+    print(f"| predict (all) | {1e3 * total / args.rounds:.1f} | 100% |")
+
+
 def _agreement(ref: dict, other: dict) -> tuple[float, float, float]:
     import torch
 
@@ -132,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=7, help="interleaved rounds (default 7)")
     p.add_argument("--size", default="320x256", help="WxH (default 320x256)")
     p.add_argument("--targets", type=int, nargs="+", default=[1], help="numbers of targets to time (default 1)")
+    p.add_argument("--breakdown", action="store_true",
+                   help="instead: CPU time of the parts of predict in this tree (use --threads 1)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
     p.add_argument("--inputs", help=argparse.SUPPRESS)
@@ -141,6 +222,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.rounds < 1 or args.threads < 1 or min(args.targets) < 1:
         raise SystemExit("--rounds, --threads and --targets must be >= 1")
     w, h = (int(v) for v in args.size.lower().split("x"))
+    if args.breakdown:
+        with tempfile.TemporaryDirectory() as tmp:
+            _make_inputs(os.path.join(tmp, "inputs.pt"), (w, h), max(args.targets))
+            _breakdown(args, os.path.join(tmp, "inputs.pt"))
+        return 0
     variants = [(spec, *_parse_variant(spec)) for spec in args.variants]
     with tempfile.TemporaryDirectory() as tmp:
         inputs = os.path.join(tmp, "inputs.pt")
