@@ -14,7 +14,7 @@ Example:
     >>> import fmnet
     >>> from fmnet.export_onnx import export_onnx
     >>> path = export_onnx(fmnet.load(), "fmd.onnx", width=320, height=256, views=2)  # doctest: +SKIP
-    >>> report = check_onnx(fmnet.load(), path)  # onnxruntime vs predict on inputs other than the trace's  # doctest: +SKIP
+    >>> report = check_onnx(fmnet.load(), path)  # onnxruntime vs predict, other inputs  # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -346,7 +346,7 @@ def check_inputs_from_dataset(format: str, path: str | os.PathLike | None, heigh
 
 
 def check_onnx(model: FMD, path: str | os.PathLike, inputs: Iterable[CheckInput] | None = None,
-               tolerances: dict | None = None) -> list[dict]:
+               tolerances: dict | None = None, session=None) -> list[dict]:
     """:func:`compare_with_predict` on each input (default: :func:`check_inputs_generated`), one onnxruntime session.
 
     Args:
@@ -354,13 +354,14 @@ def check_onnx(model: FMD, path: str | os.PathLike, inputs: Iterable[CheckInput]
         path: the exported file.
         inputs: ``(name, source, targets, K)`` tuples at the graph's size.
         tolerances: largest accepted differences (default :data:`CHECK_TOLERANCES`).
+        session: an :func:`onnx_session` of ``path`` to reuse (None = a new one).
 
     Returns:
         One dict per input: ``name``, the figures of :func:`compare_with_predict`, and ``ok`` (every figure within
         its tolerance).
     """
     tolerances = CHECK_TOLERANCES if tolerances is None else tolerances
-    session = onnx_session(path)
+    session = onnx_session(path) if session is None else session
     N, H, W = _graph_shape(session)
     inputs = check_inputs_generated(H, W, N) if inputs is None else inputs
     report = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 
 import pytest
@@ -25,7 +26,7 @@ def onnx_tiny_config():
 
 
 @pytest.fixture(scope="session")
-def onnx_tiny(tmp_path_factory, worker_id):
+def onnx_tiny(tmp_path_factory):
     """``(model, path)``: a seeded tiny FMD (:func:`onnx_tiny_config`) and its ONNX export at ``ONNX_W x ONNX_H`` with
     ``ONNX_N`` targets. Exported once per session: the first xdist worker to need it writes it (under a file lock)
     into the session's shared temporary folder, the others read that file."""
@@ -38,7 +39,7 @@ def onnx_tiny(tmp_path_factory, worker_id):
     torch.manual_seed(0)
     model = fmnet.FMD(onnx_tiny_config()).eval()
     root = tmp_path_factory.getbasetemp()
-    if worker_id != "master":  # every worker's basetemp is a folder of the session's
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # every worker's basetemp is a folder of the session's
         root = root.parent
     path = Path(root) / "onnx_tiny" / "fmd.onnx"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -46,3 +47,12 @@ def onnx_tiny(tmp_path_factory, worker_id):
         if not path.is_file():  # export_onnx renames its file into place when complete
             export_onnx(model, path, width=ONNX_W, height=ONNX_H, views=ONNX_N)
     return model, path
+
+
+@pytest.fixture(scope="session")
+def onnx_tiny_session(onnx_tiny):
+    """An onnxruntime session of the :func:`onnx_tiny` file (made once per worker: a session's graph optimisation
+    costs about as much as a run)."""
+    from fmnet.export_onnx import onnx_session
+
+    return onnx_session(onnx_tiny[1])
