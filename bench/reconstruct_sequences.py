@@ -36,9 +36,17 @@ SEQUENCES = {
 }
 
 
-def colmap_trajectory(paths: list[Path], K: tuple, threads: int = 2) -> tuple[np.ndarray, np.ndarray, float, dict]:
-    """COLMAP incremental mapping of ``paths``: ``(frame indices, cam2world, seconds, info)`` of its largest model."""
+def colmap_trajectory(paths: list[Path], K: tuple, threads: int = 2, forward: bool = False
+                      ) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    """COLMAP incremental mapping of ``paths``: ``(frame indices, cam2world, seconds, info)`` of its largest model.
+
+    ``forward``: also accept an initial pair that moves along the optical axis (COLMAP's
+    ``init_max_forward_motion`` 0.95 -> 1.0: a driving sequence has no other pairs). Without a model the mapping is
+    retried once with it.
+    """
     import pycolmap
+
+    from baselines.colmap import ColmapConfig
 
     folder = paths[0].parent
     names = [p.name for p in paths]
@@ -67,14 +75,27 @@ def colmap_trajectory(paths: list[Path], K: tuple, threads: int = 2) -> tuple[np
             opts.ba_refine_extra_params = False
             opts.num_threads = threads
             opts.extract_colors = False
+            # the project's COLMAP settings (baselines/colmap.py ColmapConfig): COLMAP's own initial-pair limits
+            # (100 inliers, 16 deg) start no model on the short driving stretch
+            cfg = ColmapConfig()
+            opts.mapper.init_min_num_inliers = cfg.init_min_num_inliers
+            opts.mapper.init_min_tri_angle = cfg.init_min_tri_angle
+            opts.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
+            opts.random_seed = cfg.seed
+            opts.min_model_size = 3  # COLMAP's 10 discards every model of a short stretch
+            if forward:
+                opts.mapper.init_max_forward_motion = 1.0
             out = Path(tmp) / "sparse"
             out.mkdir()
             recs = pycolmap.incremental_mapping(db, folder, out, options=opts)
     finally:
         pycolmap.logging.minloglevel = old
     seconds = time.perf_counter() - t0
+    if not recs and not forward:
+        idx, poses, more, info = colmap_trajectory(paths, K, threads, forward=True)
+        return idx, poses, seconds + more, info
     if not recs:
-        return np.zeros(0, int), np.zeros((0, 4, 4)), seconds, {"registered": 0}
+        return np.zeros(0, int), np.zeros((0, 4, 4)), seconds, {"registered": 0, "forward": forward}
     rec = max(recs.values(), key=lambda r: r.num_reg_images())
     idx, poses = [], []
     for img in rec.images.values():
@@ -86,7 +107,7 @@ def colmap_trajectory(paths: list[Path], K: tuple, threads: int = 2) -> tuple[np
         poses.append(np.linalg.inv(M))
     order = np.argsort(idx)
     info = {"registered": len(idx), "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
-            "points": int(rec.num_points3D())}
+            "points": int(rec.num_points3D()), "forward": forward}
     return np.array(idx)[order], np.array(poses)[order], seconds, info
 
 
@@ -138,6 +159,8 @@ def main() -> None:
     ap.add_argument("--poses", default=None, help="pair poses (default: fmnet.reconstruct.DEFAULT_POSES)")
     ap.add_argument("--size", default=None, help="network size WxH (default: the pipeline's)")
     ap.add_argument("--no-colmap", action="store_true")
+    ap.add_argument("--colmap-only", action="store_true",
+                    help="run COLMAP only, against the reconstructions kept under --out by an earlier run")
     ap.add_argument("--out", default=None, help="keep the reconstructions under this folder")
     ap.add_argument("--json", default=None, help="write the figures here")
     args = ap.parse_args()
@@ -153,6 +176,21 @@ def main() -> None:
         gt = read_ground_truth(REAL / spec.get("gt", spec["folder"]))
         opts = ReconstructOptions(intrinsics=spec["K"], poses=args.poses or DEFAULT_POSES, size=args.size)
         out = Path(args.out) / key if args.out else Path(tempfile.mkdtemp(prefix=f"fmd_bench_{key}_"))
+        if args.colmap_only:
+            from fmnet.reconstruct import read_trajectory
+
+            stamps_ours, T_ours = read_trajectory(out / "trajectory.txt")
+            idx, c2w, csecs, info = colmap_trajectory(paths, spec["K"])
+            from fmnet.reconstruct import frame_timestamp
+
+            stamps = [frame_timestamp(paths[i].name, int(i)) for i in idx]
+            entry = {"colmap": {**info, "seconds": csecs, "per_frame_s": csecs / len(paths),
+                                "ate_all": _ate(stamps, c2w, gt),
+                                "ate_on_our_keyframes": _ate(stamps, c2w, gt, subset=stamps_ours)},
+                     "ate_ours_on_colmap_frames": _ate(stamps_ours, T_ours, gt, subset=stamps)}
+            report[key] = entry
+            print(json.dumps({key: entry}, indent=1, default=float), flush=True)
+            continue
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
         r = reconstruct(paths, out=out, options=opts)

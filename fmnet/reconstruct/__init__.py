@@ -22,10 +22,8 @@
 - :mod:`~fmnet.reconstruct.view`: the 3D look (viser) and the ``.glb`` export (trimesh).
 """
 
-from fmnet.extras import require_extra
-
-require_extra("cli", "fmnet.reconstruct")
-
+# The modules import OpenCV, pycolmap and fmnet.io (the ``cli`` extra) only when they run, so that ``fmd --help``
+# lists ``fmd reconstruct`` without them; fmnet.io names the missing extra then.
 from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap, scale_from_points
 from fmnet.reconstruct.fuse import FusionConfig, fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeConfig, KeyframeDecision, KeyframeSelector, median_displacement

@@ -56,8 +56,8 @@ def pipeline_poses(requested: str) -> tuple[str | None, str]:
     """
     if requested not in POSE_CHOICES:
         raise ValueError(f"--poses must be one of {', '.join(POSE_CHOICES)}, got {requested!r}")
-    if requested == "network":
-        return None, "network"
+    if requested == "network":  # the pipeline's "network" where it has one, else its default (the network's)
+        return ("network" if _pipeline_accepts("network") else None), "network"
     if requested == "auto":
         if _pipeline_accepts("auto"):
             return "auto", "auto"

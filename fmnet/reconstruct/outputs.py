@@ -18,17 +18,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["SUMMARY_KIND", "prepare_output_folder", "write_text_atomic", "write_json_atomic",
+__all__ = ["SUMMARY_KIND", "check_output_folder", "prepare_output_folder", "write_text_atomic", "write_json_atomic",
            "write_trajectory", "write_model_atomic"]
 
 SUMMARY_KIND = "fmd reconstruct"
 
 
-def prepare_output_folder(out: str | os.PathLike) -> Path:
-    """Create ``out``, or empty it when it holds an earlier reconstruction.
+def check_output_folder(out: str | os.PathLike) -> Path:
+    """Refuse an ``out`` that :func:`prepare_output_folder` would refuse, without touching it.
 
     Raises:
-        ValueError: ``out`` is a file, or a non-empty folder that is not a reconstruction (nothing is deleted).
+        ValueError: ``out`` is a file, or a non-empty folder that is not a reconstruction.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -42,7 +42,18 @@ def prepare_output_folder(out: str | os.PathLike) -> Path:
         if kind != SUMMARY_KIND:
             raise ValueError(f"--out {str(out)!r} is a non-empty folder that is not an fmd reconstruct result; "
                              "give a new or empty folder")
-        for child in out.iterdir():
+    return out
+
+
+def prepare_output_folder(out: str | os.PathLike) -> Path:
+    """Create ``out``, or empty it when it holds an earlier reconstruction.
+
+    Raises:
+        ValueError: ``out`` is a file, or a non-empty folder that is not a reconstruction (nothing is deleted).
+    """
+    out = check_output_folder(out)
+    if out.is_dir():
+        for child in list(out.iterdir()):
             shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
     out.mkdir(parents=True, exist_ok=True)
     return out

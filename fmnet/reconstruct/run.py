@@ -29,7 +29,7 @@ from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap
 from fmnet.reconstruct.fuse import fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeSelector
 from fmnet.reconstruct.options import ReconstructOptions, pipeline_poses
-from fmnet.reconstruct.outputs import (SUMMARY_KIND, prepare_output_folder, write_json_atomic, write_model_atomic,
+from fmnet.reconstruct.outputs import (SUMMARY_KIND, check_output_folder, prepare_output_folder, write_json_atomic, write_model_atomic,
                                        write_trajectory)
 from fmnet.reconstruct.refine import TrackBuilder, bundle_adjust
 from fmnet.reconstruct.trajectory_eval import frame_timestamp, umeyama_alignment
@@ -361,6 +361,8 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
     paths = list_frames(frames, options.glob)
     if options.max_frames is not None:
         paths = paths[: options.max_frames]
+    if out is not None:
+        check_output_folder(out)  # before the model loads
     run = _Run(paths, None, options, model, progress)
     run.out = prepare_output_folder(out) if out is not None else None
     interrupted = run.run_frames()
