@@ -135,14 +135,14 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
                             "two views of one scene): unrelated images, noise, a blank view, or a motion the network's "
                             "flow does not follow; this target gives no depth and is left out of the depth's "
                             "validity")
-        elif obs.get("observable") is False:
+        if obs.get("observable") is False:
             usable[i] = False
             frac = 0.0
             warnings.append(f"{source} -> {name}: translation unobservable: one pure rotation explains "
                             f"{obs['rotation_inlier_ratio']:.0%} of the {obs['num_inliers']} matched features (a "
                             "rotation about the camera centre, no motion, or a scene far away): this target gives no "
                             "depth and is left out of the depth's validity")
-        elif frac < MIN_VALID_FRACTION:
+        elif bool(usable[i]) and frac < MIN_VALID_FRACTION:
             warnings.append(f"{source} -> {name}: no usable parallax ({frac:.1%} of pixels reach "
                             f"{MIN_PARALLAX_DEG} deg): a copy of the source, a pure rotation or too short a baseline")
         per_target.append({"name": name, "valid_fraction": frac, "median_parallax_deg": med,

@@ -191,7 +191,10 @@ class TestKnownPoses:
                 f.write("\n".join(" ".join(f"{x:.17g}" for x in row) for row in M.tolist()) + "\n\n")
         return path
 
-    def test_file_and_array_set_poses_and_units(self, scene, checkpoint, model, tmp_path):
+    def test_file_and_array_set_poses_and_units(self, scene, checkpoint, model, tmp_path, monkeypatch):
+        # the untrained network's flow does not match the images (overlap 4-15%, fmnet.photometric), which would
+        # leave every target out of the validity; this test is about the poses' units, not the overlap check
+        monkeypatch.setattr("fmnet.pipeline.validity.MIN_OVERLAP", 0.0)
         T = scene["T"]
         opts = _options(scene, checkpoint)
         [from_file] = run_pipeline(scene["paths"], options=opts.replace(poses=self._write(tmp_path / "p.txt", T)),
