@@ -50,6 +50,8 @@ def main() -> None:
         "fmd-auto": lambda: AutoMethod(model, precision="fp32"),
         "auto-tri": lambda: AutoMethod(model, AutoConfig(depth="triangulation"), precision="fp32"),
         "auto-sweep": lambda: AutoMethod(model, AutoConfig(depth="sweep"), precision="fp32"),
+        "auto-netdepth": lambda: AutoMethod(model, AutoConfig(depth="network"), precision="fp32"),
+        "auto-agree": lambda: AutoMethod(model, AutoConfig(sweep_agree=0.25), precision="fp32"),
         "auto-nojoint": lambda: AutoMethod(model, AutoConfig(sources=("classic", "network")), precision="fp32"),
         "joint": lambda: AutoMethod(model, AutoConfig(sources=("joint", "network")), precision="fp32"),
         "classic": lambda: ClassicMethod(),

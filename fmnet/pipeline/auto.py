@@ -38,7 +38,8 @@ import torch
 import fmgeo
 
 __all__ = ["AutoConfig", "TargetPose", "AutoMethod", "auto_poses", "auto_job", "network_pass", "relative_scales",
-           "network_pose_confidence", "joint_pose", "POSE_SOURCES"]
+           "network_pose_confidence", "joint_pose", "sweep_fused_depth", "sweep_validity", "POSE_SOURCES",
+           "DEPTH_SOURCES"]
 
 log = logging.getLogger("fmnet.pipeline")
 
@@ -68,6 +69,8 @@ class AutoConfig:
             network size, along the chosen poses) where it is confident (textured, unique, photo-consistent),
             elsewhere the network's, put on the sweep's scale by the median ratio over the pixels both cover.
         min_parallax_deg: the parallax a triangulated pixel needs with ``depth = "triangulation"``.
+        sweep_agree: with ``depth = "sweep"``, take the sweep's depth only where it is within this relative
+            difference of the network's (None: wherever the sweep is confident).
     """
 
     sources: tuple[str, ...] = POSE_SOURCES
@@ -79,6 +82,7 @@ class AutoConfig:
     seed: int = 0
     depth: str = "sweep"
     min_parallax_deg: float = 1.0
+    sweep_agree: float | None = None
 
     def __post_init__(self) -> None:
         if self.depth not in DEPTH_SOURCES:
@@ -435,7 +439,7 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
                                                 precision=precision)
     config = config or AutoConfig()
     if config.depth == "sweep":
-        depth = sweep_fused_depth(depth, source_net, targets_net, K_net, T_out, records)
+        depth = sweep_fused_depth(depth, source_net, targets_net, K_net, T_out, records, agree=config.sweep_agree)
     if config.depth == "triangulation":
         d, ok = fmgeo.triangulate_depth(flows[:1].double(), K_net.double()[None], T_out[:1, :3, :3],
                                         T_out[:1, :3, 3], min_parallax_deg=config.min_parallax_deg)
@@ -448,7 +452,8 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
 
 def sweep_fused_depth(depth: torch.Tensor, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                       T: torch.Tensor, records: list[TargetPose] | None = None, max_ratio: float = 2.0,
-                      return_mask: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                      return_mask: bool = False, agree: float | None = None
+                      ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """The classic plane sweep's depth where it is confident, the network's elsewhere, on one scale.
 
     Args:
@@ -460,6 +465,8 @@ def sweep_fused_depth(depth: torch.Tensor, source: torch.Tensor, targets: torch.
         max_ratio: the network depth is rescaled to the sweep's only when their median ratio is within
             ``[1 / max_ratio, max_ratio]`` (else the sweep is distrusted and the network depth returned as is).
         return_mask: also return where the depth is the sweep's.
+        agree: if given, the sweep's depth is taken only where it is within this relative difference of the
+            (rescaled) network's, e.g. 0.25.
 
     Returns:
         ``(1, h, w)`` float32 (and the ``(1, h, w)`` bool mask of the sweep's pixels with ``return_mask``).
@@ -489,7 +496,34 @@ def sweep_fused_depth(depth: torch.Tensor, source: torch.Tensor, targets: torch.
     if not (1.0 / max_ratio <= ratio <= max_ratio):
         log.warning("the plane sweep's depth disagrees with the network's by %.2fx; kept the network's", ratio)
         return out(depth, none)
-    return out(torch.where(sweep > 0, sweep, d * ratio).float()[None], (sweep > 0)[None])
+    use = sweep > 0
+    if agree is not None:
+        use = use & ((sweep - d * ratio).abs() <= agree * d * ratio)
+    return out(torch.where(use, sweep, d * ratio).float()[None], use[None])
+
+
+def sweep_validity(valid: torch.Tensor, from_sweep: torch.Tensor, info: dict) -> torch.Tensor:
+    """The validity of a fused depth: the network's (parallax, overlap) or the plane sweep's pixels.
+
+    The sweep's pixels passed its own photometric checks (texture, uniqueness, matching cost) along the poses, so
+    they are valid wherever one target's translation is observable (``info["per_target"]`` of
+    :func:`fmnet.pipeline.source_validity`: ``translation_observable`` not False, not a copy of the source).
+
+    Args:
+        valid: ``(1, h, w)`` bool; ``from_sweep``: ``(1, h, w)`` bool.
+        info: the validity's entries.
+
+    Returns:
+        ``(1, h, w)`` bool.
+    """
+    per_target = info.get("per_target") or []
+    observable = any(t.get("translation_observable") is not False and not t.get("identical_to_source")
+                     for t in per_target) if per_target else True
+    if not observable:
+        return valid
+    out = valid | from_sweep.reshape(valid.shape)
+    info["valid_fraction_network"] = float(out.float().mean())
+    return out
 
 
 class AutoMethod:

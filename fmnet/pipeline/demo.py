@@ -19,7 +19,7 @@ import torch
 
 from fmnet.io import write_depth_npy, write_image, write_prediction
 from fmnet.io.visualize import color_from_inverse_depth, inverse_depth_range
-from fmnet.pipeline.auto import auto_job
+from fmnet.pipeline.auto import AutoConfig, auto_job, sweep_fused_depth, sweep_validity
 from fmnet.pipeline.predict import predict_views
 from fmnet.pipeline.resources import check_output_folder
 from fmnet.pipeline.validity import source_validity
@@ -142,13 +142,17 @@ def run_demo(model, out: str | os.PathLike | None = None, seed: int = DEFAULT_SE
         names = [f"target{i + 1}.png" for i in range(n)]
         bar.set_postfix_str(f"fmd-auto, {views} views")
         t0 = time.perf_counter()  # the default pipeline (fmd infer --poses auto): its files are the ones written
-        depth, flows, T, records = auto_job(model, source, targets, K)
+        depth, flows, T, records = auto_job(model, source, targets, K, config=AutoConfig(depth="network"))
+        from_sweep = torch.zeros_like(depth, dtype=torch.bool)
+        if records[0].source != "network":  # as fmd infer --depth fused
+            depth, from_sweep = sweep_fused_depth(depth, source, targets, K, T, records, return_mask=True)
         elapsed = time.perf_counter() - t0
         err = errors_against_truth(T[:, :3, :3], T[:, :3, 3], depth, R_gt, t_gt, depth_gt, flows=flows,
                                    flows_gt=sample["flow"][:n], flows_valid=sample["flow_valid"][:n])
         rows.append(dict(views=views, method="fmd-auto", time=elapsed,
                          note="poses: " + ", ".join(r.source for r in records), **err))
         valid, info, warnings = source_validity(flows, K, T, names, "source.png", source, targets)
+        valid = sweep_validity(valid, from_sweep, info)
         for entry, rec in zip(info["per_target"], records):
             entry.update(rec.to_dict())
         extras = {"gt_depth.npy": lambda path: write_depth_npy(path, depth_gt)}

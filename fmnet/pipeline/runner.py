@@ -22,7 +22,7 @@ import torch
 
 from fmgeo import rotation_error_deg, scale_intrinsics
 from fmnet.io import tensor_from_image, upsample_prediction, write_prediction
-from fmnet.pipeline.auto import auto_job, sweep_fused_depth
+from fmnet.pipeline.auto import auto_job, sweep_fused_depth, sweep_validity
 from fmnet.pipeline.camera import camera_from_spec, check_camera
 from fmnet.pipeline.jobs import FrameCache, Job, folder_names, make_jobs
 from fmnet.pipeline.options import DEFAULT_PIXELS, PipelineOptions
@@ -187,6 +187,8 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
         depth_from = {"plane_sweep": share, "network": 1.0 - share}
     valid, info, warnings = source_validity(flows, K_net, T, names, src.name, source_t, targets_t,
                                             originals=(src_full, tgt_full, K_full))
+    if "plane_sweep" in depth_from:  # the sweep's pixels passed its own photometric checks along an observable pose
+        valid = sweep_validity(valid, from_sweep, info)
     depth_full, flows_full, valid_full = upsample_prediction(depth, flows, valid, (W, H))
     R = T[:, :3, :3]
     angles = rotation_error_deg(R, torch.eye(3, dtype=R.dtype).expand_as(R))

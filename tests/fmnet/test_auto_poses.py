@@ -181,3 +181,19 @@ def test_sweep_fused_depth_takes_the_sweep_where_confident(scene):
     rel = ((fused.double() - gt).abs() / gt)[moved & (gt > 0)]
     flat_rel = ((flat.double() - gt).abs() / gt)[moved & (gt > 0)]
     assert float(rel.median()) < 0.05 and float(rel.median()) < 0.5 * float(flat_rel.median())
+
+
+def test_sweep_validity_adds_the_sweeps_pixels_only_along_an_observable_pose():
+    from fmnet.pipeline.auto import sweep_validity
+
+    valid = torch.zeros(1, 4, 4, dtype=torch.bool)
+    valid[0, 0] = True
+    sweep = torch.zeros(1, 4, 4, dtype=torch.bool)
+    sweep[0, 3] = True
+    info = {"per_target": [{"translation_observable": True, "identical_to_source": False}]}
+    out = sweep_validity(valid, sweep, info)
+    assert out[0, 0].all() and out[0, 3].all() and not out[0, 1:3].any()
+    unobservable = {"per_target": [{"translation_observable": False, "identical_to_source": False}]}
+    assert torch.equal(sweep_validity(valid, sweep, unobservable), valid)
+    copy = {"per_target": [{"translation_observable": None, "identical_to_source": True}]}
+    assert torch.equal(sweep_validity(valid, sweep, copy), valid)
