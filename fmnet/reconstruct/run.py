@@ -374,6 +374,8 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
             run.finish_last()
         except KeyboardInterrupt:
             interrupted = True
+        except (ValueError, RuntimeError) as exc:  # the last keyframe then has no depth; the rest stands
+            log.warning("the last keyframe's depth failed: %s", exc)
     kfs = run._posed_keyframes()
     if len(kfs) < 2:
         if interrupted:
@@ -392,14 +394,16 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
     points = np.zeros((0, 3), np.float32)
     colors = np.zeros((0, 3), np.uint8)
     fusion_stats: dict = {}
-    if not interrupted and all(k.has_depth for k in kfs):
+    with_depth = [i for i, k in enumerate(kfs) if k.has_depth]
+    if not interrupted and len(with_depth) >= 2:
         t0 = time.perf_counter()
 
-        def load(i: int):
-            kf = kfs[i]
-            return run._depth(kf) * scales[i], _uint8(run.read_image(kf.path))
+        def load(j: int):
+            i = with_depth[j]
+            return run._depth(kfs[i]) * scales[i], _uint8(run.read_image(kfs[i].path))
 
-        points, colors, fusion_stats = fuse_depth_maps(load, run.K, final, options.fusion)
+        points, colors, fusion_stats = fuse_depth_maps(load, run.K, final[with_depth], options.fusion)
+        fusion_stats["keyframes"] = [kfs[i].name for i in with_depth]
         run.timing["fuse_s"] = time.perf_counter() - t0
     mre = (float(ba.reconstruction.compute_mean_reprojection_error())
            if (ba is not None and ba.reconstruction.num_points3D() > 0) else float("nan"))

@@ -1,0 +1,119 @@
+"""The whole reconstruction on a tiny rendered sequence, with the shipped network at 160x128 (an untrained one gives
+flow that the pipeline rightly marks invalid everywhere)."""
+
+import json
+
+import numpy as np
+import pycolmap
+import pytest
+
+from fmnet.io import read_ply
+from fmnet.reconstruct import (KeyframeConfig, ReconstructOptions, evaluate_trajectory, read_trajectory,
+                               reconstruct)
+from fmnet.reconstruct import run as run_module
+
+
+def _options(K, **kw):
+    return ReconstructOptions(intrinsics=K, size=(160, 128), keyframes=KeyframeConfig(min_parallax=0.02),
+                              device="cpu", **kw)
+
+
+@pytest.fixture(scope="module")
+def result(sequence, tmp_path_factory):
+    paths, K, _, _ = sequence
+    out = tmp_path_factory.mktemp("rec") / "out"
+    frames = [paths[0], paths[0], *paths[1:3]]  # a repeated frame: skipped for its parallax
+    return reconstruct(frames, out=out, options=_options(K)), out
+
+
+def test_every_frame_is_a_keyframe_or_skipped_with_a_reason(result):
+    r, out = result
+    assert [f["status"] for f in r.frames] == ["keyframe", "skipped", "keyframe", "keyframe"]
+    assert "parallax" in r.frames[1]["reason"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["num_frames"] == 4 and summary["num_keyframes"] == 3 and not summary["interrupted"]
+    assert [f["name"] for f in summary["frames"]] == [f["name"] for f in r.frames]
+
+
+def test_trajectory_matches_the_ground_truth(result, sequence):
+    r, out = result
+    _, _, c2w, _ = sequence
+    stamps, T = read_trajectory(out / "trajectory.txt")
+    assert stamps.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(T, r.cam2world, atol=1e-6)
+    e = evaluate_trajectory(out / "trajectory.txt", (np.arange(6.0), c2w))
+    assert e.num_poses == 3
+    assert e.ate_rmse < 0.05 * e.gt_path_length  # the path is 0.3 m: a few millimetres of error
+    np.testing.assert_allclose(T[0], np.eye(4), atol=1e-9)  # world = the first keyframe's camera
+    assert np.linalg.norm(T[1, :3, 3]) == pytest.approx(1.0, rel=1e-6)  # unit = the first pair's distance
+
+
+def test_colmap_model_reads_back_with_its_reprojection_error(result):
+    r, out = result
+    rec = pycolmap.Reconstruction(str(out / "colmap"))
+    assert rec.num_reg_images() == 3 and rec.num_points3D() > 30
+    assert rec.compute_mean_reprojection_error() == pytest.approx(r.mean_reprojection_error, rel=1e-6)
+    assert r.mean_reprojection_error < 1.0
+    # its cameras are the trajectory's
+    img = rec.find_image_with_name("frame_002.png")
+    M = np.eye(4)
+    M[:3, :4] = img.cam_from_world().matrix()
+    np.testing.assert_allclose(np.linalg.inv(M), r.cam2world[2], atol=1e-6)
+
+
+def test_keyframe_depth_and_fused_cloud(result, sequence):
+    r, out = result
+    _, _, c2w, depths = sequence
+    for k in r.summary["keyframes"]:
+        d = np.load(out / k["folder"] / "depth.npy")
+        assert d.shape[-2:] == (120, 160) and (d > 0).any()
+    pts, cols = read_ply(out / "fused.ply")
+    assert len(pts) == len(r.points) > 100 and cols.shape == pts.shape
+    # the world is the first keyframe's camera: scaled to the true units, the cloud lies on the true surfaces
+    # (the camera centres are collinear here, so a Sim(3) fit of them would leave the roll about the line free)
+    c = r.cam2world[:, :3, 3]
+    s = np.linalg.norm(c2w[2, :3, 3] - c2w[0, :3, 3]) / np.linalg.norm(c[2] - c[0])
+    X = pts.astype(np.float64) * s
+    uv = X @ sequence[1].T
+    u, v = np.round(uv[:, 0] / uv[:, 2]).astype(int), np.round(uv[:, 1] / uv[:, 2]).astype(int)
+    inside = (X[:, 2] > 0) & (u >= 0) & (u < 160) & (v >= 0) & (v < 120)
+    rel = np.abs(X[inside, 2] - depths[0][v[inside], u[inside]]) / depths[0][v[inside], u[inside]]
+    # (the shipped network's depth is about 14% off here after the scale, as on 7-Scenes: docs/reconstruct.md)
+    assert inside.mean() > 0.5 and np.median(rel) < 0.2
+
+
+def test_ctrl_c_leaves_a_consistent_partial_result(sequence, tmp_path, monkeypatch):
+    paths, K, _, _ = sequence
+    real = run_module._Run.add_keyframe
+
+    def interrupt_third(self, index, *a, **kw):
+        if len(self.keyframes) == 2:
+            raise KeyboardInterrupt
+        return real(self, index, *a, **kw)
+
+    monkeypatch.setattr(run_module._Run, "add_keyframe", interrupt_third)
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct(paths[:4], out=tmp_path / "out", options=_options(K))
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["interrupted"] and summary["num_keyframes"] == 2
+    assert [f["status"] for f in summary["frames"]] == ["keyframe", "keyframe", "skipped", "skipped"]
+    assert all("interrupted" in f["reason"] for f in summary["frames"][2:])
+    stamps, _ = read_trajectory(tmp_path / "out" / "trajectory.txt")
+    assert len(stamps) == 2
+    assert pycolmap.Reconstruction(str(tmp_path / "out" / "colmap")).num_reg_images() == 2
+    assert not (tmp_path / "out" / "fused.ply").exists()
+
+
+def test_bad_inputs_fail_before_any_work(sequence, tmp_path):
+    paths, K, _, _ = sequence
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        reconstruct(paths[:1], options=_options(K))
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not an fmd reconstruct result"):
+        reconstruct(paths[:2], out=tmp_path / "other", options=_options(K))
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+    with pytest.raises(ValueError, match="--poses"):
+        ReconstructOptions(intrinsics=K, poses="sideways")
+    with pytest.raises(ValueError, match="--baseline"):
+        ReconstructOptions(intrinsics=K, baseline=-1.0)
