@@ -29,8 +29,8 @@ from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap
 from fmnet.reconstruct.fuse import fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeSelector
 from fmnet.reconstruct.options import ReconstructOptions, pipeline_poses
-from fmnet.reconstruct.outputs import (SUMMARY_KIND, check_output_folder, prepare_output_folder, write_json_atomic, write_model_atomic,
-                                       write_trajectory)
+from fmnet.reconstruct.outputs import (SUMMARY_KIND, check_output_folder, prepare_output_folder, write_json_atomic,
+                                       write_model_atomic, write_trajectory)
 from fmnet.reconstruct.refine import TrackBuilder, bundle_adjust
 from fmnet.reconstruct.trajectory_eval import frame_timestamp, umeyama_alignment
 
@@ -116,9 +116,7 @@ class _Run:
     """State of one reconstruction (what Ctrl-C must leave consistent)."""
 
     def __init__(self, paths: list[Path], out: Path | None, options: ReconstructOptions, model, progress: bool):
-        import torch
-
-        from fmnet.io import read_image_size
+        from fmnet.io import read_image, read_image_size
         from fmnet.pipeline import PipelineOptions, camera_from_spec, check_camera
 
         self.paths, self.out, self.options, self.progress = paths, out, options, progress
@@ -129,8 +127,6 @@ class _Run:
             if s != self.size:
                 raise ValueError(f"frame {str(p)!r} is {s[0]}x{s[1]}, the first frame {self.size[0]}x{self.size[1]}: "
                                  "all frames of a sequence must have one size")
-        from fmnet.io import read_image
-
         check_camera(self.K, cam_size, self.size, paths[0].name,
                      str(options.colmap if options.intrinsics is None else options.intrinsics))
         self.poses_value, self.poses_used = pipeline_poses(options.poses)
@@ -148,7 +144,6 @@ class _Run:
             model, _ = load_model(options.weights, device=resolve_device(options.device))
         self.model = model
         self.read_image = read_image
-        self.torch = torch
         self.selector = KeyframeSelector(options.keyframes, self.size[0])
         self.tracks = TrackBuilder(self.K, window=options.window)
         self.chain = ChainedTrajectory()
