@@ -135,7 +135,10 @@ class TestInferKnownPoses:
                      str(checkpoint), "--out", str(out), "--size", f"{SIZE[0]}x{SIZE[1]}", "--device", "cpu",
                      "--poses", str(poses), "--quiet"])
 
-    def test_pose_file_replaces_the_network_pose_and_sets_the_unit(self, scene, checkpoint, tmp_path):
+    def test_pose_file_replaces_the_network_pose_and_sets_the_unit(self, scene, checkpoint, tmp_path, monkeypatch):
+        # the untrained network's flow does not match the images (overlap below fmnet.photometric.MIN_OVERLAP),
+        # which would leave every target out of the validity; this test is not about the overlap check
+        monkeypatch.setattr("fmnet.pipeline.validity.MIN_OVERLAP", 0.0)
         T = scene["T"]
         assert self._infer(scene, checkpoint, tmp_path / "a", self._write(tmp_path / "p.txt", T)) == 0
         T2 = T.clone()

@@ -47,7 +47,10 @@ def _hidden(folder):
 
 
 class TestFullResolution:
-    def test_maps_camera_and_points_at_the_images_size(self, scene, checkpoint, tmp_path):
+    def test_maps_camera_and_points_at_the_images_size(self, scene, checkpoint, tmp_path, monkeypatch):
+        # the untrained network's flow does not match the images (overlap below fmnet.photometric.MIN_OVERLAP),
+        # which would leave every target out of the validity; this test is not about the overlap check
+        monkeypatch.setattr("fmnet.pipeline.validity.MIN_OVERLAP", 0.0)
         assert _infer(scene, checkpoint, tmp_path) == 0
         out = tmp_path / "frame00"
         W, H = DISK
