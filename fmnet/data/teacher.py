@@ -351,8 +351,9 @@ class TeacherDataset(Dataset):
         if where == "frames":
             keep, record = split_groups(net, float(s.get("val_fraction", val_fraction)), self.split)
         else:
-            keep, record = list(range(len(net))), {seq: {"frames": len(f), "groups": sum(g[0] == seq for g in net.groups)}
-                                                    for seq, f in net.sequences.items()}
+            keep = list(range(len(net)))
+            record = {seq: {"frames": len(f), "groups": sum(g[0] == seq for g in net.groups)}
+                      for seq, f in net.sequences.items()}
         self.split_record[name] = {"split": where, "format": s["format"], "path": str(path), "options": opts,
                                    "sequences": record, "groups": len(keep)}
         if not teach:
