@@ -36,6 +36,7 @@ _LAZY = {
     "InputPadder": "fmnet.padding",
     "PoseHead": "fmnet.pose_head",
     "FeaturePyramid": "fmnet.pyramid",
+    "ReconstructOptions": "fmnet.reconstruct",
 }
 
 __all__ = [
@@ -75,6 +76,10 @@ _PIPELINE = ("run_pipeline", "iter_pipeline", "PipelineOptions", "SourceResult",
 
 
 def __getattr__(name: str):
+    if name == "reconstruct":  # the subpackage (fmnet.reconstruct.reconstruct(...)), imported when first used
+        import importlib
+
+        return importlib.import_module("fmnet.reconstruct")
     if name in _LAZY or name in _PIPELINE:
         import importlib
 

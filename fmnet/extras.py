@@ -32,6 +32,7 @@ EXTRAS: Dict[str, Tuple[Tuple[str, str], ...]] = {
     "train": (("cv2", "opencv-python-headless"), ("PIL", "pillow"), ("pycolmap", "pycolmap"), ("h5py", "h5py"),
               ("lz4", "lz4"), ("skimage", "scikit-image"), ("tensorboard", "tensorboard")),
     "export": (("onnx", "onnx"), ("onnxruntime", "onnxruntime")),
+    "viewer": (("viser", "viser"), ("trimesh", "trimesh")),
 }
 
 
