@@ -20,9 +20,9 @@ demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
 test: $(STAMP) typecheck
-	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
-	# the heavy cases, marked slow (the shipped network's ONNX export, ...): a second call, so CI (make test) runs them
-	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m slow --durations=5
+	# everything, the heavy cases marked slow (the shipped network's ONNX export, ...) included: one call, so the slow
+	# ones run beside the others on the second worker (a plain pytest run leaves them out: pyproject's addopts)
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "slow or not slow" --durations=15
 
 # the suite without the slow group (what a change's author runs between edits)
 test-fast: $(STAMP)

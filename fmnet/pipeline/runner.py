@@ -128,7 +128,8 @@ def _prepare(images, out, options: PipelineOptions, model) -> _Plan:
     jobs = make_jobs(images, source=options.source, sequence=options.sequence,
                      neighbours=options.targets_per_source, pattern=options.glob)
     # every input is checked before the model loads: the camera, every image, the poses, the output folder
-    K_disk, cam_size = camera_from_spec(options.intrinsics, options.colmap, image_name=jobs[0][0].name)
+    K_disk, cam_size = camera_from_spec(options.intrinsics, options.colmap, image_name=jobs[0][0].name,
+                                        image_names=list(dict.fromkeys(p.name for s, ts in jobs for p in (s, *ts))))
     device = resolve_device(options.device) if model is None else next(model.parameters()).device
     train_size = network_size_for(options.weights)
     pixels = train_size[0] * train_size[1] if train_size else DEFAULT_PIXELS
