@@ -162,6 +162,23 @@ def check_intrinsics(K: object, name: str = "K", *, batched: Optional[bool] = Tr
     return K
 
 
+def check_flow_and_intrinsics(flow: object, K: object) -> tuple[int, int, int]:
+    """Check a ``(B, 2, H, W)`` flow and its ``(B, 3, 3)`` intrinsics; return ``(B, H, W)``.
+
+    Raises:
+        ValueError: a flow or ``K`` of another shape, or a ``K`` that :func:`check_intrinsics` refuses.
+    """
+    if not isinstance(flow, torch.Tensor) or flow.dim() != 4 or flow.shape[1] != 2:
+        got = tuple(flow.shape) if isinstance(flow, torch.Tensor) else type(flow).__name__
+        raise ValueError(f"flow must be (B, 2, H, W), got {got}")
+    B, _, H, W = flow.shape
+    if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
+        got = tuple(K.shape) if isinstance(K, torch.Tensor) else type(K).__name__
+        raise ValueError(f"K must be (B, 3, 3) = ({B}, 3, 3), got {got}")
+    check_intrinsics(K, "K")
+    return int(B), int(H), int(W)
+
+
 def check_rotation(R: object, name: str = "R", shape: Sequence[Dim] = ("B", 3, 3), atol: float = 1e-3) -> None:
     """Check that ``R`` holds rotation matrices (orthonormal, det +1) within ``atol``."""
     check_tensor(R, name, shape)

@@ -38,7 +38,7 @@ from typing import List, Optional
 
 import torch
 
-from fmgeo._checks import check_intrinsics
+from fmgeo._checks import check_flow_and_intrinsics
 from fmgeo.camera import pixel_grid
 from fmgeo.rotation_only import rotation_from_correspondences, rotation_transfer_error
 
@@ -267,14 +267,7 @@ def degeneracy_from_flow(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t
     Returns:
         :class:`TwoViewDegeneracy`.
     """
-    if not isinstance(flow, torch.Tensor) or flow.dim() != 4 or flow.shape[1] != 2:
-        got = tuple(flow.shape) if isinstance(flow, torch.Tensor) else type(flow).__name__
-        raise ValueError(f"flow must be (B, 2, H, W), got {got}")
-    B, _, H, W = flow.shape
-    if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
-        got = tuple(K.shape) if isinstance(K, torch.Tensor) else type(K).__name__
-        raise ValueError(f"K must be (B, 3, 3) = ({B}, 3, 3), got {got}")
-    check_intrinsics(K, "K")
+    B, H, W = check_flow_and_intrinsics(flow, K)
     if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != (B, 1, H, W)):
         got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
         raise ValueError(f"weights must be (B, 1, H, W) = ({B}, 1, {H}, {W}), got {got}")

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Literal, Optional, Tuple, Union, overload
 
 import torch
 
-from fmgeo._checks import check_intrinsics
+from fmgeo._checks import check_flow_and_intrinsics
 from fmgeo._ops import cross, vector_norm
 from fmgeo.camera import pixel_grid
 
@@ -513,14 +513,7 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``; with ``return_degeneracy``,
         ``(R, t, degeneracy)`` with a :class:`fmgeo.TwoViewDegeneracy` (``degenerate (B,)``, ``kind``).
     """
-    if not isinstance(flow, torch.Tensor) or flow.dim() != 4 or flow.shape[1] != 2:
-        got = tuple(flow.shape) if isinstance(flow, torch.Tensor) else type(flow).__name__
-        raise ValueError(f"flow must be (B, 2, H, W), got {got}")
-    B, _, H, W = flow.shape
-    if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
-        got = tuple(K.shape) if isinstance(K, torch.Tensor) else type(K).__name__
-        raise ValueError(f"K must be (B, 3, 3) = ({B}, 3, 3), got {got}")
-    check_intrinsics(K, "K")
+    B, H, W = check_flow_and_intrinsics(flow, K)
     if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
         raise ValueError(f"stride must be an int >= 1, got {stride!r}")
     if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != (B, 1, H, W)):

@@ -78,6 +78,7 @@ __all__ = [
     "PENALTY_DEG",
     "ENTRY_POINT_GROUP",
     "FMDMethod",
+    "check_sample_images",
     "TrivialMethod",
     "check_method_output",
     "check_method_signature",
@@ -126,6 +127,19 @@ def _method_errors() -> tuple[type[BaseException], ...]:
 _METHOD_ERRORS = _method_errors()
 
 
+def check_sample_images(source: torch.Tensor, targets: torch.Tensor) -> None:
+    """A method's image arguments: ``source (3, H, W)`` and ``targets (N, 3, H, W)`` of its size.
+
+    Raises:
+        ValueError: another shape, naming it.
+    """
+    if source.ndim != 3 or source.shape[0] != 3:
+        raise ValueError(f"source must be (3, H, W), got {tuple(source.shape)}")
+    if targets.ndim != 4 or targets.shape[1:] != source.shape:
+        raise ValueError(f"targets must be (N, 3, H, W) matching source {tuple(source.shape)}, got "
+                         f"{tuple(targets.shape)}")
+
+
 class FMDMethod:
     """The FMD network as an evaluation method.
 
@@ -154,11 +168,7 @@ class FMDMethod:
 
     def __call__(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                  T_tgt_src: torch.Tensor | None = None) -> dict:
-        if source.ndim != 3 or source.shape[0] != 3:
-            raise ValueError(f"source must be (3, H, W), got {tuple(source.shape)}")
-        if targets.ndim != 4 or targets.shape[1:] != source.shape:
-            raise ValueError(f"targets must be (N, 3, H, W) matching source {tuple(source.shape)}, got "
-                             f"{tuple(targets.shape)}")
+        check_sample_images(source, targets)
         if K.shape != (3, 3):
             raise ValueError(f"K must be (3, 3), got {tuple(K.shape)}")
         if self.uses_gt_pose and (T_tgt_src is None or tuple(T_tgt_src.shape) != (targets.shape[0], 4, 4)):
@@ -219,11 +229,7 @@ class TrivialMethod:
         self.depth = float(depth)
 
     def __call__(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor) -> dict:
-        if source.ndim != 3 or source.shape[0] != 3:
-            raise ValueError(f"source must be (3, H, W), got {tuple(source.shape)}")
-        if targets.ndim != 4 or targets.shape[1:] != source.shape:
-            raise ValueError(f"targets must be (N, 3, H, W) matching source {tuple(source.shape)}, got "
-                             f"{tuple(targets.shape)}")
+        check_sample_images(source, targets)
         n, (H, W) = int(targets.shape[0]), source.shape[-2:]
         return {"R": torch.eye(3).repeat(n, 1, 1), "t": torch.tensor([0.0, 0.0, -1.0]).repeat(n, 1),
                 "depth": torch.full((H, W), self.depth), "failed": False, "info": {}}

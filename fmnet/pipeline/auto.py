@@ -547,11 +547,9 @@ class AutoMethod:
         self.precision = precision
 
     def __call__(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor) -> dict:
-        if source.ndim != 3 or source.shape[0] != 3:
-            raise ValueError(f"source must be (3, H, W), got {tuple(source.shape)}")
-        if targets.ndim != 4 or targets.shape[1:] != source.shape:
-            raise ValueError(f"targets must be (N, 3, H, W) matching source {tuple(source.shape)}, got "
-                             f"{tuple(targets.shape)}")
+        from fmnet.evaluate import check_sample_images
+
+        check_sample_images(source, targets)
         was_training = self.model.training
         self.model.eval()
         try:
