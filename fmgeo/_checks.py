@@ -162,6 +162,28 @@ def check_intrinsics(K: object, name: str = "K", *, batched: Optional[bool] = Tr
     return K
 
 
+def check_correspondences(x1: object, x2: object, weights: object, least: int,
+                          needs: str = "need") -> None:
+    """Check calibrated correspondences ``x1, x2 (B, N, 2)`` (float, same shape, ``N >= least``) and their optional
+    ``weights (B, N)``; ``needs`` starts the message of too few points (``"the 8-point solve needs"``).
+
+    Raises:
+        ValueError: naming the argument and its shape.
+    """
+    for name, x in (("x1", x1), ("x2", x2)):
+        if not isinstance(x, torch.Tensor) or x.dim() != 3 or x.shape[-1] != 2 or not x.is_floating_point():
+            got: object = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
+            raise ValueError(f"{name} must be a (B, N, 2) float tensor of calibrated points, got {got}")
+    assert isinstance(x1, torch.Tensor) and isinstance(x2, torch.Tensor)
+    if x1.shape != x2.shape:
+        raise ValueError(f"x1 and x2 must have the same shape, got {tuple(x1.shape)} and {tuple(x2.shape)}")
+    if x1.shape[1] < least:
+        raise ValueError(f"{needs} at least {least} correspondences, got N = {x1.shape[1]}")
+    if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != tuple(x1.shape[:2])):
+        got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
+        raise ValueError(f"weights must be (B, N) = {tuple(x1.shape[:2])}, got {got}")
+
+
 def check_flow_and_intrinsics(flow: object, K: object) -> tuple[int, int, int]:
     """Check a ``(B, 2, H, W)`` flow and its ``(B, 3, 3)`` intrinsics; return ``(B, H, W)``.
 

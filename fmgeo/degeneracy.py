@@ -38,7 +38,7 @@ from typing import List, Optional
 
 import torch
 
-from fmgeo._checks import check_flow_and_intrinsics
+from fmgeo._checks import check_correspondences, check_flow_and_intrinsics
 from fmgeo.camera import pixel_grid
 from fmgeo.rotation_only import rotation_from_correspondences, rotation_transfer_error
 
@@ -70,20 +70,6 @@ class TwoViewDegeneracy:
     essential_inliers: torch.Tensor
     homography_ratio: torch.Tensor
     rotation_ratio: torch.Tensor
-
-
-def _check_pts(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor], least: int) -> None:
-    for name, x in (("x1", x1), ("x2", x2)):
-        if not isinstance(x, torch.Tensor) or x.dim() != 3 or x.shape[-1] != 2 or not x.is_floating_point():
-            got: object = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
-            raise ValueError(f"{name} must be a (B, N, 2) float tensor of calibrated points, got {got}")
-    if x1.shape != x2.shape:
-        raise ValueError(f"x1 and x2 must have the same shape, got {tuple(x1.shape)} and {tuple(x2.shape)}")
-    if x1.shape[1] < least:
-        raise ValueError(f"need at least {least} correspondences, got N = {x1.shape[1]}")
-    if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != tuple(x1.shape[:2])):
-        got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
-        raise ValueError(f"weights must be (B, N) = {tuple(x1.shape[:2])}, got {got}")
 
 
 def _normalizer(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -147,7 +133,7 @@ def homography_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights:
     Returns:
         ``(B, 3, 3)`` float64 homography, Frobenius norm 1.
     """
-    _check_pts(x1, x2, weights, 4)
+    check_correspondences(x1, x2, weights, 4)
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     a, b = x1.double(), x2.double()
@@ -203,7 +189,7 @@ def two_view_degeneracy(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
         :class:`TwoViewDegeneracy`. A pair with no essential inliers at all (nothing fits) is ``"none"`` with a
         ratio of 0: that is a failed solve, not a degenerate one.
     """
-    _check_pts(x1, x2, weights, 8)
+    check_correspondences(x1, x2, weights, 8)
     B = x1.shape[0]
     for name, x, shape in (("R", R, (B, 3, 3)), ("t", t, (B, 3))):
         if not isinstance(x, torch.Tensor) or tuple(x.shape) != shape:

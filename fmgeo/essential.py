@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Literal, Optional, Tuple, Union, overload
 
 import torch
 
-from fmgeo._checks import check_flow_and_intrinsics
+from fmgeo._checks import check_correspondences, check_flow_and_intrinsics
 from fmgeo._ops import cross, vector_norm
 from fmgeo.camera import pixel_grid
 
@@ -146,7 +146,7 @@ def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
     Returns:
         refined ``R (B, 3, 3)`` and unit ``t (B, 3)`` (float64 inside, the dtype of ``x1`` out).
     """
-    _check_points(x1, x2, weights)
+    check_correspondences(x1, x2, weights, 8, "the 8-point solve needs")
     dtype = x1.dtype
     with torch.autocast(device_type=x1.device.type, enabled=False):
         h1, h2, w = _points_cf(x1, x2, weights)
@@ -223,20 +223,6 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
                        dim=-1).reshape(*v.shape[:-1], 3, 3)
 
 
-def _check_points(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor]) -> None:
-    for name, x in (("x1", x1), ("x2", x2)):
-        if not isinstance(x, torch.Tensor) or x.dim() != 3 or x.shape[-1] != 2 or not x.is_floating_point():
-            got: object = f"{tuple(x.shape)} {x.dtype}" if isinstance(x, torch.Tensor) else type(x).__name__
-            raise ValueError(f"{name} must be a (B, N, 2) float tensor of calibrated points, got {got}")
-    if x1.shape != x2.shape:
-        raise ValueError(f"x1 and x2 must have the same shape, got {tuple(x1.shape)} and {tuple(x2.shape)}")
-    if x1.shape[1] < 8:
-        raise ValueError(f"the 8-point solve needs at least 8 correspondences, got N = {x1.shape[1]}")
-    if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != tuple(x1.shape[:2])):
-        got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
-        raise ValueError(f"weights must be (B, N) = {tuple(x1.shape[:2])}, got {got}")
-
-
 def _points_cf(x1: torch.Tensor, x2: torch.Tensor,
                weights: Optional[torch.Tensor]) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """float64 homogeneous ``(B, 3, N)`` points and non-negative ``(B, N)`` weights (all 1 when None)."""
@@ -247,7 +233,7 @@ def _points_cf(x1: torch.Tensor, x2: torch.Tensor,
 
 def _check_solve(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor], iterations: int,
                  sigma: float | torch.Tensor) -> None:
-    _check_points(x1, x2, weights)
+    check_correspondences(x1, x2, weights, 8, "the 8-point solve needs")
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     _check_sigma(sigma, x1.shape[0])
@@ -384,7 +370,7 @@ def motion_from_essential(E: torch.Tensor, x1: torch.Tensor, x2: torch.Tensor,
     Returns:
         ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``.
     """
-    _check_points(x1, x2, weights)
+    check_correspondences(x1, x2, weights, 8, "the 8-point solve needs")
     if not isinstance(E, torch.Tensor) or E.dim() != 3 or E.shape[-2:] != (3, 3) or E.shape[0] != x1.shape[0]:
         got = tuple(E.shape) if isinstance(E, torch.Tensor) else type(E).__name__
         raise ValueError(f"E must be (B, 3, 3) with B = {x1.shape[0]}, got {got}")

@@ -104,8 +104,8 @@ def save_checkpoint(model: nn.Module, path: str | os.PathLike, extra: dict | Non
 def check_device(device: str | torch.device) -> torch.device:
     """The ``torch.device`` of ``device``, checked to exist on this machine before anything is read onto it.
 
-    Without this check, ``torch.load(map_location="cuda")`` on a machine without CUDA fails with a long
-    ``RuntimeError`` that reads as if the file were broken.
+    Without this check, reading a checkpoint onto ``"cuda"`` (``map_location``) on a machine without CUDA fails
+    with a long ``RuntimeError`` that reads as if the file were broken.
 
     Args:
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"mps"`` or a ``torch.device``.

@@ -4,21 +4,12 @@ from __future__ import annotations
 
 import json
 
-import pytest
-import torch
-
-import fmnet
 from fmnet.cli import main
 from fmnet.cli._evalcommon import METHODS, build_methods
 from fmnet.pipeline.auto import AutoMethod
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
-    fmnet.FMD(fmnet.FMDConfig.small()).save(path)
-    return path
+# checkpoint: the untrained small FMD of tests/conftest.py
 
 
 def test_registered_and_built(checkpoint):
