@@ -124,10 +124,9 @@ class TargetPose:
 
 
 def _pose_matrix(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    T = torch.eye(4, dtype=torch.float64)
-    t = t.detach().double().reshape(3)
-    T[:3, :3], T[:3, 3] = R.detach().double().reshape(3, 3), t / t.norm().clamp_min(1e-12)
-    return T
+    """``(4, 4)`` float64 ``T_tgt_src`` of ``R`` and the direction of ``t``."""
+    t = t.detach().double().reshape(1, 3)
+    return fmgeo.pose_from_rt(R.detach().double().reshape(1, 3, 3), t / t.norm().clamp_min(1e-12))[0]
 
 
 def network_pose_confidence(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
@@ -144,15 +143,10 @@ def network_pose_confidence(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor
     Returns:
         ``(inliers, points)``.
     """
-    H, W = flow.shape[-2:]
-    step = max(1, int(math.sqrt(H * W / max_points)))
-    grid = fmgeo.pixel_grid(H, W, dtype=torch.float64)[0][:, ::step, ::step].reshape(2, -1)
-    f = flow.detach().double().cpu()[:, ::step, ::step].reshape(2, -1)
-    x1, x2 = grid.T, (grid + f).T
-    inside = (x2[:, 0] >= 0) & (x2[:, 0] <= W - 1) & (x2[:, 1] >= 0) & (x2[:, 1] <= H - 1) & torch.isfinite(x2).all(1)
-    x1, x2 = x1[inside], x2[inside]
-    if len(x1) == 0:
+    p1, p2 = _flow_correspondences(flow, K, K, max_points)
+    if len(p1) == 0:
         return 0, 0
+    x1, x2 = torch.from_numpy(p1), torch.from_numpy(p2)
     Kd = K.detach().double().cpu().reshape(1, 3, 3)
     F = fmgeo.fundamental_from_pose(Kd, Kd, R.detach().double().cpu().reshape(1, 3, 3),
                                     t.detach().double().cpu().reshape(1, 3))
