@@ -36,7 +36,7 @@ _PREFIXES = ("module.", "_orig_mod.")
 log = logging.getLogger(__name__)
 # Config fields that add no parameters: weights trained with one value load into a network with another.
 PARAMETER_FREE_FIELDS = ("flow.pose_refine_steps", "flow.pose_max_points", "flow.project_flow",
-                         "flow.pose_eval_refine")
+                         "flow.pose_eval_refine", "flow.pose_passes")
 
 
 def unwrap_model(model: nn.Module) -> nn.Module:

@@ -73,6 +73,11 @@ class FlowMotionConfig:
             same lattice (along and across the lines' direction) around the unprojected flow, so the finer flow,
             and the pose solved from it, can leave a wrong coarser pose. Parameter-free (weights load either way;
             trained weights expect the setting they were trained with).
+        pose_passes: passes over the epipolar levels (issue 21, item 2). 1 = the paper. With ``K > 1`` the
+            epipolar levels (2 and 1 with ``pose_levels = (3, 2, 1)``) run again from the same level-3 flow, their
+            cost volumes sampled along the epipolar lines of the previous pass's level-1 pose (solved from the
+            finest flow) instead of the level-3 pose, so a pose the finer flow corrects can correct the search.
+            Parameter-free (weights load either way); costs about one more pass of levels 2-1 each.
     """
 
     pyramid_channels: tuple[int, ...] = (16, 32, 64, 96, 128)
@@ -98,8 +103,11 @@ class FlowMotionConfig:
     pose_max_points: int = 4096
     project_flow: bool = True
     pose_eval_refine: str = "all"
+    pose_passes: int = 1
 
     def __post_init__(self) -> None:
+        if isinstance(self.pose_passes, bool) or not isinstance(self.pose_passes, int) or not 1 <= self.pose_passes <= 8:
+            raise ValueError(f"FlowMotionConfig.pose_passes must be an int in 1..8, got {self.pose_passes!r}")
         if not isinstance(self.project_flow, bool):
             raise ValueError(f"FlowMotionConfig.project_flow must be a bool, got {self.project_flow!r}")
         if isinstance(self.pose_max_points, bool) or not isinstance(self.pose_max_points, int) or self.pose_max_points < 0:

@@ -121,7 +121,9 @@ class FlowMotionNet(nn.Module):
             dict with ``flows`` (5 tensors, level 5 -> 1, ``(B, N, 2, H / 2**l, W / 2**l)``), ``rotations`` and
             ``translations`` (one ``(B, N, 3)`` per pose level, coarse to fine: network outputs), ``R``
             ``(B, N, 3, 3)`` and ``t`` ``(B, N, 3)`` (level-1 pose with the known poses substituted) and
-            ``features`` ``(B*N, C, H / 2, W / 2)`` (level-1 estimator features).
+            ``features`` ``(B*N, C, H / 2, W / 2)`` (level-1 estimator features). With
+            ``config.flow.pose_passes = K > 1`` the epipolar levels run ``K`` times, each further pass from the same
+            coarser flow along the finest pose of the pass before; the outputs of those levels are the last pass's.
         """
         B, N = targets.shape[:2]
         M = B * N
@@ -142,12 +144,16 @@ class FlowMotionNet(nn.Module):
                 return R, t
             return (torch.where(known[:, None, None], R_known, R), torch.where(known[:, None], t_known, t))
 
-        flows: list[torch.Tensor] = []
-        rotations: list[torch.Tensor] = []
-        translations: list[torch.Tensor] = []
-        pose: tuple[torch.Tensor, torch.Tensor] | None = None  # (R, t) used for sampling, (M, 3, 3), (M, 3)
-        flow = upfeat = feats = None
-        for level in range(5, 0, -1):
+        flows: dict[int, torch.Tensor] = {}
+        rotations: dict[int, torch.Tensor] = {}
+        translations: dict[int, torch.Tensor] = {}
+        feats: torch.Tensor | None = None
+
+        def run_level(level: int, flow: torch.Tensor | None, upfeat: torch.Tensor | None,
+                      pose: tuple[torch.Tensor, torch.Tensor] | None):
+            """One level: cost volume around the upsampled coarser flow (along the epipolar lines of ``pose``
+            at an epipolar level), the flow estimator and, at a pose level, the pose head."""
+            nonlocal feats
             fs = f_src[level - 1]
             fs = fs.unsqueeze(1).expand(B, N, *fs.shape[1:]).reshape(M, *fs.shape[1:])
             ft = f_tgt[level - 1]
@@ -176,7 +182,7 @@ class FlowMotionNet(nn.Module):
                     cost = fmgeo.window_cost_volume(fs_c, ft_c, flow_init, self.config.flow.window_radius)
             with record_function("fmd.estimator"):
                 flow, feats, upfeat = self.estimators[str(level)](cost, fs, flow_init, upfeat)
-            flows.append(flow.reshape(B, N, 2, h, w))
+            flows[level] = flow.reshape(B, N, 2, h, w)
             if level in self.pose_levels:
                 R_solved = None
                 with record_function("fmd.pose_head"):
@@ -187,14 +193,30 @@ class FlowMotionNet(nn.Module):
                     else:
                         coords = calibrated_correspondences(flow, K_l)
                         r, t = head(feats, coords)
-                rotations.append(r.reshape(B, N, 3))
-                translations.append(t.reshape(B, N, 3))
+                rotations[level] = r.reshape(B, N, 3)
+                translations[level] = t.reshape(B, N, 3)
                 pose = used_pose(r, t, R_solved)
+            return flow, upfeat, pose
+
+        flow: torch.Tensor | None = None
+        upfeat: torch.Tensor | None = None
+        pose: tuple[torch.Tensor, torch.Tensor] | None = None  # (R, t) used for sampling, (M, 3, 3), (M, 3)
+        first_epipolar = max(self.epipolar_levels, default=0)
+        resume: tuple[torch.Tensor | None, torch.Tensor | None] = (None, None)
+        for level in range(5, 0, -1):
+            if level == first_epipolar:
+                resume = (flow, upfeat)
+            flow, upfeat, pose = run_level(level, flow, upfeat, pose)
+        # further passes: the epipolar levels again, from the same coarser flow, along the finest pose so far
+        for _ in range(1, self.config.flow.pose_passes if first_epipolar else 1):
+            flow, upfeat = resume
+            for level in range(first_epipolar, 0, -1):
+                flow, upfeat, pose = run_level(level, flow, upfeat, pose)
         assert pose is not None and feats is not None
         return {
-            "flows": flows,
-            "rotations": rotations,
-            "translations": translations,
+            "flows": [flows[lv] for lv in range(5, 0, -1)],
+            "rotations": [rotations[lv] for lv in self.pose_levels],
+            "translations": [translations[lv] for lv in self.pose_levels],
             "R": pose[0].reshape(B, N, 3, 3),
             "t": pose[1].reshape(B, N, 3),
             "features": feats,

@@ -70,6 +70,29 @@ def warp_by_flow(image: torch.Tensor, flow: torch.Tensor) -> tuple[torch.Tensor,
     return warped, inside & torch.isfinite(pos).all(1, keepdim=True)
 
 
+def _box_mean(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Mean over the ``(2 radius + 1)^2`` box around every pixel, of the pixels inside the image
+    (``avg_pool2d(x, k, 1, radius, count_include_pad=False)``), from an integral image in float64: four reads per
+    pixel instead of ``k^2``.
+
+    Args:
+        x: ``(B, C, H, W)``.
+        radius: box radius.
+
+    Returns:
+        ``(B, C, H, W)`` in ``x``'s dtype.
+    """
+    k = 2 * radius + 1
+    H, W = x.shape[-2:]
+
+    def box_sum(v: torch.Tensor) -> torch.Tensor:
+        S = F.pad(v, (radius + 1, radius, radius + 1, radius)).cumsum(-1).cumsum(-2)
+        return S[..., k:, k:] - S[..., :-k, k:] - S[..., k:, :-k] + S[..., :-k, :-k]
+
+    count = box_sum(torch.ones(1, 1, H, W, dtype=torch.float64, device=x.device))
+    return (box_sum(x.double()) / count).to(x.dtype)
+
+
 def patch_ncc(a: torch.Tensor, b: torch.Tensor, radius: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
     """Normalised cross-correlation of the ``(2 radius + 1)^2`` patches around every pixel of two grey images.
 
@@ -81,14 +104,10 @@ def patch_ncc(a: torch.Tensor, b: torch.Tensor, radius: int = 3) -> tuple[torch.
         ``(ncc (B, 1, H, W) in [-1, 1], textured (B, 1, H, W) bool)``: ``ncc`` is 0 where either patch has (almost)
         no variance (``textured`` False there).
     """
-    k = 2 * radius + 1
-
-    def mean(x: torch.Tensor) -> torch.Tensor:
-        return F.avg_pool2d(x, k, 1, radius, count_include_pad=False)
-
-    ma, mb = mean(a), mean(b)
-    va, vb = mean(a * a) - ma * ma, mean(b * b) - mb * mb
-    cov = mean(a * b) - ma * mb
+    ma, mb, maa, mbb, mab = _box_mean(torch.cat([a, b, a * a, b * b, a * b], dim=1), radius).unbind(1)
+    ma, mb = ma[:, None], mb[:, None]
+    va, vb = maa[:, None] - ma * ma, mbb[:, None] - mb * mb
+    cov = mab[:, None] - ma * mb
     textured = (va > _MIN_VAR) & (vb > _MIN_VAR)
     ncc = torch.where(textured, cov / (va * vb).clamp_min(1e-12).sqrt(), torch.zeros_like(cov)).clamp(-1.0, 1.0)
     return ncc, textured
@@ -153,8 +172,11 @@ def rotation_photometric_ratio(source: torch.Tensor, target: torch.Tensor, flow:
         stride = max(1, math.ceil(math.sqrt(H * W / max_points)))
         sel = torch.zeros(H, W, dtype=torch.bool, device=f.device)
         sel[::stride, ::stride] = True
-        w = (inside[:, 0] & sel).flatten(1).double()
-        R = fmgeo.rotation_from_correspondences(x1, x2, w)
+        # only the strided pixels enter the fit (the others would have weight 0: the same rotation, without
+        # sorting every pixel's error in the robust scale)
+        idx = sel.flatten().nonzero()[:, 0]
+        w = inside[:, 0].flatten(1)[:, idx].double()
+        R = fmgeo.rotation_from_correspondences(x1[:, idx], x2[:, idx], w)
         p = Kd @ R @ Kinv @ hom
         rot_flow = (p[:, :2] / p[:, 2:].where(p[:, 2:].abs() > 1e-12, torch.full_like(p[:, 2:], 1e-12))
                     - hom[:, :2]).reshape(B, 2, H, W)

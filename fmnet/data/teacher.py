@@ -67,7 +67,21 @@ DEFAULT_TEACHER_SOURCES: Tuple[Dict[str, Any], ...] = (
     {"name": "scannet", "format": "scannet", "path": "scannet_demo", "split": "train"},
 )
 
-_SOURCE_KEYS = {"name", "format", "path", "options", "val_options", "split", "val_fraction"}
+_SOURCE_KEYS = {"name", "format", "path", "options", "val_options", "split", "val_fraction", "size"}
+
+
+def _parse_size(value: Any, what: str) -> Tuple[int, int]:
+    """``"WxH"`` or ``(W, H)`` -> ``(W, H)``, multiples of 32 (the network's input sizes)."""
+    try:
+        if isinstance(value, str):
+            w, h = (int(v) for v in value.lower().split("x"))
+        else:
+            w, h = (int(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"teacher: {what}: expected a size 'WxH' such as '320x96', got {value!r}") from None
+    if w <= 0 or h <= 0 or w % 32 or h % 32:
+        raise ValueError(f"teacher: {what}: width and height must be positive multiples of 32, got {w}x{h}")
+    return w, h
 
 
 def default_teacher_cache() -> Path:
@@ -264,19 +278,25 @@ class TeacherDataset(Dataset):
         path: root the sources' relative paths are resolved against (e.g. ``/work/shared/data/real``).
         num_views: views per sample; 2 for ``labels = "teacher"`` (the teacher labels pairs).
         size: network size ``(W, H)``.
-        sources: list of ``{name, format, path, options, val_options, split, val_fraction}`` tables (``format``
-            one of the posed-frame loaders or ``folder``; ``options`` their keyword arguments, e.g. ``gap``;
-            ``val_options`` replace them for the validation part; ``split`` = ``frames`` (default), ``train`` or
-            ``val``); default :data:`DEFAULT_TEACHER_SOURCES`.
+        sources: list of ``{name, format, path, options, val_options, split, val_fraction, size}`` tables
+            (``format`` one of the posed-frame loaders or ``folder``; ``options`` their keyword arguments, e.g.
+            ``gap``; ``val_options`` replace them for the validation part; ``split`` = ``frames`` (default),
+            ``train`` or ``val``; ``size`` = this source's network size ``"WxH"`` instead of ``size``, e.g. a
+            driving aspect ``"320x96"`` for KITTI); default :data:`DEFAULT_TEACHER_SOURCES`.
         only: names of the sources to use (default all).
         split: ``train`` or ``val``.
         val_fraction: share of each sequence's frames held out at its end (per source overridable).
         labels: ``teacher`` or ``ground_truth``; default ``teacher`` for ``train``, ``ground_truth`` for ``val``.
         teacher: :class:`TeacherConfig` fields.
         cache_dir: folder of the cached teacher outputs (default :func:`default_teacher_cache`).
-        mix: optional ``{share, options}``: mix generated scenes (``SyntheticDataset(**options)``, its ``length``
-            the number of generated items) with the real samples, which are repeated so that they make up
-            ``share`` of the items (``share`` in (0, 1)).
+        mix: optional ``{share, options, sizes}``: mix generated scenes (``SyntheticDataset(**options)``, its
+            ``length`` the number of generated items) with the real samples, which are repeated so that they make
+            up ``share`` of the items (``share`` in (0, 1)); ``sizes`` (default ``[size]``) splits the generated
+            items evenly over several network sizes (one generator each, seeds ``seed + 7919 k``).
+
+    With several sizes (a source's ``size``, ``mix.sizes``) the items differ in size: :meth:`size_of` tells an
+    item's size without loading it, so a batch sampler can group them
+    (:class:`fmnet.train.data.SizeGroupedBatches`).
         progress: show a progress bar while the teacher runs.
     """
 
@@ -316,24 +336,38 @@ class TeacherDataset(Dataset):
         self.split_record: Dict[str, Any] = {}
         self.skipped: List[Tuple[str, str]] = []
         self._items: List[Tuple[str, PosedFramesDataset, int, Optional[str]]] = []
+        self._item_sizes: List[Tuple[int, int]] = []
         for s in srcs:
             self._add_source(root, s, val_fraction, progress)
         if not self._items:
             raise ValueError(f"teacher: no {split} samples from sources {[s['name'] for s in srcs]} "
                              f"({len(self.skipped)} skipped by the teacher)")
         self._write_split_record()
-        self.mix = None
+        self.mix: List[Dataset] = []
+        self._mix_sizes: List[Tuple[int, int]] = []
         self._n_real = len(self._items)
         if mix:
             from fmnet.data.synthetic import SyntheticDataset
 
-            unknown = sorted(set(mix) - {"share", "options"})
+            unknown = sorted(set(mix) - {"share", "options", "sizes"})
             share = float(mix.get("share", 0.5))
             if unknown or not 0.0 < share < 1.0:
-                raise ValueError(f"teacher.mix: needs share in (0, 1) and options (got keys {sorted(mix)}, "
-                                 f"share {share})")
-            self.mix = SyntheticDataset(num_views=num_views, size=self.size, **dict(mix.get("options", {})))
-            self._n_real = max(len(self._items), int(np.ceil(len(self.mix) * share / (1.0 - share))))
+                raise ValueError(f"teacher.mix: needs share in (0, 1) and options (optional sizes; got keys "
+                                 f"{sorted(mix)}, share {share})")
+            sizes = [_parse_size(v, f"mix.sizes[{k}]") for k, v in enumerate(mix.get("sizes") or [self.size])]
+            options = dict(mix.get("options", {}))
+            total = 0
+            for k, sz in enumerate(sizes):
+                opts = dict(options)
+                if len(sizes) > 1:
+                    if "length" in opts:
+                        opts["length"] = max(1, int(opts["length"]) // len(sizes))
+                    opts["seed"] = int(opts.get("seed", 0)) + 7919 * k
+                part = SyntheticDataset(num_views=num_views, size=sz, **opts)
+                self.mix.append(part)
+                self._mix_sizes.append(sz)
+                total += len(part)
+            self._n_real = max(len(self._items), int(np.ceil(total * share / (1.0 - share))))
 
     def _add_source(self, root: Path, s: Dict[str, Any], val_fraction: float, progress: bool) -> None:
         name, where = s["name"], s.get("split", "frames")
@@ -344,10 +378,11 @@ class TeacherDataset(Dataset):
             return
         path = root / s["path"]
         opts = dict(s.get("val_options", s.get("options", {})) if self.split == "val" else s.get("options", {}))
+        size = _parse_size(s["size"], f"source {name!r}: size") if "size" in s else self.size
         teach = self.labels == "teacher"
         if teach:
             opts.setdefault("with_flow", False)
-        net = _base_dataset(s["format"], path, self.num_views, self.size, opts)
+        net = _base_dataset(s["format"], path, self.num_views, size, opts)
         if where == "frames":
             keep, record = split_groups(net, float(s.get("val_fraction", val_fraction)), self.split)
         else:
@@ -356,17 +391,21 @@ class TeacherDataset(Dataset):
                       for seq, f in net.sequences.items()}
         self.split_record[name] = {"split": where, "format": s["format"], "path": str(path), "options": opts,
                                    "sequences": record, "groups": len(keep)}
+        if size != self.size:
+            self.split_record[name]["size"] = list(size)
         if not teach:
             self._items.extend((name, net, i, None) for i in keep)
+            self._item_sizes.extend(size for _ in keep)
             return
         native = _base_dataset(s["format"], path, self.num_views, None, dict(opts, with_flow=False))
         n_ok = 0
         for i in tqdm(keep, desc=f"teacher {name}", disable=not progress, leave=False):
-            key, res = self._teach(native, net, i)
+            key, res = self._teach(native, net, i, size)
             seq, idx = net.groups[i]
             label = f"{name}:{seq}/{'-'.join(str(j) for j in idx)}"
             if res is None:
                 self._items.append((name, net, i, key))
+                self._item_sizes.append(size)
                 n_ok += 1
             else:
                 self.skipped.append((label, res))
@@ -375,11 +414,13 @@ class TeacherDataset(Dataset):
         self.split_record[name]["teacher_skipped"] = len(keep) - n_ok
         logger.info("teacher: %s: %d of %d %s pairs labelled", name, n_ok, len(keep), self.split)
 
-    def _teach(self, native: PosedFramesDataset, net: PosedFramesDataset, i: int) -> Tuple[str, Optional[str]]:
-        """Cache key of group ``i`` and None when the teacher labelled it, else the reason it did not."""
+    def _teach(self, native: PosedFramesDataset, net: PosedFramesDataset, i: int,
+               size: Tuple[int, int]) -> Tuple[str, Optional[str]]:
+        """Cache key of group ``i`` (network size ``size``) and None when the teacher labelled it, else the reason
+        it did not."""
         s0, s1 = native[i], net[i]
         cfg = dataclasses.asdict(self.config)
-        key = _hash_arrays(_CACHE_VERSION, s0["source"], s0["targets"], s0["K"], s1["K"], list(self.size), cfg)
+        key = _hash_arrays(_CACHE_VERSION, s0["source"], s0["targets"], s0["K"], s1["K"], list(size), cfg)
         f = self.cache_dir / f"{key}.npz"
         if f.is_file():
             with np.load(f) as z:
@@ -415,15 +456,37 @@ class TeacherDataset(Dataset):
         return name, net[i]
 
     def __len__(self) -> int:
-        return self._n_real + (len(self.mix) if self.mix is not None else 0)
+        return self._n_real + sum(len(m) for m in self.mix)
 
-    def __getitem__(self, index: int) -> Dict[str, object]:
+    def _locate(self, index: int) -> Tuple[int, int]:
+        """``(part, local index)``: part -1 = the real items, ``k >= 0`` = the ``k``-th generated part."""
         if not -len(self) <= index < len(self):
             raise IndexError(f"index {index} out of range for a dataset of {len(self)} samples")
         index %= len(self)
-        if index >= self._n_real:
-            return self.mix[index - self._n_real]
-        _, net, i, key = self._items[index % len(self._items)]
+        if index < self._n_real:
+            return -1, index % len(self._items)
+        index -= self._n_real
+        for k, m in enumerate(self.mix):
+            if index < len(m):
+                return k, index
+            index -= len(m)
+        raise AssertionError("unreachable: the index was checked against len(self)")
+
+    @property
+    def sizes(self) -> List[Tuple[int, int]]:
+        """The distinct network sizes ``(W, H)`` of the items, sorted."""
+        return sorted(set(self._item_sizes) | set(self._mix_sizes))
+
+    def size_of(self, index: int) -> Tuple[int, int]:
+        """The network size ``(W, H)`` of item ``index``, without loading it."""
+        part, i = self._locate(index)
+        return self._item_sizes[i] if part < 0 else self._mix_sizes[part]
+
+    def __getitem__(self, index: int) -> Dict[str, object]:
+        part, j = self._locate(index)
+        if part >= 0:
+            return self.mix[part][j]
+        _, net, i, key = self._items[j]
         sample = net[i]
         if key is None:
             return sample

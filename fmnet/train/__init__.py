@@ -15,7 +15,7 @@ from fmnet.train.checkpoint import (atomic_torch_save, capture_rng_state, latest
 from fmnet.train.config import (STAGES, AugmentSection, ConfigError, DataSection, LogSection, ModelSection,
                                 OptimSection, StageConfig, TrainConfig, ValSection, apply_overrides,
                                 config_from_dict, config_to_dict, load_config, parse_size, stage_optim_section)
-from fmnet.train.data import (StreamSampler, augment_images, build_dataset, check_data_path, make_loader,
+from fmnet.train.data import (SizeGroupedBatches, StreamSampler, augment_images, build_dataset, check_data_path, make_loader,
                               perturb_pose, prepare_batch, step_generator)
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from fmnet.train.export import export_run, load_any_model, sha256_of
@@ -33,7 +33,7 @@ __all__ = [
     # loop
     "train", "TrainResult", "check_data", "model_from_config", "resolve_amp",
     # data
-    "StreamSampler", "check_data_path", "build_dataset", "make_loader", "step_generator", "prepare_batch", "augment_images",
+    "StreamSampler", "SizeGroupedBatches", "check_data_path", "build_dataset", "make_loader", "step_generator", "prepare_batch", "augment_images",
     "perturb_pose",
     # losses
     "stage_loss", "step_metrics", "normalized_depth",

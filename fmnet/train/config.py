@@ -144,7 +144,8 @@ class ValSection:
         options: extra ``make_dataset`` keyword arguments (e.g. another ``seed``).
         extra: further validation sets evaluated at the same steps and logged to ``val_<name>.csv`` (and
             TensorBoard) but not used to choose checkpoints, e.g. the real sets of the generalisation
-            validation: a table ``{name, format, path, samples, options}`` each (TOML ``[[val.extra]]``).
+            validation: a table ``{name, format, path, samples, options, size}`` each (TOML ``[[val.extra]]``;
+            ``size`` ``"WxH"`` defaults to ``data.size``).
     """
 
     format: str = "synthetic"
@@ -411,8 +412,11 @@ def _check_values(cfg: TrainConfig) -> None:
     for i, e in enumerate(cfg.val.extra):
         key = f"val.extra.{i}"
         need(isinstance(e, dict), f"{key}: expected a table {{name, format, path, samples, options}}, got {e!r}")
-        bad = sorted(set(e) - {"name", "format", "path", "samples", "options"})
-        need(not bad, f"{key}: unknown keys {bad} (known: name, format, path, samples, options)")
+        bad = sorted(set(e) - {"name", "format", "path", "samples", "options", "size"})
+        need(not bad, f"{key}: unknown keys {bad} (known: name, format, path, samples, options, size)")
+        if "size" in e:
+            ew, eh = parse_size(e["size"], f"{key}.size")
+            need(ew % 32 == 0 and eh % 32 == 0, f"{key}.size: width and height must be multiples of 32, got {ew}x{eh}")
         name = e.get("name", "")
         need(isinstance(name, str) and name.replace("_", "").replace("-", "").isalnum() and name not in names,
              f"{key}.name: expected a unique name of letters, digits, '-' and '_', got {name!r}")

@@ -20,6 +20,7 @@ from fmnet.train.config import AugmentSection, ConfigError, OptimSection, StageC
 
 __all__ = [
     "StreamSampler",
+    "SizeGroupedBatches",
     "check_data_path",
     "build_dataset",
     "make_loader",
@@ -68,6 +69,46 @@ class StreamSampler(Sampler):
             k += self.world
 
 
+class SizeGroupedBatches(Sampler):
+    """Batches of one network size each, from the :class:`StreamSampler` stream of a dataset of mixed sizes.
+
+    The global stream (``StreamSampler(n, seed)``) is read in order and its indices put in one bucket per size; a
+    bucket that reaches ``batch_size`` becomes the next global batch. Global batch ``b`` goes to rank
+    ``b % world``. Iteration starts at global batch ``start`` (the data position divided by the batch size): the
+    stream is replayed from its beginning (index arithmetic only, no sample is loaded), so a resumed run sees the
+    batches an uninterrupted one would have seen.
+
+    Args:
+        size_of: callable giving the size (any hashable) of a dataset index.
+        n: dataset length (> 0).
+        batch_size: indices per batch (> 0).
+        seed: the stream's seed.
+        start: global batch to start from.
+        rank: this process's rank.
+        world: number of processes.
+    """
+
+    def __init__(self, size_of: Any, n: int, batch_size: int, seed: int = 0, start: int = 0, rank: int = 0,
+                 world: int = 1) -> None:
+        if batch_size <= 0:
+            raise ValueError(f"SizeGroupedBatches: batch_size must be > 0, got {batch_size}")
+        self.size_of, self.batch_size, self.start, self.rank, self.world = size_of, batch_size, start, rank, world
+        self.stream = StreamSampler(n, seed=seed)
+
+    def __iter__(self) -> Iterator[list[int]]:
+        buckets: dict[Any, list[int]] = {}
+        b = 0
+        for i in self.stream:
+            bucket = buckets.setdefault(self.size_of(i), [])
+            bucket.append(i)
+            if len(bucket) < self.batch_size:
+                continue
+            batch, buckets[self.size_of(i)] = bucket, []
+            if b >= self.start and b % self.world == self.rank:
+                yield batch
+            b += 1
+
+
 def check_data_path(format: str, path: str, what: str = "data") -> None:
     """Raises FileNotFoundError (naming ``what.path``) when a non-synthetic format lacks an existing path."""
     if format != "synthetic":
@@ -100,11 +141,16 @@ def _worker_init(_: int) -> None:
 
 
 def make_loader(dataset: Dataset, batch_size: int, sampler: Sampler, num_workers: int, seed: int = 0) -> DataLoader:
-    """A DataLoader over ``sampler`` (drop-last batches; single-threaded torch in workers).
+    """A DataLoader over ``sampler`` (drop-last batches; single-threaded torch in workers); a
+    :class:`SizeGroupedBatches` sampler gives whole batches (``batch_size`` is then its own).
 
     ``seed`` seeds the loader's own generator (worker base seeds), so creating it leaves the global RNG alone.
     """
-    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, num_workers=num_workers, drop_last=True,
+    if isinstance(sampler, SizeGroupedBatches):
+        batching: dict[str, Any] = {"batch_sampler": sampler}
+    else:
+        batching = {"batch_size": batch_size, "sampler": sampler, "drop_last": True}
+    return DataLoader(dataset, num_workers=num_workers, **batching,
                       generator=torch.Generator().manual_seed(seed),
                       worker_init_fn=_worker_init if num_workers > 0 else None,
                       persistent_workers=False, prefetch_factor=2 if num_workers > 0 else None)

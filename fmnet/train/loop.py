@@ -36,9 +36,10 @@ from fmnet.model import FMD
 from fmnet.train.checkpoint import (CHECKPOINT_VERSION, capture_rng_state, latest_checkpoint,
                                     load_latest_checkpoint, restore_rng_state, save_training_checkpoint,
                                     strip_module_prefix)
-from fmnet.train.config import (ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict,
+from fmnet.train.config import (ConfigError, StageConfig, TrainConfig, config_from_dict, config_to_dict, parse_size,
                                 stage_optim_section)
-from fmnet.train.data import StreamSampler, build_dataset, check_data_path, make_loader, prepare_batch, step_generator
+from fmnet.train.data import (SizeGroupedBatches, StreamSampler, build_dataset, check_data_path, make_loader,
+                              prepare_batch, step_generator)
 from fmnet.train.export import export_run
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from fmnet.train.logger import VAL_COLUMNS, CsvLog, TrainLogger
@@ -200,7 +201,8 @@ def extra_val_sets(cfg: TrainConfig, views: list[int]) -> dict[tuple[str, int], 
         check_data_path(e["format"], e.get("path", ""), f"val.extra.{name}")
         for v in views:
             try:
-                ds = build_dataset(e["format"], e.get("path", ""), v, cfg.size, e.get("options", {}),
+                size = parse_size(e["size"], f"val.extra.{name}.size") if "size" in e else cfg.size
+                ds = build_dataset(e["format"], e.get("path", ""), v, size, e.get("options", {}),
                                    f"val.extra.{name}")
             except (ValueError, ConfigError) as exc:
                 log.warning("val.extra.%s: no %d-view samples (%s); left out", name, v, exc)
@@ -479,8 +481,13 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                                                       find_unused_parameters=True)
         batch_size = cfg.stage_batch_size(stage)
         dataset = train_sets[stage.max_views]
-        sampler = StreamSampler(len(dataset), seed=cfg.seed, start=state["position"], rank=info.rank,
-                                world=info.world)
+        sampler: Any
+        if len(getattr(dataset, "sizes", ())) > 1:  # items of several sizes: one size per batch
+            sampler = SizeGroupedBatches(dataset.size_of, len(dataset), batch_size, seed=cfg.seed,
+                                         start=state["position"] // batch_size, rank=info.rank, world=info.world)
+        else:
+            sampler = StreamSampler(len(dataset), seed=cfg.seed, start=state["position"], rank=info.rank,
+                                    world=info.world)
         loader = iter(make_loader(dataset, batch_size, sampler, cfg.data.num_workers,
                                   seed=cfg.seed * 1_000_003 + state["position"]))
         log.info("stage %d/%d '%s': %d steps, lr %.3g, batch %d, %d-%d views", stage_i + 1, len(cfg.stages),

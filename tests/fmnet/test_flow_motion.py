@@ -96,6 +96,33 @@ class TestFlowMotionNet:
         with pytest.raises(ValueError, match="project_flow"):
             dataclasses.replace(cfg.flow, project_flow="no")
 
+    def test_pose_passes_rerun_the_epipolar_levels_along_the_finest_pose(self, monkeypatch):
+        import dataclasses
+
+        cfg = tiny_config()
+        torch.manual_seed(0)
+        net = FlowMotionNet(cfg)
+        twice = FlowMotionNet(cfg.replace(flow=dataclasses.replace(cfg.flow, pose_passes=2)))
+        twice.load_state_dict(net.state_dict(), strict=True)  # parameter-free
+        x = _inputs(1, 2)
+        spies = _spy(monkeypatch)
+        a = net(*x)
+        n_one = len(spies["epipolar_cost_volume"].calls)
+        seen: list[torch.Tensor] = []
+        real_f = fmgeo.fundamental_from_pose
+        monkeypatch.setattr(fmgeo, "fundamental_from_pose", lambda K1, K2, R, t: seen.append(R.detach()) or
+                            real_f(K1, K2, R, t))
+        b = twice(*x)
+        assert n_one == 2 and [d for _, d in spies["epipolar_cost_volume"].calls[n_one:]] == [45, 21, 45, 21]
+        # pass 2's level 2 samples along pass 1's level-1 pose
+        assert len(seen) == 4 and torch.allclose(seen[2], a["R"][0].reshape(-1, 3, 3), atol=1e-6)
+        for lv in range(3):  # levels 5..3 run once
+            assert torch.equal(a["flows"][lv], b["flows"][lv])
+        assert len(b["rotations"]) == 3 and b["rotations"][-1].shape == (1, 2, 3)
+        assert (a["flows"][-1] - b["flows"][-1]).abs().max().item() > 1e-6
+        with pytest.raises(ValueError, match="pose_passes"):
+            dataclasses.replace(cfg.flow, pose_passes=0)
+
     @pytest.mark.parametrize("normalize", [False, True])
     def test_normalize_features(self, monkeypatch, normalize):
         """With normalize_features the cost volumes correlate per-pixel unit features times sqrt(C)."""

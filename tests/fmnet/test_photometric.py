@@ -159,3 +159,12 @@ class TestPipelineValidity:
         assert any("other: the images do not overlap" in w for w in warnings), warnings
         alone, info1, _ = source_validity(flows[1:], K, T, ["other"], "src", a["source"], targets[1:])
         assert not bool(alone.any()) and info1["usable_parallax"] is False
+
+
+@pytest.mark.parametrize("shape,radius", [((2, 3, 40, 52), 3), ((1, 1, 5, 4), 3), ((1, 2, 9, 9), 1)])
+def test_box_mean_is_the_mean_of_the_pixels_inside_the_image(shape, radius):
+    from fmnet.photometric import _box_mean
+
+    x = torch.rand(shape, generator=torch.Generator().manual_seed(sum(shape)))
+    ref = torch.nn.functional.avg_pool2d(x.double(), 2 * radius + 1, 1, radius, count_include_pad=False)
+    torch.testing.assert_close(_box_mean(x, radius), ref.float(), atol=1e-6, rtol=0)

@@ -170,3 +170,36 @@ def test_bad_options_are_clear_errors(frames, tmp_path):
         TeacherDataset(root, size=SIZE, sources=_sources(), only=["nope"], cache_dir=tmp_path)
     with pytest.raises(FileNotFoundError, match="data root"):
         TeacherDataset(tmp_path / "missing", size=SIZE, cache_dir=tmp_path)
+
+
+def test_a_source_size_and_generated_sizes_give_items_of_several_sizes(frames, train_set):
+    root, _ = frames
+    _, cache = train_set
+    sources = _sources() + [{"name": "wide", "format": "folder", "path": "seq", "options": {"gap": 1},
+                             "size": "128x32"}]
+    ds = make_dataset("teacher", root, num_views=2, size=SIZE, sources=sources, split="train",
+                      val_fraction=VAL_FRACTION, teacher=TEACHER, cache_dir=cache, progress=False,
+                      mix={"share": 0.5, "options": {"length": 4, "preset": "default", "seed": 1},
+                           "sizes": ["96x64", "64x32"]})
+    assert ds.sizes == [(64, 32), (96, 64), (128, 32)]
+    seen = set()
+    for i in range(len(ds)):
+        s = ds[i]
+        W, H = ds.size_of(i)
+        assert tuple(s["source"].shape[-2:]) == (H, W), i
+        check_sample(s)
+        seen.add((W, H, s["name"].startswith("teacher:")))
+    # the wide source is labelled at its own size (its own cache entries), the generated parts at theirs
+    assert {(128, 32, True), (96, 64, True), (96, 64, False), (64, 32, False)} <= seen
+    assert ds.split_record["wide"]["size"] == [128, 32]
+
+
+def test_bad_sizes_are_clear_errors(frames, tmp_path):
+    root, _ = frames
+    bad = _sources()
+    bad[0]["size"] = "100x64"
+    with pytest.raises(ValueError, match="source 'seq': size: .*multiples of 32"):
+        TeacherDataset(root, size=SIZE, sources=bad, cache_dir=tmp_path, teacher=TEACHER, progress=False)
+    with pytest.raises(ValueError, match=r"mix.sizes\[0\]: expected a size"):
+        TeacherDataset(root, size=SIZE, sources=_sources(), cache_dir=tmp_path, teacher=TEACHER, progress=False,
+                       mix={"share": 0.5, "options": {"length": 2}, "sizes": ["wide"]})

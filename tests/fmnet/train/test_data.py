@@ -9,8 +9,8 @@ import torch
 from torch.utils.data import default_collate
 
 import fmgeo
-from fmnet.train import (AugmentSection, OptimSection, StageConfig, StreamSampler, augment_images, build_dataset,
-                         perturb_pose, prepare_batch, step_generator)
+from fmnet.train import (AugmentSection, OptimSection, SizeGroupedBatches, StageConfig, StreamSampler, augment_images,
+                         build_dataset, make_loader, perturb_pose, prepare_batch, step_generator)
 from tests.fmnet.train.standin import PlaneDataset
 
 
@@ -43,6 +43,42 @@ class TestStreamSampler:
     def test_bad_length(self):
         with pytest.raises(ValueError, match="n must be > 0"):
             StreamSampler(0)
+
+
+class TestSizeGroupedBatches:
+    @staticmethod
+    def size_of(i):
+        return (64, 32) if i % 3 == 0 else (32, 32)
+
+    def test_every_batch_has_one_size_and_the_stream_order(self):
+        batches = take(SizeGroupedBatches(self.size_of, 10, 2, seed=4), 12)
+        stream = take(StreamSampler(10, seed=4), 40)
+        for b in batches:
+            assert len(b) == 2 and len({self.size_of(i) for i in b}) == 1, batches
+        # within one size the batches follow the stream's order
+        for size in {(64, 32), (32, 32)}:
+            got = [i for b in batches for i in b if self.size_of(i) == size]
+            want = [i for i in stream if self.size_of(i) == size]
+            assert got == want[:len(got)]
+        assert {self.size_of(b[0]) for b in batches} == {(64, 32), (32, 32)}
+
+    @pytest.mark.parametrize("start", [0, 1, 5])
+    def test_resume_and_ranks(self, start):
+        full = take(SizeGroupedBatches(self.size_of, 10, 2, seed=5), 12)
+        assert take(SizeGroupedBatches(self.size_of, 10, 2, seed=5, start=start), 12 - start) == full[start:]
+        r0 = take(SizeGroupedBatches(self.size_of, 10, 2, seed=5, start=2, rank=0, world=2), 3)
+        r1 = take(SizeGroupedBatches(self.size_of, 10, 2, seed=5, start=2, rank=1, world=2), 3)
+        assert [b for pair in zip(r0, r1) for b in pair] == full[2:8]
+
+    def test_a_loader_collates_the_batches(self):
+        data = [torch.zeros(1, *self.size_of(i)[::-1]) for i in range(9)]
+        loader = make_loader(data, 3, SizeGroupedBatches(self.size_of, 9, 3, seed=1), num_workers=0)
+        shapes = [tuple(b.shape) for b in itertools.islice(iter(loader), 4)]
+        assert set(shapes) == {(3, 1, 32, 64), (3, 1, 32, 32)}, shapes
+
+    def test_bad_batch_size(self):
+        with pytest.raises(ValueError, match="batch_size must be > 0"):
+            SizeGroupedBatches(self.size_of, 4, 0)
 
 
 def _batch(num_views=4, b=3):
