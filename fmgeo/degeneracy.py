@@ -39,6 +39,7 @@ from typing import List, Optional
 import torch
 
 from fmgeo._checks import check_correspondences, check_flow_and_intrinsics
+from fmgeo._ops import vector_norm
 from fmgeo.camera import pixel_grid
 from fmgeo.rotation_only import rotation_from_correspondences, rotation_transfer_error
 
@@ -76,7 +77,7 @@ def _normalizer(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Hartley normalisation ``(B, 3, 3)`` of ``x (B, N, 2)`` (weighted centroid, mean distance sqrt 2)."""
     ws = w.sum(1, keepdim=True).clamp_min(_EPS)
     c = (x * w[..., None]).sum(1) / ws
-    dist = ((x - c[:, None]).norm(dim=-1) * w).sum(1, keepdim=True) / ws
+    dist = (vector_norm(x - c[:, None], -1) * w).sum(1, keepdim=True) / ws
     s = (2.0 ** 0.5) / dist.clamp_min(1e-9)
     z, o = torch.zeros_like(s), torch.ones_like(s)
     return torch.cat([s, z, -s * c[:, :1], z, s, -s * c[:, 1:], z, z, o], dim=1).reshape(-1, 3, 3)
@@ -113,7 +114,7 @@ def homography_transfer_error(x1: torch.Tensor, x2: torch.Tensor, H: torch.Tenso
     p = torch.cat([x1, torch.ones_like(x1[..., :1])], -1) @ H.to(x1.dtype).transpose(-2, -1)
     z = p[..., 2:]
     ok = z.abs() > 1e-12
-    err = (p[..., :2] / torch.where(ok, z, torch.ones_like(z)) - x2).norm(dim=-1)
+    err = vector_norm(p[..., :2] / torch.where(ok, z, torch.ones_like(z)) - x2, -1)
     return torch.where(ok[..., 0] & torch.isfinite(err), err, torch.full_like(err, 1e6))
 
 
@@ -204,7 +205,7 @@ def two_view_degeneracy(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
         thr = (threshold.detach().double().reshape(-1, 1) if isinstance(threshold, torch.Tensor)
                else a.new_full((1, 1), float(threshold)))
         Rd, td = R.detach().double(), t.detach().double()
-        td = td / td.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+        td = td / vector_norm(td, -1, keepdim=True).clamp_min(_EPS)
         total = w.sum(1).clamp_min(_EPS)
         sigma = float(thr.min()) / 2
         e_err = _sampson(a, b, _skew(td) @ Rd)

@@ -13,14 +13,14 @@ from typing import Optional
 import torch
 
 from ._amp import autocast_geometry
+from ._ops import vector_norm
 
 __all__ = ["rotation_from_correspondences", "rotation_transfer_error"]
 
 
 def _bearing(x: torch.Tensor) -> torch.Tensor:
     h = torch.cat([x, torch.ones_like(x[..., :1])], dim=-1)
-    norm: torch.Tensor = h.norm(dim=-1, keepdim=True)  # (Tensor.norm is not annotated)
-    return h / norm
+    return h / vector_norm(h, -1, keepdim=True)
 
 
 def _kabsch(b1: torch.Tensor, b2: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -52,7 +52,7 @@ def rotation_transfer_error(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor)
     z = p[..., 2:]
     front = z > 1e-9
     proj = p[..., :2] / torch.where(front, z, torch.ones_like(z))
-    err = (proj - x2).norm(dim=-1)
+    err = vector_norm(proj - x2, -1)
     return torch.where(front[..., 0] & torch.isfinite(err), err, torch.full_like(err, 1e6))
 
 
