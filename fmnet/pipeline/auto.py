@@ -105,6 +105,11 @@ class TargetPose:
         confidence: ``inliers / matches`` in [0, 1].
         observable: False where the translation is unobservable (a pure rotation explains the matches).
         rejected: per source tried before this one, why it was not used.
+        geometry: the classic pipeline's ``TwoViewGeometry`` where it gave the pose.
+        observability: the classic model selection's verdict on these images, as
+            :func:`baselines.classic.translation_observability` returns it, where the classic pipeline ran (its
+            first half is that check), else None; :func:`fmnet.pipeline.source_validity` reuses it instead of
+            matching the images again.
     """
 
     T: torch.Tensor
@@ -115,10 +120,11 @@ class TargetPose:
     observable: bool = True
     rejected: dict[str, str] = field(default_factory=dict)
     geometry: Any = field(default=None, repr=False, compare=False)
+    observability: dict[str, Any] | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly record (without the matrix)."""
-        d = {k: v for k, v in asdict(self).items() if k not in ("T", "geometry")}
+        d = {k: v for k, v in asdict(self).items() if k not in ("T", "geometry", "observability")}
         d["pose_source"] = d.pop("source")
         return d
 
@@ -283,9 +289,11 @@ def auto_poses(source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor, net
                 m = int(g.info.get("num_matches", len(g.pts_src)))
                 k = int(g.info.get("num_inliers", len(g.pts_src)))
                 chosen = TargetPose(_pose_matrix(g.R, g.t), "classic", k, m, k / max(m, 1), geometry=g)
+                verdict = _observability_from(None, g.info, pose_cfg)
             except ClassicFailure as exc:
                 rejected["classic"] = str(exc)
                 observable = exc.reason != "rotation"
+                verdict = _observability_from(exc.reason, exc.info, pose_cfg)
         if chosen is None and have_classic and "joint" in config.sources and observable and net() is not None:
             f_tgt = sift_features(targets[i], pose_cfg.sift)
             idx = match_descriptors(feats.descriptors, f_tgt.descriptors, pose_cfg.sift.ratio, pose_cfg.sift.mutual)
@@ -312,8 +320,24 @@ def auto_poses(source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor, net
                 chosen = TargetPose(_pose_matrix(R, t), "network", k, m, k / max(m, 1))
         chosen.observable = observable and chosen.source != "none"
         chosen.rejected = rejected
+        if have_classic and "classic" in config.sources:
+            chosen.observability = verdict
         out.append(chosen)
     return out
+
+
+def _observability_from(reason: str | None, info: dict, config: Any) -> dict[str, Any]:
+    """:func:`baselines.classic.translation_observability`'s answer from the outcome of ``estimate_two_view`` on
+    the same images (``reason`` None: it succeeded, else its ``ClassicFailure.reason``): that check is the first
+    half of the estimate (SIFT matches, the RANSAC consensus, the rotation model on its inliers)."""
+    ratio = info.get("rotation_inlier_ratio")
+    base = {"num_matches": info.get("num_matches", 0)}
+    if reason == "rotation":  # (the check reports the matches as its inliers in this case)
+        return {"observable": False, "rotation_inlier_ratio": ratio, **base, "num_inliers": base["num_matches"]}
+    if reason in ("matches", "inliers") or ratio is None:  # no consensus: it cannot tell
+        return {"observable": None, "rotation_inlier_ratio": None, **base, "num_inliers": info.get("num_inliers", 0)}
+    return {"observable": ratio < config.max_rotation_inlier_ratio, "rotation_inlier_ratio": ratio, **base,
+            "num_inliers": info.get("num_inliers", 0)}
 
 
 def network_pass(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,

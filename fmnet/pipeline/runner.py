@@ -29,7 +29,7 @@ from fmnet.pipeline.options import DEFAULT_PIXELS, PipelineOptions
 from fmnet.pipeline.poses import KnownPoses, pose_source
 from fmnet.pipeline.predict import predict_views
 from fmnet.pipeline.resources import check_memory, check_output_folder, resolve_device
-from fmnet.pipeline.validity import source_validity
+from fmnet.pipeline.validity import OBSERVABILITY_MAX_SIDE, source_validity
 from fmnet.pipeline.weights import network_size_for
 
 __all__ = ["SourceResult", "run_pipeline", "iter_pipeline"]
@@ -186,8 +186,12 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
         depth, from_sweep = sweep_fused_depth(depth, source_t, targets_t, K_net, T, records, return_mask=True)
         share = float(from_sweep.float().mean())
         depth_from = {"plane_sweep": share, "network": 1.0 - share}
+    # the classic pipeline's first half (auto) is the observability check on the same pixels: reuse its verdicts
+    same_pixels = records is not None and max(src_full.shape[-2:]) <= OBSERVABILITY_MAX_SIDE
     valid, info, warnings = source_validity(flows, K_net, T, names, src.name, source_t, targets_t,
-                                            originals=(src_full, tgt_full, K_full))
+                                            originals=(src_full, tgt_full, K_full),
+                                            observability=[r.observability for r in records] if same_pixels
+                                            else None)
     if "plane_sweep" in depth_from:  # the sweep's pixels passed its own photometric checks along an observable pose
         valid = sweep_validity(valid, from_sweep, info)
     depth_full, flows_full, valid_full = upsample_prediction(depth, flows, valid, (W, H))

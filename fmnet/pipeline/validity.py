@@ -67,8 +67,8 @@ def _observability(source_t: torch.Tensor, targets_t: torch.Tensor, K: torch.Ten
 
 def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names: list[str], source: str,
                     source_t: torch.Tensor | None = None, targets_t: torch.Tensor | None = None,
-                    originals: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
-                    ) -> tuple[torch.Tensor, dict, list[str]]:
+                    originals: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+                    observability: list[dict | None] | None = None) -> tuple[torch.Tensor, dict, list[str]]:
     """Per-pixel validity (network size) and the summary entries and warnings about the parallax.
 
     A pixel is valid where the flow and pose to at least one usable target triangulate it
@@ -91,6 +91,9 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
         source_t: optional ``(3, h, w)`` source image, ``targets_t``: ``(N, 3, h, w)`` (to detect copies).
         originals: optional ``(source (3, H, W), targets (N, 3, H, W), K (3, 3))`` at the images' own resolution,
             where the feature-based observability check runs (default: ``source_t`` / ``targets_t`` / ``K``).
+        observability: optional per-target results of that check already made on the same images (the classic
+            pipeline's first half, :attr:`fmnet.pipeline.auto.TargetPose.observability`), reused instead of
+            matching the images again; None entries are computed.
 
     Returns:
         ``(valid (1, h, w) bool, info, warnings)``: ``info`` holds ``valid_fraction_network``, ``usable_parallax``,
@@ -104,10 +107,16 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
     n = flows.shape[0]
     usable = torch.ones(n, dtype=torch.bool)
     per_target, warnings, maps = [], [], []
-    observability = None
+    verdicts: list[dict | None] | None = None
     if source_t is not None and targets_t is not None:
-        observability = (_observability(*originals) if originals is not None else
-                         _observability(source_t, targets_t, K))
+        verdicts = list(observability) if observability is not None else [None] * n
+        if len(verdicts) != n:
+            raise ValueError(f"observability: expected one entry per target ({n}), got {len(verdicts)}")
+        missing = [i for i, v in enumerate(verdicts) if v is None]
+        if missing:
+            o_src, o_tgt, o_K = originals if originals is not None else (source_t, targets_t, K)
+            for i, v in zip(missing, _observability(o_src, o_tgt[missing], o_K)):
+                verdicts[i] = v
     overlaps = None
     if source_t is not None and targets_t is not None:
         src = source_t.float()[None].expand(n, *source_t.shape)
@@ -124,7 +133,7 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
             frac = 0.0
             warnings.append(f"{source} -> {name}: the target is a copy of the source (zero baseline): it gives no "
                             "parallax and is left out of the depth's validity")
-        obs = {"observable": None} if same or observability is None else observability[i]
+        obs = {"observable": None} if same or verdicts is None else (verdicts[i] or {"observable": None})
         overlap = None if overlaps is None else float(overlaps[i])
         overlapping = overlap is None or overlap >= MIN_OVERLAP
         if not same and not overlapping:

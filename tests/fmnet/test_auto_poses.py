@@ -197,3 +197,50 @@ def test_sweep_validity_adds_the_sweeps_pixels_only_along_an_observable_pose():
     assert torch.equal(sweep_validity(valid, sweep, unobservable), valid)
     copy = {"per_target": [{"translation_observable": None, "identical_to_source": True}]}
     assert torch.equal(sweep_validity(valid, sweep, copy), valid)
+
+
+def test_the_classic_runs_verdict_is_the_observability_check_on_the_same_images(scene):
+    """``TargetPose.observability`` (what ``source_validity`` reuses) equals ``translation_observability`` run
+    again: on a textured pair, a pure rotation of the source and a blank view."""
+    import cv2
+
+    from baselines.classic import PoseConfig, translation_observability
+
+    K = scene["K"].double()
+    src = scene["source"]
+    H_rot = (K @ fmgeo.axis_angle_to_matrix(torch.tensor([[0.0, 0.06, 0.02]], dtype=torch.float64))[0]
+             @ torch.linalg.inv(K)).numpy()
+    img = (src.permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+    rotated = cv2.warpPerspective(img, H_rot, (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REFLECT)
+    targets = torch.stack([scene["targets"][0], torch.from_numpy(rotated).permute(2, 0, 1).float() / 255,
+                           torch.full_like(src, 0.5)])
+    recs = auto_poses(src, targets, scene["K"], network=None, config=AutoConfig(sources=("classic", "network")))
+    again = [translation_observability(src, t, K, PoseConfig()) for t in targets]
+    assert [r.observability["observable"] for r in recs] == [a["observable"] for a in again] == [True, False, None]
+    for r, a in zip(recs, again):
+        for key in ("rotation_inlier_ratio", "num_matches"):
+            assert r.observability[key] == pytest.approx(a[key]) if a[key] is not None else r.observability[key] is None
+    assert "observability" not in recs[0].to_dict()
+
+
+def test_source_validity_matches_only_the_targets_without_a_verdict(scene, monkeypatch):
+    import fmnet.pipeline.validity as validity
+
+    calls = []
+    real = validity._observability
+
+    def spy(src, tgts, K):
+        calls.append(len(tgts))
+        return real(src, tgts, K)
+
+    monkeypatch.setattr(validity, "_observability", spy)
+    flows = _filled_flow(scene)
+    T = scene["T_tgt_src"].double()
+    args = (flows, scene["K"].double(), T, ["a", "b"], "src", scene["source"], scene["targets"])
+    given = [{"observable": False, "rotation_inlier_ratio": 0.95, "num_matches": 50, "num_inliers": 50}, None]
+    _, info, warnings = validity.source_validity(*args, observability=given)
+    assert calls == [1], "only the target without a verdict is matched"
+    assert [p["translation_observable"] for p in info["per_target"]] == [False, True]
+    assert any(w.startswith("src -> a: translation unobservable") for w in warnings)
+    with pytest.raises(ValueError, match="one entry per target"):
+        validity.source_validity(*args, observability=[None])
