@@ -121,17 +121,21 @@ def _inv3(A: torch.Tensor) -> torch.Tensor:
 
 def _cholesky_compact(A: torch.Tensor) -> torch.Tensor:
     """Lower Cholesky factor ``(B, n, n)`` of SPD ``(B, n, n)`` matrices for a trace: the arithmetic of
-    ``fmgeo.essential._cholesky_traceable`` (diagonal ``sqrt(max(v, 1e-30))``), one column per step as a batched
-    matrix product (Cholesky-Crout) instead of one scalar op per entry."""
+    ``fmgeo.essential._cholesky_traceable`` (the same values, bit for bit: each entry less the products of the
+    earlier columns in the same order, the diagonal ``sqrt(max(v, 1e-30))``), one column per step on the whole
+    batch of the remaining matrix (right-looking) instead of one scalar op per entry."""
     n = A.shape[-1]
-    eye = torch.eye(n, dtype=A.dtype, device=A.device)
-    below = torch.ones(n, n, dtype=A.dtype, device=A.device).tril(-1)  # below[:, j]: the rows under j
-    L = torch.zeros_like(A)
+    onehot = (torch.eye(n, dtype=A.dtype, device=A.device) > 0).unbind(0)
+    keep = torch.ones(n, n, dtype=A.dtype, device=A.device).tril().unbind(1)  # keep[j]: the rows from j on
+    S, cols = A, []
     for j in range(n):
-        v = A[:, j] - (L @ L[:, j, :, None]).squeeze(-1) if j else A[:, j]  # A symmetric: row j is column j
-        d = v[:, j:j + 1].clamp_min(1e-30).sqrt()
-        L = L + (v * (below[:, j] / d) + d * eye[j]).unsqueeze(-1) * eye[j]
-    return L
+        col = S.select(2, j)
+        d = col.narrow(1, j, 1).clamp_min(1e-30).sqrt()
+        c = torch.where(onehot[j], d, col / d * keep[j])
+        if j < n - 1:
+            S = S - c.unsqueeze(-1) * c.unsqueeze(-2)
+        cols.append(c)
+    return torch.stack(cols, dim=-1)
 
 
 def _lower_inverse_compact(L: torch.Tensor) -> torch.Tensor:

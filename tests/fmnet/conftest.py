@@ -1,47 +1,46 @@
-"""Fixtures of the network tests: one ONNX export of a tiny network per test session, shared by the xdist workers."""
+"""Fixtures of the network tests: one ONNX export of the shipped network per test session, shared by the xdist
+workers, and the tests that use it first in the run."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 
 import pytest
 import torch
 
-# The exported network: narrow, with the options of the shipped weights whose export is the hard part (the
-# essential pose solve with Sampson refinement steps, the triangulation-anchored depth), at a size that is not a
-# multiple of 32 (the padding and the crop are inside the graph), two target views.
+# The exported network: the shipped weights (the essential pose solve with its Sampson refinement steps, the
+# triangulation-anchored depth: the options whose export is the hard part), at a size that is not a multiple of 32
+# (the padding and the crop are inside the graph), two target views. An export's cost is the pose solves' graph, not
+# the widths (a tiny network with 2 refinement steps: 18 600 nodes, the shipped one with 8: 29 900), so the session
+# exports the shipped network once instead of a tiny one and the shipped one (docs/performance.md, "Test suite").
 ONNX_W, ONNX_H, ONNX_N = 70, 40, 2
-ONNX_REFINE_STEPS = 2
+ONNX_FIXTURE = "onnx_export"
 
 
-def onnx_tiny_config():
-    """The config of the :func:`onnx_tiny` network."""
-    from tests.fmnet._pair import tiny_config
-
-    c = tiny_config()
-    return c.replace(flow=dataclasses.replace(c.flow, pose_solver="essential", pose_refine_steps=ONNX_REFINE_STEPS),
-                     depth=dataclasses.replace(c.depth, anchor="triangulation"))
+def pytest_collection_modifyitems(config, items):
+    """The tests of the shared export first (a stable sort, the same order on every worker): xdist's ``worksteal``
+    gives the first worker the front of the collection and steals from the back, so one worker exports and makes
+    the onnxruntime session while the other runs other tests, instead of both waiting for it or both making one."""
+    items.sort(key=lambda item: ONNX_FIXTURE not in getattr(item, "fixturenames", ()))
 
 
 @pytest.fixture(scope="session")
-def onnx_tiny(tmp_path_factory):
-    """``(model, path)``: a seeded tiny FMD (:func:`onnx_tiny_config`) and its ONNX export at ``ONNX_W x ONNX_H`` with
+def onnx_export(tmp_path_factory):
+    """``(model, path)``: the shipped network (``fmnet.load()``) and its ONNX export at ``ONNX_W x ONNX_H`` with
     ``ONNX_N`` targets. Exported once per session: the first xdist worker to need it writes it (under a file lock)
-    into the session's shared temporary folder, the others read that file."""
+    into the session's shared temporary folder, any other reads that file."""
     pytest.importorskip("onnxruntime", reason="onnxruntime is a test dependency (pip install -e .[test])")
     from filelock import FileLock
 
     import fmnet
     from fmnet.export_onnx import export_onnx
 
-    torch.manual_seed(0)
-    model = fmnet.FMD(onnx_tiny_config()).eval()
+    model = fmnet.load().eval()
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):  # every worker's basetemp is a folder of the session's
         root = root.parent
-    path = Path(root) / "onnx_tiny" / "fmd.onnx"
+    path = Path(root) / "onnx_export" / "fmd.onnx"
     path.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(path) + ".lock"):
         if not path.is_file():  # export_onnx renames its file into place when complete
@@ -50,9 +49,9 @@ def onnx_tiny(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def onnx_tiny_session(onnx_tiny):
-    """An onnxruntime session of the :func:`onnx_tiny` file (made once per worker: a session's graph optimisation
-    costs about as much as a run)."""
+def onnx_export_session(onnx_export):
+    """An onnxruntime session of the :func:`onnx_export` file (made once per worker that needs it: a session's graph
+    optimisation costs about as much as a run)."""
     from fmnet.export_onnx import onnx_session
 
-    return onnx_session(onnx_tiny[1])
+    return onnx_session(onnx_export[1])

@@ -1,8 +1,7 @@
 """ONNX export (``fmnet.export_onnx``, ``fmd export``): onnxruntime reproduces ``predict`` at the same size.
 
-The fast tests use one shared export of a tiny network with the shipped weights' options (``onnx_tiny``,
-tests/fmnet/conftest.py); the export of the shipped weights themselves is in the ``slow`` group (``make test`` runs
-it in its second pytest call).
+The tests share one export of the shipped weights at a small size per session (``onnx_export``,
+tests/fmnet/conftest.py, run first); ``fmd export`` exports a tiny network of its own.
 """
 
 from __future__ import annotations
@@ -17,7 +16,7 @@ ort = pytest.importorskip("onnxruntime", reason="onnxruntime is a test dependenc
 
 from fmnet.export_onnx import (INPUT_NAMES, OUTPUT_NAMES, _inv3, check_export_inputs,  # noqa: E402
                                check_inputs_from_dataset, check_inputs_generated, check_onnx, compare_with_predict,
-                               export_onnx, run_onnx, traceable_triangulation_scale)
+                               run_onnx, traceable_triangulation_scale)
 from fmnet.model import MIN_PARALLAX_DEG, _triangulate_targets, triangulation_scale  # noqa: E402
 from tests.fmnet._pair import render_pair, tiny_config  # noqa: E402
 from tests.fmnet.conftest import ONNX_H as H  # noqa: E402
@@ -32,8 +31,8 @@ def _assert_agrees(err, depth=1e-2, pose=1e-3, flow=0.05):
     assert err["flow_max_abs"] < flow, err
 
 
-def test_graph_inputs_outputs(onnx_tiny_session):
-    s = onnx_tiny_session
+def test_graph_inputs_outputs(onnx_export_session):
+    s = onnx_export_session
     ins = {i.name: tuple(i.shape) for i in s.get_inputs()}
     outs = {o.name: tuple(o.shape) for o in s.get_outputs()}
     assert [i.name for i in s.get_inputs()] == list(INPUT_NAMES)
@@ -43,33 +42,32 @@ def test_graph_inputs_outputs(onnx_tiny_session):
                     "depth_network": (1, 1, H, W)}
 
 
-def test_onnxruntime_matches_predict_on_a_rendered_pair(onnx_tiny, onnx_tiny_session):
+def test_onnxruntime_matches_predict_on_a_rendered_pair(onnx_export, onnx_export_session):
     """Rendered views (not the random images of the trace), with the essential solve, its Sampson steps and the
     triangulation anchor in the graph: both depths, the poses and the flows agree with predict."""
-    model, path = onnx_tiny
+    model, path = onnx_export
     p = render_pair(H, W, num_targets=N, seed=3)
-    _assert_agrees(compare_with_predict(model, path, p.source, p.targets, p.K, session=onnx_tiny_session))
+    _assert_agrees(compare_with_predict(model, path, p.source, p.targets, p.K, session=onnx_export_session))
 
 
-def test_graph_depth_is_predicts_default_scale(onnx_tiny, onnx_tiny_session):
+def test_graph_depth_is_predicts_default_scale(onnx_export, onnx_export_session):
     """``depth`` is predict's default (the triangulation scale), ``depth_network`` the network's own scale: the
-    graph's factor between the two is predict's (the untrained tiny network's flow gives too little parallax for a
-    factor other than 1 here; the slow test shows one with the shipped weights, test_traceable_scale_equals_predicts
-    the median itself)."""
-    model, _ = onnx_tiny
+    graph's factor between the two is predict's, and not 1 here (test_traceable_scale_equals_predicts checks the
+    median itself)."""
+    model, _ = onnx_export
     p = render_pair(H, W, num_targets=N, seed=3)
-    out = run_onnx(onnx_tiny_session, p.source, p.targets, p.K)
+    out = run_onnx(onnx_export_session, p.source, p.targets, p.K)
     ref = model.predict(p.source, p.targets, p.K)
     net = model.predict(p.source, p.targets, p.K, depth_scale="network")
     factor = float((ref.depth / net.depth).median())
     graph_factor = float((out["depth"] / out["depth_network"]).median())
-    assert abs(graph_factor / factor - 1) < 1e-3
+    assert abs(factor - 1) > 0.05 and abs(graph_factor / factor - 1) < 1e-3, (factor, graph_factor)
     assert float((out["depth"].log() - ref.depth.log()).abs().median()) < 1e-2
 
 
-def test_checks_stay_outside_the_graph(onnx_tiny_session):
+def test_checks_stay_outside_the_graph(onnx_export_session):
     """The graph runs whatever it is given; run_onnx applies predict's checks first (0..255 images included)."""
-    s = onnx_tiny_session
+    s = onnx_export_session
     src, tgt = torch.rand(1, 3, H, W), torch.rand(1, N, 3, H, W)
     K = torch.tensor([[[60.0, 0.0, 34.5], [0.0, 60.0, 19.5], [0.0, 0.0, 1.0]]])
     bad_K = torch.tensor([[[0.0, 0.0, 40.0], [0.0, 50.0, 30.0], [0.0, 0.0, 1.0]]])
@@ -104,46 +102,44 @@ def test_traceable_scale_equals_predicts():
     assert float(traceable_triangulation_scale(tiny, flows, K, R, t)[0]) == 1.0
 
 
-def test_check_onnx_uses_other_inputs_and_catches_a_different_network(onnx_tiny, onnx_tiny_session):
+def test_check_onnx_uses_other_inputs_and_catches_a_different_network(onnx_export, onnx_export_session):
     """check_onnx's default inputs are not the trace's (random images of seed 0); it passes the exported network
     and fails another one."""
-    model, path = onnx_tiny
+    model, path = onnx_export
     inputs = check_inputs_generated(H, W, N)
     g = torch.Generator().manual_seed(0)
     trace_source = torch.rand(1, 3, H, W, generator=g)
     assert len(inputs) == 2 and all(not torch.equal(src, trace_source) for _, src, _, _ in inputs)
-    report = check_onnx(model, path, inputs, session=onnx_tiny_session)
+    report = check_onnx(model, path, inputs, session=onnx_export_session)
     assert [r["name"] for r in report] == [name for name, *_ in inputs] and all(r["ok"] for r in report), report
     torch.manual_seed(1)
     other = fmnet.FMD(model.config).eval()
-    assert not any(r["ok"] for r in check_onnx(other, path, inputs[:1], session=onnx_tiny_session))
+    assert not any(r["ok"] for r in check_onnx(other, path, inputs[:1], session=onnx_export_session))
 
 
-def test_check_inputs_from_real_pairs(onnx_tiny, onnx_tiny_session, real_data):
+def test_check_inputs_from_real_pairs(onnx_export, onnx_export_session, real_data):
     """check_onnx on two real 7-Scenes pairs (``../shared/data/real``) resized to the graph's size."""
-    model, path = onnx_tiny
+    model, path = onnx_export
     inputs = check_inputs_from_dataset("7scenes", real_data / "7scenes_redkitchen", H, W, N, limit=2, gap=2)
     assert len(inputs) == 2 and inputs[0][1].shape == (1, 3, H, W) and inputs[0][2].shape == (1, N, 3, H, W)
-    for r in check_onnx(model, path, inputs, session=onnx_tiny_session):
+    for r in check_onnx(model, path, inputs, session=onnx_export_session):
         assert r["ok"], r
     with pytest.raises(ValueError, match="limit"):
         check_inputs_from_dataset("7scenes", real_data / "7scenes_redkitchen", H, W, N, limit=0)
 
 
-@pytest.mark.slow
-def test_shipped_weights_export(tmp_path, real_data):
-    """The shipped weights at 96x70 with 2 targets: both depths, poses and flows agree with predict on a generated
-    scene and on a real 7-Scenes group, and on the generated scene the default depth is not the network's own (the
-    triangulation scale is not 1: the graph holds predict's default, not depth_scale="network")."""
+def test_shipped_weights_export(onnx_export, onnx_export_session, real_data):
+    """The shipped weights (the shared export, 2 targets): both depths, poses and flows agree with predict on a
+    generated scene and on a real 7-Scenes group, and on the generated scene the default depth is not the network's
+    own (the triangulation scale is not 1: the graph holds predict's default, not depth_scale="network")."""
     from fmnet.data import make_dataset
 
-    Ws, Hs, Ns = 96, 70, 2
-    model = fmnet.load()
-    path = export_onnx(model, tmp_path / "fmd.onnx", width=Ws, height=Hs, views=Ns)
-    s = make_dataset("synthetic", num_views=Ns + 1, size=(Ws, Hs), seed=3, length=1)[0]
+    model, path = onnx_export
+    assert model.config == fmnet.load().config  # the shipped network's options, whatever they become
+    s = make_dataset("synthetic", num_views=N + 1, size=(W, H), seed=3, length=1)[0]
     inputs = [("generated", s["source"][None], s["targets"][None], s["K"][None])]
-    inputs += check_inputs_from_dataset("7scenes", real_data / "7scenes_redkitchen", Hs, Ws, Ns, limit=1, gap=2)
-    report = check_onnx(model, path, inputs)
+    inputs += check_inputs_from_dataset("7scenes", real_data / "7scenes_redkitchen", H, W, N, limit=1, gap=2)
+    report = check_onnx(model, path, inputs, session=onnx_export_session)
     for r in report:
         _assert_agrees(r, depth=1e-3)  # the shipped weights agree to about 1e-6 where the pose solve does
     assert abs(report[0]["depth_scale"] - 1) > 0.05, report[0]
@@ -170,6 +166,10 @@ def test_compact_solvers_match_fmgeos_unrolled_ones():
     M = U @ torch.diag_embed(S) @ U.transpose(1, 2)
     M = (M + M.transpose(1, 2)) / 2
     L = _cholesky_compact(M)
+    rows = essential._cholesky_traceable(M)
+    unrolled = torch.stack([torch.stack([rows[i][j] if j <= i else torch.zeros(6, dtype=torch.float64)
+                                         for j in range(9)], -1) for i in range(9)], -2)
+    assert torch.equal(L, unrolled)
     torch.testing.assert_close(L, torch.linalg.cholesky(M), rtol=0, atol=1e-10)
     torch.testing.assert_close(_lower_inverse_compact(L) @ L, torch.eye(9, dtype=torch.float64).expand(6, 9, 9),
                                rtol=0, atol=1e-9)

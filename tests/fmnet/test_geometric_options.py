@@ -121,16 +121,16 @@ class TestAnchor:
         assert torch.isfinite(inputs).all() and float(w.abs().max()) == 0.0 and float(inputs[:, 1].max()) == 0.0
 
 
-def test_onnx_export_of_the_geometric_options(onnx_tiny, onnx_tiny_session):
+def test_onnx_export_of_the_geometric_options(onnx_export, onnx_export_session):
     """The essential solve (inverse iteration instead of eigh while tracing), its Sampson refinement and the
     anchor export to ONNX and agree with predict (the session's shared export, tests/fmnet/conftest.py)."""
     from fmnet.export_onnx import compare_with_predict
     from tests.fmnet.conftest import ONNX_H, ONNX_N, ONNX_W
 
-    model, path = onnx_tiny
+    model, path = onnx_export
     c = model.config
     assert c.flow.pose_solver == "essential" and c.flow.pose_refine_steps > 0 and c.depth.anchor == "triangulation"
     p = render_pair(ONNX_H, ONNX_W, num_targets=ONNX_N)
-    diff = compare_with_predict(model, path, p.source, p.targets, p.K, session=onnx_tiny_session)
+    diff = compare_with_predict(model, path, p.source, p.targets, p.K, session=onnx_export_session)
     assert diff["depth_log_ratio_median"] < 0.01, diff
     assert diff["R_max_abs"] < 1e-3, diff
