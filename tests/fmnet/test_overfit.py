@@ -14,7 +14,7 @@ from fmnet.config import FMDConfig
 from fmnet.model import FMD
 from tests.fmnet._pair import render_pair
 
-STEPS = 40
+STEPS = 25  # the ratios at 25 steps: epe 0.17, rot 0.03, trans 0.005, depth 0.32 (at 40: 0.10, 0.006, 0.003, 0.21)
 
 
 def _errors(out, p, R_gt, t_gt):
