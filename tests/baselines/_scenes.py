@@ -6,17 +6,22 @@ pixel centres at integer coordinates; poses are camera-to-world ``(4, 4)``, and 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 import skimage.data
 
 
+@functools.lru_cache(maxsize=None)
 def _texture(name: str) -> np.ndarray:
+    """A bundled photograph as ``(h, w, 3)`` float32 in [0, 1], decoded once per process (read-only)."""
     im = getattr(skimage.data, name)()
     if im.ndim == 2:
         im = np.stack([im] * 3, axis=-1)
-    return im[..., :3].astype(np.float32) / 255.0
+    out = im[..., :3].astype(np.float32) / 255.0
+    out.setflags(write=False)
+    return out
 
 
 @dataclass(frozen=True)
@@ -83,7 +88,7 @@ def render(T_cam2world: np.ndarray, K: np.ndarray, width: int, height: int, quad
     R, c = T_cam2world[:3, :3], T_cam2world[:3, 3]
     rays = rays_cam @ R.T
     best = np.full((Hs, Ws), np.inf)
-    color = np.zeros((Hs, Ws, 3), np.float32)
+    color = np.zeros((Hs, Ws, 3))  # float64, as the bilinear samples
     for q in quads:
         o, e1, e2 = (np.asarray(x, np.float64) for x in (q.origin, q.e1, q.e2))
         n = np.cross(e1, e2)
@@ -96,17 +101,18 @@ def render(T_cam2world: np.ndarray, K: np.ndarray, width: int, height: int, quad
         hit = np.isfinite(lam) & (lam > 1e-6) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (lam < best)
         tex = _texture(q.texture)
         th, tw = tex.shape[:2]
-        # texture coordinates: repeat the photo so texels stay near one pixel
+        # texture coordinates: repeat the photo so texels stay near one pixel (sampled at the pixels the quad wins
+        # only: the same values as over the whole frame, a fraction of the work)
         scale = 1.0
-        tx = np.mod(a * (tw - 1) * scale, tw - 1)
-        ty = np.mod(b * (th - 1) * scale, th - 1)
+        tx = np.mod(a[hit] * (tw - 1) * scale, tw - 1)
+        ty = np.mod(b[hit] * (th - 1) * scale, th - 1)
         x0 = np.clip(np.floor(tx).astype(int), 0, tw - 2)
         y0 = np.clip(np.floor(ty).astype(int), 0, th - 2)
         fx_, fy_ = (tx - x0)[..., None], (ty - y0)[..., None]
         col = ((1 - fx_) * (1 - fy_) * tex[y0, x0] + fx_ * (1 - fy_) * tex[y0, x0 + 1]
                + (1 - fx_) * fy_ * tex[y0 + 1, x0] + fx_ * fy_ * tex[y0 + 1, x0 + 1])
-        color = np.where(hit[..., None], col, color)
-        best = np.where(hit, lam, best)
+        color[hit] = col
+        best[hit] = lam[hit]
     img = color.reshape(height, s, width, s, 3).mean(axis=(1, 3))
     # depth at pixel centres (z-depth = lam because rays have unit z in the camera)
     centre = best[s // 2::s, s // 2::s] if s % 2 == 1 else best.reshape(height, s, width, s).min(axis=(1, 3))
