@@ -51,7 +51,8 @@ def onnx_export(tmp_path_factory):
 @pytest.fixture(scope="session")
 def onnx_export_session(onnx_export):
     """An onnxruntime session of the :func:`onnx_export` file (made once per worker that needs it: a session's graph
-    optimisation costs about as much as a run)."""
+    optimisation costs about as much as a run), on one thread as the worker's torch (onnxruntime's own thread pool
+    would spin on the core of the other worker)."""
     from fmnet.export_onnx import onnx_session
 
-    return onnx_session(onnx_export[1])
+    return onnx_session(onnx_export[1], threads=1)
