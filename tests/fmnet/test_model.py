@@ -156,7 +156,7 @@ class TestKnownPoses:
 class TestPredict:
     @pytest.mark.parametrize("N", [1, 2, 3, 4, 5, 6])
     def test_shapes_odd_size(self, model, N):
-        H, W = 190, 250
+        H, W = 94, 122  # padded to 96x128 inside predict (by 2 and 6 pixels, as 190x250 was to 192x256)
         res = model.predict(*_rand(1, N, H, W, seed=N))
         assert isinstance(res, FMDResult)
         assert res.depth.shape == (1, 1, H, W) and res.flows.shape == (1, N, 2, H, W)
