@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-fast typecheck test-floors bench clean
+.PHONY: setup chromium demo test test-fast typecheck test-floors bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -14,18 +14,27 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[test]"
 	touch $(STAMP)
 
-setup: $(STAMP)
+setup: $(STAMP) chromium
+
+# Debian's headless Chromium, for the web viewer's screenshot test (tests/fmnet/reconstruct/test_view.py). Idempotent:
+# nothing when a chromium is on PATH; apt-get only when it exists and we are root (CI); elsewhere the test skips.
+chromium:
+	@if command -v chromium-headless-shell >/dev/null 2>&1 || command -v chromium >/dev/null 2>&1; then :; \
+	elif command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+			chromium-headless-shell; \
+	else echo "no chromium and no root apt-get: the viewer's screenshot test will skip"; fi
 
 demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
-test: $(STAMP) typecheck
+test: $(STAMP) chromium typecheck
 	# everything, the heavy cases marked slow (the shipped network's ONNX export, ...) included: one call, so the slow
 	# ones run beside the others on the second worker (a plain pytest run leaves them out: pyproject's addopts)
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "slow or not slow" --durations=15
 
 # the suite without the slow group (what a change's author runs between edits)
-test-fast: $(STAMP)
+test-fast: $(STAMP) chromium
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
 
 # fmgeo's types, strict (it ships py.typed), and its overloads as a user sees them: [tool.mypy] in pyproject.toml.

@@ -6,8 +6,12 @@ COLMAP's incremental mapping (pycolmap) on the same frames with the same intrins
 For each sequence: ``fmnet.reconstruct.reconstruct`` (the default pair poses, the bundle adjustment), its chained
 trajectory before the adjustment, and COLMAP (``extract_features`` / ``match_exhaustive`` /
 ``incremental_mapping`` in a temporary folder, the pinhole camera fixed). ATE after a Sim(3) alignment on the
-frames each method has, and on the frames both have. 7-Scenes also gets the median distance of ``fused.ply``'s
-points (Sim(3)-aligned with the trajectory's alignment) to the ground-truth depth's points of the keyframes.
+frames each method has, and on the frames both have. The sequences with ground-truth depth (7-Scenes, HoloLens)
+also get the distance of ``fused.ply``'s points to the ground-truth depth's points of the keyframes (median, 90th
+percentile, nearest neighbour), the cloud moved by a Sim(3) alignment of the keyframe poses (rotation from the
+cameras' orientations, scale and translation from their centres: a centre-only alignment leaves the roll about a
+straight path free, 8 degrees on the 7-Scenes frames), beside the same for the network's depth fused with the same
+filter (``--fuse-depth network``, from the kept keyframe depth) and for the bundle adjustment's sparse points.
 Times are wall-clock on this machine; the load average at the start and end is printed beside them.
 """
 
@@ -33,7 +37,38 @@ SEQUENCES = {
               "K": (718.856, 718.856, 607.1928, 185.2157)},
     "tum": {"folder": "tum_fr1_rpy_window/rgb", "glob": None, "gt": "tum_fr1_rpy_window",
             "K": (517.3, 516.5, 318.6, 255.3)},
+    "hololens": {"folder": "hololens_dvmvs/images", "glob": None, "gt": "hololens_dvmvs/poses.txt",
+                 "K": (495.568, 495.482, 269.503, 169.194)},
 }
+
+
+def ground_truth(key: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(timestamps, cam2world)`` of a sequence; HoloLens: ``poses.txt`` (a 4x4 a line, the images in order),
+    timestamps = the image numbers."""
+    from fmnet.io import list_images
+    from fmnet.reconstruct import frame_timestamp, read_ground_truth
+
+    spec = SEQUENCES[key]
+    if key != "hololens":
+        return read_ground_truth(REAL / spec.get("gt", spec["folder"]))
+    poses = np.loadtxt(REAL / spec["gt"]).reshape(-1, 4, 4)
+    names = list_images(REAL / spec["folder"])
+    return np.array([frame_timestamp(p.name, i) for i, p in enumerate(names)], float), poses
+
+
+def gt_depth(key: str, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The ground-truth depth (metres) of a frame and its intrinsics, or None for a sequence without."""
+    from fmnet.data.readers import read_depth_png
+
+    if key == "7scenes":
+        stem = Path(name).name.split(".color")[0]
+        d = read_depth_png(str(REAL / SEQUENCES[key]["folder"] / f"{stem}.depth.png"), 1000.0, (0, 65535))
+        return d, np.array([[585.0, 0, 320], [0, 585, 240], [0, 0, 1]])
+    if key == "hololens":
+        d = read_depth_png(str(REAL / "hololens_dvmvs" / "depth" / name), 1000.0, (0,))
+        fx, fy, cx, cy = SEQUENCES[key]["K"]
+        return d, np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+    return None
 
 
 def colmap_trajectory(paths: list[Path], K: tuple, threads: int = 2, forward: bool = False
@@ -126,30 +161,102 @@ def _ate(stamps, c2w, gt, subset=None) -> dict | None:
         return {"error": str(exc)}
 
 
-def fused_accuracy(out: Path, result, gt, folder: Path) -> dict:
-    """Median distance of the fused points (aligned to the ground truth) to the GT depth points of the keyframes."""
+def pose_alignment(est: np.ndarray, gt: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Sim(3) ``(s, R, t)`` taking ``est`` camera-to-world poses onto ``gt`` (both ``(N, 4, 4)``): ``R`` the chordal
+    mean of ``R_gt R_est^T``, then ``s``, ``t`` by least squares on the centres."""
+    M = sum(g[:3, :3] @ e[:3, :3].T for e, g in zip(est, gt))
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    ce, cg = est[:, :3, 3] @ R.T, gt[:, :3, 3]
+    a, b = ce - ce.mean(0), cg - cg.mean(0)
+    s = float((a * b).sum() / max((a * a).sum(), 1e-300))
+    return s, R, cg.mean(0) - s * ce.mean(0)
+
+
+def fused_accuracy(key: str, out: Path, result, gt) -> dict:
+    """Distance of the fused points, of the network's depth fused the same way and of the sparse points (aligned
+    to the ground truth) to the GT depth points of the keyframes."""
+    import pycolmap
     from scipy.spatial import cKDTree
 
-    from fmnet.data.readers import read_depth_png
-    from fmnet.reconstruct import associate_timestamps, umeyama_alignment
+    from fmnet.reconstruct import associate_timestamps, fuse_depth_maps, umeyama_alignment
 
     ts_g, T_g = gt
     ei, gi = associate_timestamps(np.array(result.timestamps), ts_g, 0.02)
-    s, R, t = umeyama_alignment(result.cam2world[ei, :3, 3], T_g[gi, :3, 3])
-    P = result.points.astype(np.float64) @ (s * R).T + t
-    Kd = np.array([[585.0, 0, 320], [0, 585, 240], [0, 0, 1]])
     gt_pts = []
     for e, g in zip(ei, gi):
-        stem = Path(result.names[e]).name.split(".color")[0]
-        d = read_depth_png(str(folder / f"{stem}.depth.png"), 1000.0, (0, 65535))
+        d, Kd = gt_depth(key, result.names[e])
         v, u = np.mgrid[0:d.shape[0]:4, 0:d.shape[1]:4]
         z = d[v, u]
         ok = z > 0
         X = np.stack([u[ok], v[ok], np.ones(ok.sum())], 1) @ np.linalg.inv(Kd).T * z[ok][:, None]
         gt_pts.append(X @ T_g[g, :3, :3].T + T_g[g, :3, 3])
     tree = cKDTree(np.concatenate(gt_pts))
-    dist, _ = tree.query(P, k=1)
-    return {"median_m": float(np.median(dist)), "p90_m": float(np.percentile(dist, 90)), "points": int(len(P))}
+    poses = pose_alignment(result.cam2world[ei], T_g[gi])
+    centres = umeyama_alignment(result.cam2world[ei, :3, 3], T_g[gi, :3, 3])
+
+    def dist(points: np.ndarray, sim) -> dict:
+        if not len(points):
+            return {"points": 0}
+        s, R, t = sim
+        d, _ = tree.query(np.asarray(points, np.float64) @ (s * R).T + t, k=1)
+        return {"median_m": float(np.median(d)), "p90_m": float(np.percentile(d, 90)), "points": int(len(points))}
+
+    summary = json.loads((out / "summary.json").read_text())
+    report = {"fused": dist(result.points, poses), "fused_centre_alignment": dist(result.points, centres),
+              "fuse_depth": result.summary["options"]["fuse_depth"]}
+    kfs = summary["keyframes"]
+    H, W = summary["image_size"][1], summary["image_size"][0]
+    cfg = result.summary["fusion"]["config"] if result.summary.get("fusion") else None
+    with_depth = [i for i, k in enumerate(kfs) if k["folder"] and (out / k["folder"] / "depth.npy").is_file()]
+    if cfg is not None and len(with_depth) >= 2 and report["fuse_depth"] != "network":
+        from fmnet.reconstruct import FusionConfig
+
+        def load(j: int):
+            k = kfs[with_depth[j]]
+            return np.load(out / k["folder"] / "depth.npy").reshape(H, W) * k["depth_scale"], None
+
+        P, _, _ = fuse_depth_maps(load, np.array(summary["K"]), result.cam2world[with_depth], FusionConfig(**cfg))
+        report["network_depth_fused"] = dist(P, poses)
+    rec = pycolmap.Reconstruction(str(out / "colmap"))
+    report["sparse"] = dist(np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3), poses)
+    return report
+
+
+def fuse_again(key: str, out: Path, gt, options) -> dict:
+    """The sweep and the fusion of ``options`` run again on a reconstruction kept in ``out`` (its trajectory, its
+    keyframes' network depth), scored like :func:`fused_accuracy` (the pairs and the adjustment are not rerun)."""
+    from types import SimpleNamespace
+
+    from fmnet.io import read_image
+    from fmnet.reconstruct import fuse_depth_maps, read_trajectory, sweep_keyframes
+
+    summary = json.loads((out / "summary.json").read_text())
+    kfs = [k for k in summary["keyframes"] if k["folder"] and (out / k["folder"] / "depth.npy").is_file()]
+    ts, c2w = read_trajectory(out / "trajectory.txt")
+    keep = [i for i, k in enumerate(summary["keyframes"]) if k in kfs]
+    K = np.array(summary["K"])
+    W, H = summary["image_size"]
+    folder = REAL / SEQUENCES[key]["folder"]
+
+    def prior(i: int) -> np.ndarray:
+        return np.load(out / kfs[i]["folder"] / "depth.npy").reshape(H, W) * kfs[i]["depth_scale"]
+
+    def image(i: int) -> np.ndarray:
+        return np.clip(read_image(folder / kfs[i]["name"]) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+    t0 = time.perf_counter()
+    depths = {}
+    if options.fuse_depth == "sweep":
+        for i, d, _ in sweep_keyframes(image, prior, K, c2w[keep], options.sweep, progress=True):
+            depths[i] = d
+    sweep_s = time.perf_counter() - t0
+    P, C, _ = fuse_depth_maps(lambda i: (depths[i] if depths.get(i) is not None else prior(i), None), K, c2w[keep],
+                              options.fusion)
+    result = SimpleNamespace(timestamps=list(ts[keep]), names=[k["name"] for k in kfs], cam2world=c2w[keep],
+                             points=P, summary={"options": options.to_dict(),
+                                                "fusion": {"config": options.fusion.__dict__}})
+    return {**fused_accuracy(key, out, result, gt), "sweep_s": sweep_s, "keyframes": len(kfs)}
 
 
 def main() -> None:
@@ -158,24 +265,39 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=None, help="use only the first N frames of each sequence")
     ap.add_argument("--poses", default=None, help="pair poses (default: fmnet.reconstruct.DEFAULT_POSES)")
     ap.add_argument("--size", default=None, help="network size WxH (default: the pipeline's)")
+    ap.add_argument("--fuse-depth", default=None, help="depth that is fused (default: ReconstructOptions's)")
     ap.add_argument("--no-colmap", action="store_true")
     ap.add_argument("--colmap-only", action="store_true",
                     help="run COLMAP only, against the reconstructions kept under --out by an earlier run")
+    ap.add_argument("--fuse-only", action="store_true",
+                    help="only the sweep and the fusion again, on the reconstructions kept under --out")
+    ap.add_argument("--fuse-views", type=int, default=None, help="the fusion's min_consistent (default FusionConfig's)")
+    ap.add_argument("--fuse-tol", type=float, default=None, help="the fusion's rel_tol (default FusionConfig's)")
     ap.add_argument("--out", default=None, help="keep the reconstructions under this folder")
     ap.add_argument("--json", default=None, help="write the figures here")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     from fmnet.io import list_images
-    from fmnet.reconstruct import DEFAULT_POSES, ReconstructOptions, read_ground_truth, reconstruct
+    from fmnet.reconstruct import DEFAULT_POSES, FusionConfig, ReconstructOptions, reconstruct
 
     report = {"load_start": os.getloadavg()[0], "cpus": os.cpu_count()}
     for key in args.sequences:
         spec = SEQUENCES[key]
         folder = REAL / spec["folder"]
         paths = list_images(folder, spec["glob"])[: args.frames]
-        gt = read_ground_truth(REAL / spec.get("gt", spec["folder"]))
-        opts = ReconstructOptions(intrinsics=spec["K"], poses=args.poses or DEFAULT_POSES, size=args.size)
+        gt = ground_truth(key)
+        fusion = FusionConfig()
+        fusion = FusionConfig(neighbours=fusion.neighbours, stride=fusion.stride,
+                              min_consistent=args.fuse_views or fusion.min_consistent,
+                              rel_tol=args.fuse_tol or fusion.rel_tol)
+        opts = ReconstructOptions(intrinsics=spec["K"], poses=args.poses or DEFAULT_POSES, size=args.size,
+                                  fuse_depth=args.fuse_depth or ReconstructOptions().fuse_depth, fusion=fusion)
         out = Path(args.out) / key if args.out else Path(tempfile.mkdtemp(prefix=f"fmd_bench_{key}_"))
+        if args.fuse_only:
+            entry = fuse_again(key, out, gt, opts)
+            report[key] = entry
+            print(json.dumps({key: entry}, indent=1, default=float), flush=True)
+            continue
         if args.colmap_only:
             from fmnet.reconstruct import read_trajectory
 
@@ -202,8 +324,8 @@ def main() -> None:
                  "ate_refined": _ate(r.timestamps, r.cam2world, gt),
                  "ate_chained": _ate(r.timestamps, r.cam2world_chained, gt),
                  "fused_points": int(len(r.points))}
-        if key == "7scenes" and len(r.points):
-            entry["fused_accuracy"] = fused_accuracy(out, r, gt, folder)
+        if gt_depth(key, r.names[0]) is not None and len(r.points):
+            entry["fused_accuracy"] = fused_accuracy(key, out, r, gt)
         if not args.no_colmap:
             from fmnet.reconstruct import frame_timestamp
 

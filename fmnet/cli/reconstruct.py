@@ -23,9 +23,11 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     """Registers ``fmd reconstruct``."""
     from fmnet.reconstruct.fuse import FusionConfig
     from fmnet.reconstruct.keyframes import KeyframeConfig
-    from fmnet.reconstruct.options import DEFAULT_POSES, POSE_CHOICES
+    from fmnet.reconstruct.options import DEFAULT_POSES, FUSE_DEPTH_CHOICES, POSE_CHOICES, ReconstructOptions
+    from fmnet.reconstruct.sweep import SweepConfig
 
-    kf, fu = KeyframeConfig(), FusionConfig()
+    kf, fu, sw = KeyframeConfig(), FusionConfig(), SweepConfig()
+    fuse_default = ReconstructOptions().fuse_depth
     p = subparsers.add_parser(name, help=help, epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter,
                               description="Keyframes by parallax, the pair poses of the pipeline chained with one "
                               "scale, a pycolmap bundle adjustment over SIFT tracks, the keyframes' depth fused with "
@@ -54,6 +56,17 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
                    help=f"keyframes on each side a depth is checked against (default {fu.neighbours})")
     p.add_argument("--fuse-tol", type=float, default=fu.rel_tol,
                    help=f"relative depth agreement of the consistency filter (default {fu.rel_tol})")
+    p.add_argument("--fuse-views", type=int, default=fu.min_consistent,
+                   help=f"other keyframes that must agree with a fused depth (default {fu.min_consistent})")
+    p.add_argument("--fuse-depth", choices=FUSE_DEPTH_CHOICES, default=fuse_default,
+                   help=f"depth that is fused (default {fuse_default}): sweep = a plane sweep over the neighbouring "
+                        "keyframes with the refined poses; network = the pairs' network depth")
+    p.add_argument("--sweep-neighbours", type=int, default=sw.neighbours,
+                   help=f"keyframes on each side the plane sweep matches (default {sw.neighbours})")
+    p.add_argument("--sweep-planes", type=int, default=sw.num_planes,
+                   help=f"planes of the sweep (default {sw.num_planes})")
+    p.add_argument("--sweep-size", type=int, default=sw.max_side,
+                   help=f"long side in pixels the sweep runs at (default {sw.max_side})")
     p.add_argument("--max-frames", type=int, help="use only the first N frames")
     p.add_argument("--weights", help="network weights (default: the shipped ones)")
     p.add_argument("--size", help="network input size WxH (default: about the training resolution)")
@@ -65,14 +78,17 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
 
 def options_from_args(args: argparse.Namespace):
     """The :class:`fmnet.reconstruct.ReconstructOptions` of the parsed command line."""
-    from fmnet.reconstruct import FusionConfig, KeyframeConfig, ReconstructOptions
+    from fmnet.reconstruct import FusionConfig, KeyframeConfig, ReconstructOptions, SweepConfig
 
     return ReconstructOptions(
         intrinsics=args.intrinsics, colmap=args.colmap, glob=args.glob, weights=args.weights, size=args.size,
         device=args.device, precision=args.precision, poses=args.poses, baseline=args.baseline,
         known_poses=args.known_poses, keyframes=KeyframeConfig(min_parallax=args.min_parallax, max_gap=args.max_gap),
         window=args.window, refine=not args.no_refine,
-        fusion=FusionConfig(neighbours=args.fuse_neighbours, rel_tol=args.fuse_tol), max_frames=args.max_frames)
+        fusion=FusionConfig(neighbours=args.fuse_neighbours, rel_tol=args.fuse_tol, min_consistent=args.fuse_views),
+        fuse_depth=args.fuse_depth,
+        sweep=SweepConfig(neighbours=args.sweep_neighbours, num_planes=args.sweep_planes, max_side=args.sweep_size),
+        max_frames=args.max_frames)
 
 
 def run(args: argparse.Namespace) -> int:

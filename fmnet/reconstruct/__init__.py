@@ -14,6 +14,8 @@
 - :mod:`~fmnet.reconstruct.keyframes`: keyframe selection by parallax (:class:`KeyframeSelector`);
 - :mod:`~fmnet.reconstruct.chain`: pair poses chained with one scale (:func:`scale_from_overlap`);
 - :mod:`~fmnet.reconstruct.refine`: SIFT tracks and the pycolmap bundle adjustment (:func:`bundle_adjust`);
+- :mod:`~fmnet.reconstruct.sweep`: keyframe depth by a plane sweep over its neighbours (:func:`depth_from_sweep`,
+  :func:`sweep_keyframes`);
 - :mod:`~fmnet.reconstruct.fuse`: the multi-view depth-consistency filter (:func:`fuse_depth_maps`);
 - :mod:`~fmnet.reconstruct.trajectory_eval`: ATE after Sim(3) alignment, RPE (:func:`evaluate_trajectory`);
 - :mod:`~fmnet.reconstruct.options`: :class:`ReconstructOptions`, the pose choice (:data:`DEFAULT_POSES`);
@@ -27,10 +29,12 @@
 from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap, scale_from_points
 from fmnet.reconstruct.fuse import FusionConfig, fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeConfig, KeyframeDecision, KeyframeSelector, median_displacement
-from fmnet.reconstruct.options import DEFAULT_POSES, POSE_CHOICES, ReconstructOptions, pipeline_poses
+from fmnet.reconstruct.options import (DEFAULT_POSES, FUSE_DEPTH_CHOICES, POSE_CHOICES, ReconstructOptions,
+                                       pipeline_poses)
 from fmnet.reconstruct.outputs import write_trajectory
 from fmnet.reconstruct.refine import BundleAdjustmentResult, TrackBuilder, bundle_adjust, triangulate_track
 from fmnet.reconstruct.run import ReconstructResult, list_frames, reconstruct
+from fmnet.reconstruct.sweep import SweepConfig, depth_from_sweep, sweep_keyframes
 from fmnet.reconstruct.trajectory_eval import (TrajectoryErrors, associate_timestamps, evaluate_trajectory,
                                                frame_timestamp, read_ground_truth, read_trajectory,
                                                trajectory_errors, umeyama_alignment)
@@ -43,6 +47,7 @@ __all__ = [
     "list_frames",
     "DEFAULT_POSES",
     "POSE_CHOICES",
+    "FUSE_DEPTH_CHOICES",
     "pipeline_poses",
     # stages
     "KeyframeConfig",
@@ -56,6 +61,9 @@ __all__ = [
     "triangulate_track",
     "bundle_adjust",
     "BundleAdjustmentResult",
+    "SweepConfig",
+    "depth_from_sweep",
+    "sweep_keyframes",
     "FusionConfig",
     "fuse_depth_maps",
     # trajectories

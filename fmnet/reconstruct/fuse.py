@@ -35,8 +35,8 @@ class FusionConfig:
     """
 
     neighbours: int = 2
-    min_consistent: int = 1
-    rel_tol: float = 0.05
+    min_consistent: int = 2  # 2 of the 4 neighbours within 2%: docs/reconstruct.md measures 1 view / 5% beside it
+    rel_tol: float = 0.02
     stride: int = 2
     max_points: int = 2_000_000
 

@@ -19,13 +19,15 @@ import numpy as np
 
 from fmnet.reconstruct.fuse import FusionConfig
 from fmnet.reconstruct.keyframes import KeyframeConfig
+from fmnet.reconstruct.sweep import SweepConfig
 
-__all__ = ["ReconstructOptions", "DEFAULT_POSES", "POSE_CHOICES", "pipeline_poses"]
+__all__ = ["ReconstructOptions", "DEFAULT_POSES", "POSE_CHOICES", "FUSE_DEPTH_CHOICES", "pipeline_poses"]
 
 log = logging.getLogger("fmnet.reconstruct")
 
 DEFAULT_POSES = "auto"  # the one place that says which pair poses a reconstruction uses by default
 POSE_CHOICES = ("auto", "classic", "network")
+FUSE_DEPTH_CHOICES = ("sweep", "network")
 _FALLBACK = "classic"
 
 
@@ -87,7 +89,12 @@ class ReconstructOptions:
         window: each keyframe's SIFT features are matched with this many previous keyframes for the bundle
             adjustment's tracks. ``--window``.
         refine: run the bundle adjustment (``--no-refine`` keeps the chained poses).
-        fusion: the depth-consistency filter of ``fused.ply`` (``--fuse-neighbours``, ``--fuse-tol``).
+        fusion: the depth-consistency filter of ``fused.ply`` (``--fuse-neighbours``, ``--fuse-tol``,
+            ``--fuse-views``).
+        fuse_depth: the depth that is fused: ``"sweep"`` (default: a plane sweep over the neighbouring keyframes
+            with the refined poses, :mod:`fmnet.reconstruct.sweep`) or ``"network"`` (the pairs' network depth,
+            scaled to the adjusted points). ``--fuse-depth``.
+        sweep: the plane sweep's options (``--sweep-neighbours``, ``--sweep-planes``, ``--sweep-size``).
         max_frames: use only the first frames (``--max-frames``).
     """
 
@@ -105,6 +112,8 @@ class ReconstructOptions:
     window: int = 3
     refine: bool = True
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    fuse_depth: str = "sweep"
+    sweep: SweepConfig = field(default_factory=SweepConfig)
     max_frames: int | None = None
 
     def __post_init__(self) -> None:
@@ -124,6 +133,8 @@ class ReconstructOptions:
             raise ValueError(f"--baseline must be a positive length, got {self.baseline}")
         if self.baseline is not None and self.known_poses is not None:
             raise ValueError("give the scale once: --baseline or --known-poses, not both")
+        if self.fuse_depth not in FUSE_DEPTH_CHOICES:
+            raise ValueError(f"--fuse-depth must be one of {', '.join(FUSE_DEPTH_CHOICES)}, got {self.fuse_depth!r}")
         if self.window < 1:
             raise ValueError(f"--window must be at least 1, got {self.window}")
         if self.max_frames is not None and self.max_frames < 2:

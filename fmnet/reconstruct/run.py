@@ -5,7 +5,9 @@ The stages, in order (each in its own module): keyframes by parallax (:mod:`~fmn
 each new keyframe the pair pose and the depth of the previous keyframe from the pipeline
 (:func:`fmnet.run_pipeline`, poses :data:`~fmnet.reconstruct.DEFAULT_POSES`), chained with one scale
 (:mod:`~fmnet.reconstruct.chain`); SIFT tracks and a pycolmap bundle adjustment (:mod:`~fmnet.reconstruct.refine`);
-each keyframe's depth rescaled to the adjusted points it sees, then fused (:mod:`~fmnet.reconstruct.fuse`).
+each keyframe's depth rescaled to the adjusted points it sees, measured again by a plane sweep over its
+neighbouring keyframes with the refined poses (:mod:`~fmnet.reconstruct.sweep`; ``fuse_depth="network"`` fuses the
+network's depth instead), then fused (:mod:`~fmnet.reconstruct.fuse`).
 
 Frames are read one at a time; what is kept grows only with the keyframes' keypoints, poses and tracks (the
 depth maps go to disk as soon as they are computed and are read back a few at a time). Ctrl-C stops the frame loop:
@@ -32,6 +34,7 @@ from fmnet.reconstruct.options import ReconstructOptions, pipeline_poses
 from fmnet.reconstruct.outputs import (SUMMARY_KIND, check_output_folder, prepare_output_folder, write_json_atomic,
                                        write_model_atomic, write_trajectory)
 from fmnet.reconstruct.refine import TrackBuilder, bundle_adjust
+from fmnet.reconstruct.sweep import sweep_keyframes
 from fmnet.reconstruct.trajectory_eval import frame_timestamp, umeyama_alignment
 
 __all__ = ["ReconstructResult", "reconstruct", "list_frames"]
@@ -106,6 +109,9 @@ class _Keyframe:
     valid_fraction: float = float("nan")
     median_depth: float = float("nan")
     depth: np.ndarray | None = None  # held only without an output folder
+    sweep_path: Path | None = None  # the plane sweep's depth (final units), on disk
+    sweep_depth: np.ndarray | None = None  # held only without an output folder
+    sweep_valid_fraction: float | None = None
 
     @property
     def has_depth(self) -> bool:
@@ -150,7 +156,7 @@ class _Run:
         self.keyframes: list[_Keyframe] = []
         self.model_depth: np.ndarray | None = None  # the last keyframe pair's depth of its source, model scale
         self.processed = 0
-        self.timing = {"keyframes_s": 0.0, "pairs_s": 0.0, "refine_s": 0.0, "fuse_s": 0.0}
+        self.timing = {"keyframes_s": 0.0, "pairs_s": 0.0, "refine_s": 0.0, "sweep_s": 0.0, "fuse_s": 0.0}
 
     # -- pairs -----------------------------------------------------------------------------------------------
     def _pair(self, src: _Keyframe, tgt: _Keyframe):
@@ -321,6 +327,40 @@ class _Run:
             out.append(factor)
         return [f if f is not None else s for f in out]
 
+    def sweep_depths(self, cam2world: np.ndarray, idx: list[int], scales: list[float]) -> list[str]:
+        """Each keyframe ``idx[a]``'s depth by a plane sweep over its neighbours among ``idx`` with the poses
+        ``cam2world`` (final units), kept on disk (or in memory without an output folder); returns per keyframe the
+        depth the fusion uses: ``"sweep"``, or ``"network"`` where the sweep could not run."""
+        kfs = self._posed_keyframes()
+        used = []
+        for a, d, why in sweep_keyframes(lambda a: _uint8(self.read_image(kfs[idx[a]].path)),
+                                         lambda a: self._depth(kfs[idx[a]]) * scales[idx[a]], self.K,
+                                         cam2world[idx], self.options.sweep, self.progress):
+            kf = kfs[idx[a]]
+            if d is None:
+                log.warning("keyframe %s: no plane sweep (%s); its network depth is fused", kf.name, why)
+                used.append("network")
+                continue
+            kf.sweep_valid_fraction = float((d > 0).mean())
+            if kf.folder is not None:
+                kf.sweep_path = kf.folder / "depth_sweep.npy"
+                tmp = kf.folder / "depth_sweep.tmp.npy"
+                np.save(tmp, d)
+                os.replace(tmp, kf.sweep_path)
+            else:
+                kf.sweep_depth = d
+            used.append("sweep")
+        return used
+
+    def fusion_depth(self, kf: _Keyframe, scale: float) -> np.ndarray:
+        """The depth the fusion takes for ``kf`` in final units: the sweep's where there is one, else the
+        network's times ``scale``."""
+        if kf.sweep_path is not None:
+            return np.load(kf.sweep_path)
+        if kf.sweep_depth is not None:
+            return kf.sweep_depth
+        return self._depth(kf) * scale
+
 
 def _apply(sim, cam2world: np.ndarray) -> np.ndarray:
     s, R, t = sim
@@ -390,15 +430,23 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
     colors = np.zeros((0, 3), np.uint8)
     fusion_stats: dict = {}
     with_depth = [i for i, k in enumerate(kfs) if k.has_depth]
+    fused_from: list[str] = []
     if not interrupted and len(with_depth) >= 2:
+        if options.fuse_depth == "sweep":
+            t0 = time.perf_counter()
+            fused_from = run.sweep_depths(final, with_depth, scales)
+            run.timing["sweep_s"] = time.perf_counter() - t0
+        else:
+            fused_from = ["network"] * len(with_depth)
         t0 = time.perf_counter()
 
         def load(j: int):
             i = with_depth[j]
-            return run._depth(kfs[i]) * scales[i], _uint8(run.read_image(kfs[i].path))
+            return run.fusion_depth(kfs[i], scales[i]), _uint8(run.read_image(kfs[i].path))
 
         points, colors, fusion_stats = fuse_depth_maps(load, run.K, final[with_depth], options.fusion)
         fusion_stats["keyframes"] = [kfs[i].name for i in with_depth]
+        fusion_stats["depth"] = fused_from
         run.timing["fuse_s"] = time.perf_counter() - t0
     mre = (float(ba.reconstruction.compute_mean_reprojection_error())
            if (ba is not None and ba.reconstruction.num_points3D() > 0) else float("nan"))
@@ -439,10 +487,12 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
             "pair_inliers": {f"{a}-{b}": n for (a, b), n in run.tracks.pair_inliers.items()},
         },
         "alignment": {"scale": float(sim[0]), "to": "known poses" if run.known is not None else "first keyframe"},
-        "fusion": {**fusion_stats, "config": options.fusion.__dict__} if fusion_stats else None,
+        "fusion": ({**fusion_stats, "config": options.fusion.__dict__,
+                    "sweep": options.sweep.__dict__ if options.fuse_depth == "sweep" else None}
+                   if fusion_stats else None),
         "keyframes": [{"index": k.index, "name": k.name, "timestamp": ts, "scale_source": k.scale_source,
                        "depth_scale": float(f), "folder": str(k.folder.relative_to(run.out)) if k.folder else None,
-                       "valid_fraction": k.valid_fraction}
+                       "valid_fraction": k.valid_fraction, "sweep_valid_fraction": k.sweep_valid_fraction}
                       for k, ts, f in zip(kfs, stamps, scales)],
         "frames": frames_info,
         "timing_s": {**run.timing, "total": elapsed, "per_frame": elapsed / max(run.processed, 1)},

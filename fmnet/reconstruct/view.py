@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ReconstructionScene", "load_scene", "frustum_lines", "export_glb", "serve"]
+__all__ = ["ReconstructionScene", "load_scene", "frustum_lines", "export_glb", "initial_view", "serve"]
 
 log = logging.getLogger("fmnet.reconstruct")
 
@@ -138,6 +138,22 @@ def _wxyz(R: np.ndarray) -> np.ndarray:
     return fmgeo.matrix_to_quaternion(torch.from_numpy(np.ascontiguousarray(R))).numpy()
 
 
+def initial_view(scene: ReconstructionScene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the viewer's camera starts: ``(position, look_at, up)`` in the world. It looks at the cloud's median
+    point (the cameras' centre without a cloud) from half that distance behind the first keyframe, with the
+    first keyframe's up (OpenCV axes: its ``-y``), so the cloud is seen about as the first keyframe saw it."""
+    T = scene.cam2world[0]
+    c = T[:3, 3]
+    target = (np.median(scene.points, axis=0).astype(np.float64) if len(scene.points)
+              else scene.cam2world[:, :3, 3].mean(0))
+    dist = float(np.linalg.norm(target - c))
+    if dist < 1e-9:
+        dist = max(scene.frustum_scale * 3.0, 1e-3)
+        target = c + T[:3, 2] * dist
+    direction = (target - c) / np.linalg.norm(target - c)
+    return c - direction * dist * 0.5, target, -T[:3, 1]
+
+
 def serve(scene: ReconstructionScene, host: str = "127.0.0.1", port: int = 8080, point_size: float | None = None):
     """Start viser's web viewer with the scene (returns the ``viser.ViserServer``; its page is
     ``http://HOST:PORT``; ``server.stop()`` ends it).
@@ -148,6 +164,10 @@ def serve(scene: ReconstructionScene, host: str = "127.0.0.1", port: int = 8080,
 
     server = viser.ViserServer(host=host, port=port, verbose=False)
     s = scene.frustum_scale
+    position, look_at, up = initial_view(scene)
+    server.initial_camera.position = tuple(position)
+    server.initial_camera.look_at = tuple(look_at)
+    server.initial_camera.up = tuple(up)
     if len(scene.points):
         server.scene.add_point_cloud("/cloud", scene.points, scene.colors, point_size=point_size or s / 20)
     W, H = scene.size

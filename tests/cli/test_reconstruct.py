@@ -70,3 +70,22 @@ def test_reconstruct_refuses_a_foreign_folder(run, tmp_path, caplog):
                    "--quiet"])
     assert rc == 2 and "not an fmd reconstruct result" in caplog.text
     assert (tmp_path / "keep.txt").exists()
+
+
+def test_fusion_and_sweep_flags_reach_the_options():
+    import argparse
+
+    from fmnet.cli.reconstruct import add_parser, options_from_args
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    base = ["reconstruct", "frames", "--out", "o", "--intrinsics", "1,1,0,0"]
+    default = options_from_args(parser.parse_args(base))
+    assert default.fuse_depth == "sweep" and default.fusion.min_consistent == 2 and default.fusion.rel_tol == 0.02
+    o = options_from_args(parser.parse_args(base + ["--fuse-depth", "network", "--fuse-views", "1", "--fuse-tol",
+                                                    "0.05", "--sweep-neighbours", "3", "--sweep-planes", "48",
+                                                    "--sweep-size", "400"]))
+    assert o.fuse_depth == "network" and (o.fusion.min_consistent, o.fusion.rel_tol) == (1, 0.05)
+    assert (o.sweep.neighbours, o.sweep.num_planes, o.sweep.max_side) == (3, 48, 400)
+    with pytest.raises(SystemExit):
+        parser.parse_args(base + ["--fuse-depth", "tsdf"])

@@ -74,12 +74,20 @@ def test_keyframe_depth_and_fused_cloud(result, sequence):
     c = r.cam2world[:, :3, 3]
     s = np.linalg.norm(c2w[2, :3, 3] - c2w[0, :3, 3]) / np.linalg.norm(c[2] - c[0])
     X = pts.astype(np.float64) * s
-    uv = X @ sequence[1].T
-    u, v = np.round(uv[:, 0] / uv[:, 2]).astype(int), np.round(uv[:, 1] / uv[:, 2]).astype(int)
-    inside = (X[:, 2] > 0) & (u >= 0) & (u < 160) & (v >= 0) & (v < 120)
-    rel = np.abs(X[inside, 2] - depths[0][v[inside], u[inside]]) / depths[0][v[inside], u[inside]]
-    # (the shipped network's depth is about 14% off here after the scale, as on 7-Scenes: docs/reconstruct.md)
-    assert inside.mean() > 0.5 and np.median(rel) < 0.2
+    ratio = np.full(len(X), np.nan)
+    for j in (2, 1, 0):  # the keyframes' true cameras (identity rotations): each point against one that sees it
+        Xj = X - (c2w[j, :3, 3] - c2w[0, :3, 3])
+        uv = Xj @ sequence[1].T
+        u, v = np.round(uv[:, 0] / uv[:, 2]).astype(int), np.round(uv[:, 1] / uv[:, 2]).astype(int)
+        inside = (Xj[:, 2] > 0) & (u >= 0) & (u < 160) & (v >= 0) & (v < 120)
+        ratio[inside] = Xj[inside, 2] / depths[j][v[inside], u[inside]]
+    assert r.summary["fusion"]["depth"] == ["sweep"] * 3
+    assert np.isfinite(ratio).mean() > 0.9
+    # the plane sweep's depth with the adjusted poses has the true shape: after one scale (these three keyframes'
+    # poses are some percent off in scale between each other) the depth is within 3%; the shipped network's is
+    # about 14% off here after its best scale (as on 7-Scenes: docs/reconstruct.md), which fuse_depth="network"
+    # keeps
+    assert np.nanmedian(np.abs(ratio / np.nanmedian(ratio) - 1)) < 0.03
 
 
 def test_ctrl_c_leaves_a_consistent_partial_result(sequence, tmp_path, monkeypatch):

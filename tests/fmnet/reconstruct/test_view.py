@@ -62,3 +62,61 @@ def test_web_viewer_serves_its_page_offline(folder):
     finally:
         server.stop()
     assert b"<html" in html[:4000].lower() and len(html) > 10_000  # the bundled client, not a redirect
+
+
+def _chromium() -> str | None:
+    """A headless Chromium (Debian's chromium-headless-shell or chromium; FMD_CHROMIUM names another)."""
+    import os
+    import shutil
+
+    names = [os.environ.get("FMD_CHROMIUM", ""), "chromium-headless-shell", "chromium", "chromium-browser",
+             "google-chrome"]
+    return next((shutil.which(n) for n in names if n and shutil.which(n)), None)
+
+
+def _screenshot(scene, tmp_path, name: str) -> np.ndarray:
+    """The viewer of ``scene`` in headless Chromium (software WebGL), as an (H, W, 3) uint8 picture."""
+    import socket
+    import subprocess
+
+    from PIL import Image
+
+    with socket.socket() as s:  # a free port (viser moves on to the next one if it is taken meanwhile)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = serve(scene, port=port, point_size=0.04)  # a few pixels a point at 4 m
+    png = tmp_path / f"{name}.png"
+    try:
+        cmd = [_chromium(), "--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+               f"--user-data-dir={tmp_path / ('profile_' + name)}", "--window-size=800,600",
+               "--virtual-time-budget=8000", f"--screenshot={png}", f"http://127.0.0.1:{server.get_port()}/"]
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
+    finally:
+        server.stop()
+    assert png.is_file(), f"chromium wrote no screenshot (exit {run.returncode}): {run.stderr[-2000:]}"
+    return np.asarray(Image.open(png).convert("RGB"))
+
+
+def _magenta(picture: np.ndarray) -> int:
+    r, g, b = (picture[..., k].astype(int) for k in range(3))
+    return int(((r > 180) & (b > 180) & (g < 90)).sum())
+
+
+def test_web_viewer_shows_the_cloud_in_headless_chromium(folder, tmp_path):
+    """The viewer page, rendered by a real browser, shows the cloud: its magenta points are counted in the picture;
+    the same scene without the cloud sent shows none (so the count can fail)."""
+    pytest.importorskip("viser")
+    pytest.importorskip("PIL")
+    if _chromium() is None:
+        pytest.skip("no headless Chromium found (chromium-headless-shell / chromium on PATH, or FMD_CHROMIUM): "
+                    "`make setup` installs Debian's chromium-headless-shell when run as root")
+    scene = load_scene(folder)
+    scene.colors[:] = (255, 0, 255)
+    with_cloud = _screenshot(scene, tmp_path, "cloud")
+    scene.points, scene.colors = scene.points[:0], scene.colors[:0]
+    without = _screenshot(scene, tmp_path, "none")
+    assert _magenta(with_cloud) > 300, f"{_magenta(with_cloud)} magenta pixels: the cloud is not drawn"
+    assert _magenta(without) < 20
+    # the cameras (red frustums) are drawn in both
+    r, g, b = (without[..., k].astype(int) for k in range(3))
+    assert ((r > 180) & (g < 110) & (b < 90)).sum() > 50
