@@ -12,7 +12,7 @@ import torch
 # The exported network: the shipped weights (the essential pose solve with its Sampson refinement steps, the
 # triangulation-anchored depth: the options whose export is the hard part), at a size that is not a multiple of 32
 # (the padding and the crop are inside the graph), two target views. An export's cost is the pose solves' graph, not
-# the widths (a tiny network with 2 refinement steps: 18 600 nodes, the shipped one with 8: 29 900), so the session
+# the widths (a tiny network with 2 refinement steps: 18 600 nodes, the shipped one with 8: 29 400), so the session
 # exports the shipped network once instead of a tiny one and the shipped one (docs/performance.md, "Test suite").
 ONNX_W, ONNX_H, ONNX_N = 70, 40, 2
 ONNX_FIXTURE = "onnx_export"
