@@ -30,8 +30,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     fuse_default = ReconstructOptions().fuse_depth
     p = subparsers.add_parser(name, help=help, epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter,
                               description="Keyframes by parallax, the pair poses of the pipeline chained with one "
-                              "scale, a pycolmap bundle adjustment over SIFT tracks, the keyframes' depth fused with "
-                              "a multi-view consistency filter. Writes OUT/trajectory.txt (TUM, camera-to-world), "
+                              "scale, a pycolmap bundle adjustment over SIFT tracks, the keyframes' depth measured "
+                              "again by a plane sweep over their neighbours and fused with a multi-view consistency "
+                              "filter. Writes OUT/trajectory.txt (TUM, camera-to-world), "
                               "OUT/colmap/ (COLMAP model), OUT/keyframes/<stem>/ (as fmd infer), OUT/fused.ply, "
                               "OUT/summary.json (frames used and skipped, and why). docs/reconstruct.md.")
     p.add_argument("frames", type=Path, nargs="+", help="a folder of frames (natural order) or the frame files")

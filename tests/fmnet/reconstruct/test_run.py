@@ -84,9 +84,8 @@ def test_keyframe_depth_and_fused_cloud(result, sequence):
     assert r.summary["fusion"]["depth"] == ["sweep"] * 3
     assert np.isfinite(ratio).mean() > 0.9
     # the plane sweep's depth with the adjusted poses has the true shape: after one scale (these three keyframes'
-    # poses are some percent off in scale between each other) the depth is within 3%; the shipped network's is
-    # about 14% off here after its best scale (as on 7-Scenes: docs/reconstruct.md), which fuse_depth="network"
-    # keeps
+    # poses are some percent off in scale between each other) the depth is within 3% (2.3% measured); the pair depth
+    # of the pipeline, which fuse_depth="network" fuses, is 5.4% off here after its best scale
     assert np.nanmedian(np.abs(ratio / np.nanmedian(ratio) - 1)) < 0.03
 
 

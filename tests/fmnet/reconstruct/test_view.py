@@ -98,8 +98,9 @@ def _screenshot(scene, tmp_path, name: str) -> np.ndarray:
 
 
 def _magenta(picture: np.ndarray) -> int:
+    """Pixels of a magenta hue (pale ones too: the viewer may still be fading the scene in)."""
     r, g, b = (picture[..., k].astype(int) for k in range(3))
-    return int(((r > 180) & (b > 180) & (g < 90)).sum())
+    return int(((r - g > 60) & (b - g > 60) & (np.abs(r - b) < 60)).sum())
 
 
 def test_web_viewer_shows_the_cloud_in_headless_chromium(folder, tmp_path):
@@ -119,4 +120,4 @@ def test_web_viewer_shows_the_cloud_in_headless_chromium(folder, tmp_path):
     assert _magenta(without) < 20
     # the cameras (red frustums) are drawn in both
     r, g, b = (without[..., k].astype(int) for k in range(3))
-    assert ((r > 180) & (g < 110) & (b < 90)).sum() > 50
+    assert ((r - g > 60) & (r - b > 60)).sum() > 50
