@@ -126,8 +126,11 @@ class TestTriangulateDepth:
     @given(scenes())
     def test_recovers_true_depth(self, s):
         flow, vis = fmgeo.rigid_flow(s.depth, s.K, s.R, s.t, return_valid=True)
+        # rigid_flow's 0 at a pixel behind the target camera is a placeholder, not an observation: a zero flow can
+        # triangulate in front of both cameras (hypothesis found such a scene). Mark those pixels as unobserved.
+        flow = torch.where(vis, flow, torch.full_like(flow, float("nan")))
         depth, valid = fmgeo.triangulate_depth(flow, s.K, s.R, s.t, min_parallax_deg=0.5)
-        assert not (valid & ~vis).any(), "a pixel behind the target camera is marked valid"
+        assert not (valid & ~vis).any(), "a pixel without a finite flow (behind the target camera) is marked valid"
         rel = ((depth - s.depth).abs() / s.depth)[valid]
         if rel.numel():
             assert rel.max() < 1e-6, f"triangulated depth is off by {rel.max().item():.3g} (relative)"
