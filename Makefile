@@ -29,7 +29,7 @@ demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
 test: $(STAMP) chromium typecheck
-	# everything, the heavy cases marked slow (the shipped network's ONNX export, ...) included: one call, so the slow
+	# everything, the heavy cases marked slow (the cost-volume memory profile) included: one call, so the slow
 	# ones run beside the others on the second worker (a plain pytest run leaves them out: pyproject's addopts)
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "slow or not slow" --durations=15
 
