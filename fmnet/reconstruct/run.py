@@ -432,22 +432,27 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
     with_depth = [i for i, k in enumerate(kfs) if k.has_depth]
     fused_from: list[str] = []
     if not interrupted and len(with_depth) >= 2:
-        if options.fuse_depth == "sweep":
+        try:
+            if options.fuse_depth == "sweep":
+                t0 = time.perf_counter()
+                fused_from = run.sweep_depths(final, with_depth, scales)
+                run.timing["sweep_s"] = time.perf_counter() - t0
+            else:
+                fused_from = ["network"] * len(with_depth)
             t0 = time.perf_counter()
-            fused_from = run.sweep_depths(final, with_depth, scales)
-            run.timing["sweep_s"] = time.perf_counter() - t0
-        else:
-            fused_from = ["network"] * len(with_depth)
-        t0 = time.perf_counter()
 
-        def load(j: int):
-            i = with_depth[j]
-            return run.fusion_depth(kfs[i], scales[i]), _uint8(run.read_image(kfs[i].path))
+            def load(j: int):
+                i = with_depth[j]
+                return run.fusion_depth(kfs[i], scales[i]), _uint8(run.read_image(kfs[i].path))
 
-        points, colors, fusion_stats = fuse_depth_maps(load, run.K, final[with_depth], options.fusion)
-        fusion_stats["keyframes"] = [kfs[i].name for i in with_depth]
-        fusion_stats["depth"] = fused_from
-        run.timing["fuse_s"] = time.perf_counter() - t0
+            points, colors, fusion_stats = fuse_depth_maps(load, run.K, final[with_depth], options.fusion)
+            fusion_stats["keyframes"] = [kfs[i].name for i in with_depth]
+            fusion_stats["depth"] = fused_from
+            run.timing["fuse_s"] = time.perf_counter() - t0
+        except KeyboardInterrupt:  # the sweep takes a while: the trajectory and the model are kept, no cloud
+            log.warning("interrupted in the plane sweep / fusion: writing the trajectory and the model, no fused "
+                        "cloud")
+            interrupted = True
     mre = (float(ba.reconstruction.compute_mean_reprojection_error())
            if (ba is not None and ba.reconstruction.num_points3D() > 0) else float("nan"))
     frames_info = []

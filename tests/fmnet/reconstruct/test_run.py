@@ -111,6 +111,24 @@ def test_ctrl_c_leaves_a_consistent_partial_result(sequence, tmp_path, monkeypat
     assert not (tmp_path / "out" / "fused.ply").exists()
 
 
+def test_ctrl_c_in_the_sweep_keeps_the_refined_trajectory_and_the_model(sequence, tmp_path, monkeypatch):
+    paths, K, _, _ = sequence
+
+    def interrupt(*a, **kw):
+        raise KeyboardInterrupt
+        yield
+
+    monkeypatch.setattr(run_module, "sweep_keyframes", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct(paths[:3], out=tmp_path / "out", options=_options(K))
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["interrupted"] and summary["num_keyframes"] == 3 and summary["fusion"] is None
+    assert summary["refinement"]["bundle_adjustment"]
+    assert len(read_trajectory(tmp_path / "out" / "trajectory.txt")[0]) == 3
+    assert pycolmap.Reconstruction(str(tmp_path / "out" / "colmap")).num_reg_images() == 3
+    assert not (tmp_path / "out" / "fused.ply").exists()
+
+
 def test_bad_inputs_fail_before_any_work(sequence, tmp_path):
     paths, K, _, _ = sequence
     with pytest.raises(ValueError, match="at least 2 frames"):
