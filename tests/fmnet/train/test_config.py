@@ -159,9 +159,16 @@ class TestLoadConfig:
 
     @pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.toml")))
     def test_shipped_configs_are_valid(self, name):
+        """Every shipped config loads; those a user trains from scratch need no data (generated scenes), while the
+        recipe of the shipped weights may train on the real frames its record names."""
+        import json
+
         cfg = load_config(CONFIGS / name)
-        assert cfg.total_steps > 0 and cfg.data.format == "synthetic", \
-            f"{name}: shipped configs train on generated data only"
+        record = json.loads((CONFIGS.parent / "weights" / "fmd_default.json").read_text())
+        recipe = Path(record.get("recipe") or record["command"].split("--config ", 1)[1].split()[0]).name
+        assert cfg.total_steps > 0
+        if name != recipe:
+            assert cfg.data.format == "synthetic", f"{name}: the configs other than the recipe train on generated data"
 
     def test_only_the_configs_a_user_needs_ship(self):
         """The package ships the from-scratch recipe, the paper's GPU config and the recipe of the shipped weights
@@ -169,7 +176,7 @@ class TestLoadConfig:
         import json
 
         record = json.loads((CONFIGS.parent / "weights" / "fmd_default.json").read_text())
-        recipe = record["command"].split("--config ", 1)[1].split()[0]
+        recipe = record.get("recipe") or record["command"].split("--config ", 1)[1].split()[0]
         assert (CONFIGS.parents[1] / recipe).is_file(), recipe
         assert sorted(p.name for p in CONFIGS.glob("*.toml")) == sorted({"cpu_small.toml", "default.toml",
                                                                         Path(recipe).name})
