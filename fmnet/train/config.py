@@ -100,6 +100,8 @@ class ModelSection:
             (``fmnet.config.FlowMotionConfig.pose_refine_steps``; no parameters, trained through). 0 = off.
         project_flow: project the upsampled flow onto the epipolar lines at levels 2 and 1 (the paper, True) or
             search around it unprojected (``fmnet.config.FlowMotionConfig.project_flow``).
+        pose_passes: passes over the epipolar levels (``fmnet.config.FlowMotionConfig.pose_passes``; no
+            parameters, trained through). 1 = the paper.
     """
 
     preset: str = "small"
@@ -111,6 +113,7 @@ class ModelSection:
     init_partial: bool = False
     pose_refine_steps: int = 0
     project_flow: bool = True
+    pose_passes: int = 1
 
 
 @dataclass(frozen=True)
@@ -396,6 +399,8 @@ def _check_values(cfg: TrainConfig) -> None:
          f"model.pose_refine_steps must be >= 0, got {cfg.model.pose_refine_steps}")
     need(cfg.model.pose_refine_steps == 0 or cfg.model.pose_solver == "essential",
          "model.pose_refine_steps needs model.pose_solver = 'essential'")
+    need(isinstance(cfg.model.pose_passes, int) and not isinstance(cfg.model.pose_passes, bool)
+         and 1 <= cfg.model.pose_passes <= 8, f"model.pose_passes must be an int in 1..8, got {cfg.model.pose_passes!r}")
     need(cfg.model.pose_solver in ("regression", "essential"),
          f"model.pose_solver: expected 'regression' or 'essential', got {cfg.model.pose_solver!r}")
     need(cfg.model.depth_anchor in ("none", "triangulation"),

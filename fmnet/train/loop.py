@@ -81,7 +81,8 @@ def model_from_config(cfg: TrainConfig) -> FMD:
     base = base.replace(joint=cfg.model.joint, tri=cfg.model.tri,
                         flow=dataclasses.replace(base.flow, pose_solver=cfg.model.pose_solver,
                                                  pose_refine_steps=cfg.model.pose_refine_steps,
-                                                 project_flow=cfg.model.project_flow),
+                                                 project_flow=cfg.model.project_flow,
+                                                 pose_passes=cfg.model.pose_passes),
                         depth=dataclasses.replace(base.depth, anchor=cfg.model.depth_anchor))
     model = FMD(base)
     if cfg.model.init:

@@ -108,11 +108,17 @@ def test_model_init_accepts_other_parameter_free_settings(tmp_path, caplog):
     model_from_config(config_from_dict({"model": base})).save(path)
     with caplog.at_level(logging.INFO, logger="fmnet.checkpoint"):
         model = model_from_config(config_from_dict({"model": {**base, "init": str(path), "project_flow": False,
-                                                              "pose_refine_steps": 2}}))
+                                                              "pose_refine_steps": 2, "pose_passes": 2}}))
     assert model.config.flow.project_flow is False and model.config.flow.pose_refine_steps == 2
+    assert model.config.flow.pose_passes == 2
     assert "flow.project_flow: True != False" in caplog.text and "flow.pose_refine_steps: 8 != 2" in caplog.text
     with pytest.raises(ValueError, match="depth.anchor"):  # a setting with parameters still has to match
         model_from_config(config_from_dict({"model": {**base, "init": str(path), "depth_anchor": "none"}}))
+
+
+def test_pose_passes_is_checked():
+    with pytest.raises(ConfigError, match="model.pose_passes"):
+        config_from_dict({"model": {"pose_passes": 0}})
 
 
 class TestApplyOverrides:
