@@ -126,12 +126,11 @@ class TestTriangulateDepth:
     @given(scenes())
     def test_recovers_true_depth(self, s):
         flow, vis = fmgeo.rigid_flow(s.depth, s.K, s.R, s.t, return_valid=True)
-        # rigid_flow's 0 at a pixel behind the target camera is a placeholder, not an observation: a zero flow can
-        # triangulate in front of both cameras (hypothesis found such a scene). Mark those pixels as unobserved.
-        flow = torch.where(vis, flow, torch.full_like(flow, float("nan")))
         depth, valid = fmgeo.triangulate_depth(flow, s.K, s.R, s.t, min_parallax_deg=0.5)
-        assert not (valid & ~vis).any(), "a pixel without a finite flow (behind the target camera) is marked valid"
-        rel = ((depth - s.depth).abs() / s.depth)[valid]
+        # rigid_flow's 0 at a pixel behind the target camera is a placeholder, not an observation: a zero flow can
+        # triangulate in front of both cameras (hypothesis found such a scene), so no claim is made there; a real
+        # observation of a point behind the target is test_point_behind_the_target_is_invalid's.
+        rel = ((depth - s.depth).abs() / s.depth)[valid & vis]
         if rel.numel():
             assert rel.max() < 1e-6, f"triangulated depth is off by {rel.max().item():.3g} (relative)"
         assert torch.equal(depth[~valid], torch.zeros_like(depth[~valid])), "invalid pixels must have depth 0"
@@ -143,6 +142,20 @@ class TestTriangulateDepth:
                                         (X * Y).sum(1, keepdim=True)))
         missing = (vis & (par > 2.0) & ~valid).sum().item()
         assert missing == 0, f"{missing} pixels with parallax > 2 deg are marked invalid"
+
+    def test_point_behind_the_target_is_invalid(self):
+        """The flow to where a point behind the target camera projects triangulates to that point, with a
+        negative target depth: invalid."""
+        s = random_scene(11, H=6, W=8)
+        t = torch.tensor([[0.0, 0.0, -20.0]], dtype=DT)  # the target 20 units ahead: every point (2-8) is behind it
+        X = fmgeo.unproject_depth(s.depth, s.K)  # (1, 3, H, W)
+        Xt = torch.einsum("bij,bjhw->bihw", s.R, X) + t[:, :, None, None]
+        assert bool((Xt[:, 2] < 0).all())
+        p = torch.einsum("bij,bjhw->bihw", s.K, Xt)
+        flow = p[:, :2] / p[:, 2:] - fmgeo.pixel_grid(6, 8, dtype=DT)
+        depth, valid = fmgeo.triangulate_depth(flow, s.K, s.R, t, min_parallax_deg=0.0)
+        assert not bool(valid.any()), f"{int(valid.sum())} pixels behind the target camera marked valid"
+        assert bool((depth == 0).all())
 
     def test_matches_opencv_triangulate_points(self):
         s = random_scene(9, H=6, W=8)
