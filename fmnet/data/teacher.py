@@ -72,11 +72,10 @@ _SOURCE_KEYS = {"name", "format", "path", "options", "val_options", "split", "va
 
 def _parse_size(value: Any, what: str) -> Tuple[int, int]:
     """``"WxH"`` or ``(W, H)`` -> ``(W, H)``, multiples of 32 (the network's input sizes)."""
+    from fmnet.io.images import parse_size
+
     try:
-        if isinstance(value, str):
-            w, h = (int(v) for v in value.lower().split("x"))
-        else:
-            w, h = (int(v) for v in value)
+        w, h = parse_size(value) if isinstance(value, str) else (int(v) for v in value)
     except (TypeError, ValueError):
         raise ValueError(f"teacher: {what}: expected a size 'WxH' such as '320x96', got {value!r}") from None
     if w <= 0 or h <= 0 or w % 32 or h % 32:
