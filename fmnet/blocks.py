@@ -59,9 +59,26 @@ class DenseStack(nn.Module):
         self.out_channels = ch
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() or torch.jit.is_tracing() or torch.jit.is_scripting():
+            for layer in self.layers:
+                x = torch.cat([layer(x), x], dim=1)
+            return x
+        return self._forward_into_buffer(x)
+
+    def _forward_into_buffer(self, x: torch.Tensor) -> torch.Tensor:
+        """Inference without autograd: the stack's output is one buffer, filled from its end (the input) towards
+        its start, so each conv reads the channel suffix written so far and only its own output is copied, instead
+        of every concatenation copying all the channels before it (the same values as the ``torch.cat`` form; the
+        suffix of a batch of one is contiguous, so the convs read it in place)."""
+        B, C, H, W = x.shape
+        out = x.new_empty(B, self.out_channels, H, W)
+        off = self.out_channels - C
+        out[:, off:] = x
         for layer in self.layers:
-            x = torch.cat([layer(x), x], dim=1)
-        return x
+            y = layer(out[:, off:])
+            off -= y.shape[1]
+            out[:, off:off + y.shape[1]] = y
+        return out
 
 
 def upsample_flow(flow: torch.Tensor, factor: int = 2) -> torch.Tensor:

@@ -114,6 +114,21 @@ class TestAnchor:
         a1 = fuse_anchors(logd, w, torch.tensor([[True, False]]))
         assert torch.allclose(a1[0, 0, 1, 1], torch.tensor(1.0))
 
+    def test_fuse_anchors_fill_is_the_lower_median_per_element(self):
+        """The holes are filled with each batch element's lower median of its covered pixels (by selection; the
+        covered counts differ per element), and with 0 where nothing is covered."""
+        g = torch.Generator().manual_seed(3)
+        logd = torch.randn(3, 1, 1, 5, 6, generator=g, dtype=torch.float64)
+        w = (torch.rand(3, 1, 1, 5, 6, generator=g) > torch.tensor([0.3, 0.6, 1.1])[:, None, None, None, None])
+        a = fuse_anchors(logd, w.double(), None)
+        for b in range(2):
+            covered = logd[b].flatten()[w[b].flatten()]
+            med = covered.sort().values[(covered.numel() - 1) // 2]
+            holes = ~w[b, 0, 0]
+            assert holes.any() and torch.equal(a[b, 0][holes], med.expand(int(holes.sum())))
+            assert torch.equal(a[b, 0][~holes], logd[b, 0, 0][~holes])
+        assert not w[2].any() and torch.equal(a[2], torch.zeros_like(a[2]))
+
     def test_inputs_invalid_at_zero_translation(self):
         p = render_pair(32, 32)
         R = p.T_tgt_src[:, 0, :3, :3]

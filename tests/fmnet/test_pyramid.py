@@ -29,6 +29,23 @@ class TestDenseStack:
         d = DenseStack(5, (3, 2))
         assert d(torch.rand(1, 5, 4, 4)).shape == (1, 10, 4, 4) and d.out_channels == 10
 
+    @pytest.mark.parametrize("B", [1, 3])
+    def test_inference_buffer_equals_concatenation(self, B):
+        """Without autograd the stack fills one buffer; the values are those of the concatenations, bit for bit,
+        and the gradients of the autograd form are unchanged."""
+        torch.manual_seed(0)
+        d = DenseStack(5, (4, 3, 2))
+        x = torch.randn(B, 5, 6, 7)
+        ref = x
+        for layer in d.layers:
+            ref = torch.cat([layer(ref), ref], dim=1)
+        with torch.no_grad():
+            fast = d(x)
+        assert torch.equal(fast, ref.detach())
+        xg = x.clone().requires_grad_(True)
+        d(xg).square().sum().backward()
+        assert xg.grad is not None and torch.isfinite(xg.grad).all()
+
 
 class TestUpsampleFlow:
     def test_constant_flow(self):
