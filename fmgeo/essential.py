@@ -51,58 +51,57 @@ def _homog_cf(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x.transpose(1, 2), torch.ones_like(x[:, None, :, 0])], dim=1)
 
 
-def _cholesky_traceable(A: torch.Tensor) -> list[list[torch.Tensor]]:
-    """Lower Cholesky factor of SPD ``(B, n, n)`` matrices as a nested list of ``(B,)`` tensors (plain ops, so it
-    exports to ONNX, which has neither a factorisation nor a linear solver)."""
-    n = A.shape[-1]
-    L: list[list[Any]] = [[None] * n for _ in range(n)]
+def _cholesky_traceable(A: torch.Tensor) -> torch.Tensor:
+    """Lower Cholesky factor ``(B, n, n)`` of SPD ``(B, n, n)`` matrices in plain ops, for ONNX export (which has
+    neither a factorisation nor a linear solver): one column per step on the whole batch of the remaining matrix
+    (right-looking), the diagonal ``sqrt(max(v, 1e-30))``."""
+    n = int(A.shape[-1])
+    onehot = (torch.eye(n, dtype=A.dtype, device=A.device) > 0).unbind(0)
+    keep = torch.ones(n, n, dtype=A.dtype, device=A.device).tril().unbind(1)  # keep[j]: the rows from j on
+    S, cols = A, []
     for j in range(n):
-        acc = A[:, j, j]
-        for k in range(j):
-            acc = acc - L[j][k] * L[j][k]
-        L[j][j] = acc.clamp_min(1e-30).sqrt()
-        for i in range(j + 1, n):
-            acc = A[:, i, j]
-            for k in range(j):
-                acc = acc - L[i][k] * L[j][k]
-            L[i][j] = acc / L[j][j]
-    return L
+        col = S.select(2, j)
+        d = col.narrow(1, j, 1).clamp_min(1e-30).sqrt()
+        c = torch.where(onehot[j], d, col / d * keep[j])
+        if j < n - 1:
+            S = S - c.unsqueeze(-1) * c.unsqueeze(-2)
+        cols.append(c)
+    return torch.stack(cols, dim=-1)
 
 
-def _cholesky_solve_traceable(L: list[list[torch.Tensor]], b: list[torch.Tensor]) -> list[torch.Tensor]:
-    """``(L L^T)^-1 b`` by forward and back substitution; ``b`` a list of ``(B,)`` tensors."""
-    n = len(L)
-    y: list[torch.Tensor] = []
-    for i in range(n):
-        acc = b[i]
-        for k in range(i):
-            acc = acc - L[i][k] * y[k]
-        y.append(acc / L[i][i])
-    z: list[Any] = [None] * n
-    for i in reversed(range(n)):
-        acc = y[i]
-        for k in range(i + 1, n):
-            acc = acc - L[k][i] * z[k]
-        z[i] = acc / L[i][i]
-    return z
+def _lower_inverse_traceable(L: torch.Tensor) -> torch.Tensor:
+    """Inverse of lower-triangular ``(B, n, n)`` matrices in plain ops: ``L = D (I + N)`` with ``N`` strictly lower
+    (nilpotent), so ``(I + N)^-1 = I - N (I - N (...))`` in ``n - 1`` products, each making one more row exact
+    with forward substitution's sums."""
+    n = L.shape[-1]
+    eye = torch.eye(n, dtype=L.dtype, device=L.device)
+    dinv = 1.0 / (L * eye).sum(-1)
+    N = L * dinv.unsqueeze(-1) * torch.ones(n, n, dtype=L.dtype, device=L.device).tril(-1)
+    X = eye - N
+    for _ in range(n - 2):
+        X = eye - N @ X
+    return X * dinv.unsqueeze(-2)
 
 
 def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 12) -> torch.Tensor:
-    """Eigenvector of the smallest eigenvalue of SPD ``(B, n, n)`` matrices by inverse iteration on an unrolled
-    Cholesky factorisation: only elementwise ops, for ONNX export (which has no eigensolver)."""
+    """Eigenvector ``(B, n)`` of the smallest eigenvalue of SPD ``(B, n, n)`` matrices by inverse iteration, in
+    plain ops for ONNX export (which has no eigensolver): ``M^-1`` is formed once from
+    :func:`_cholesky_traceable` and :func:`_lower_inverse_traceable`, then a step is one ``(n, n)`` product (about
+    440 ONNX nodes per 9x9 solve, against 2950 for unrolled substitutions)."""
     n = M.shape[-1]
-    L = _cholesky_traceable(M)
-    x = [torch.ones_like(M[:, 0, 0]) * (1.0 + 0.1 * i) for i in range(n)]
+    Y = _lower_inverse_traceable(_cholesky_traceable(M))
+    P = Y.transpose(1, 2) @ Y
+    x = (torch.ones_like(M[:, 0]) + torch.arange(n, dtype=M.dtype, device=M.device) * 0.1).unsqueeze(-1)
     for _ in range(iterations):
-        v = torch.stack(_cholesky_solve_traceable(L, x), dim=-1)
-        v = v / vector_norm(v, -1, keepdim=True).clamp_min(1e-300)
-        x = list(v.unbind(-1))
-    return torch.stack(x, dim=-1)
+        v = P @ x
+        x = v / vector_norm(v, -2, keepdim=True).clamp_min(1e-300)
+    return x.squeeze(-1)
 
 
 def _spd_solve_traceable(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``A^-1 b`` for SPD ``(B, n, n)`` ``A`` and ``(B, n)`` ``b`` (unrolled Cholesky; ONNX-exportable)."""
-    return torch.stack(_cholesky_solve_traceable(_cholesky_traceable(A), list(b.unbind(-1))), dim=-1)
+    """``A^-1 b`` for SPD ``(B, n, n)`` ``A`` and ``(B, n)`` ``b`` in plain ops (ONNX-exportable)."""
+    Y = _lower_inverse_traceable(_cholesky_traceable(A))
+    return (Y.transpose(1, 2) @ (Y @ b.unsqueeze(-1))).squeeze(-1)
 
 
 def _tangent_basis(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -30,7 +30,6 @@ import torch
 from torch import nn
 
 import fmgeo
-from fmgeo._ops import vector_norm
 from fmnet.blocks import upsample_flow
 from fmnet.model import _MULTIPLE, FMD, MIN_PARALLAX_DEG, _check_inputs, _check_predict_inputs
 from fmnet.padding import InputPadder
@@ -119,86 +118,6 @@ def _inv3(A: torch.Tensor) -> torch.Tensor:
     return C.transpose(-2, -1) / det
 
 
-def _cholesky_compact(A: torch.Tensor) -> torch.Tensor:
-    """Lower Cholesky factor ``(B, n, n)`` of SPD ``(B, n, n)`` matrices for a trace: the arithmetic of
-    ``fmgeo.essential._cholesky_traceable`` (the same values, bit for bit: each entry less the products of the
-    earlier columns in the same order, the diagonal ``sqrt(max(v, 1e-30))``), one column per step on the whole
-    batch of the remaining matrix (right-looking) instead of one scalar op per entry."""
-    n = A.shape[-1]
-    onehot = (torch.eye(n, dtype=A.dtype, device=A.device) > 0).unbind(0)
-    keep = torch.ones(n, n, dtype=A.dtype, device=A.device).tril().unbind(1)  # keep[j]: the rows from j on
-    S, cols = A, []
-    for j in range(n):
-        col = S.select(2, j)
-        d = col.narrow(1, j, 1).clamp_min(1e-30).sqrt()
-        c = torch.where(onehot[j], d, col / d * keep[j])
-        if j < n - 1:
-            S = S - c.unsqueeze(-1) * c.unsqueeze(-2)
-        cols.append(c)
-    return torch.stack(cols, dim=-1)
-
-
-def _lower_inverse_compact(L: torch.Tensor) -> torch.Tensor:
-    """Inverse of lower-triangular ``(B, n, n)`` matrices for a trace: ``L = D (I + N)`` with ``N`` strictly lower
-    (nilpotent), so ``(I + N)^-1 = I - N (I - N (...))`` in ``n - 1`` products, each making one more row exact
-    with forward substitution's sums."""
-    n = L.shape[-1]
-    eye = torch.eye(n, dtype=L.dtype, device=L.device)
-    dinv = 1.0 / (L * eye).sum(-1)
-    N = L * dinv.unsqueeze(-1) * torch.ones(n, n, dtype=L.dtype, device=L.device).tril(-1)
-    X = eye - N
-    for _ in range(n - 2):
-        X = eye - N @ X
-    return X * dinv.unsqueeze(-2)
-
-
-def _smallest_eigvec_compact(M: torch.Tensor, iterations: int = 12) -> torch.Tensor:
-    """``fmgeo.essential._smallest_eigvec_traceable`` (inverse iteration on a Cholesky factor, from the same start,
-    ``iterations`` steps) with ``M^-1`` formed once from :func:`_cholesky_compact` and
-    :func:`_lower_inverse_compact`: a step is one ``(n, n)`` product instead of two unrolled substitutions
-    (about 440 ONNX nodes per 9x9 solve instead of 2950; the same vector to about 1e-15)."""
-    n = M.shape[-1]
-    Y = _lower_inverse_compact(_cholesky_compact(M))
-    P = Y.transpose(1, 2) @ Y
-    x = (torch.ones_like(M[:, 0]) + torch.arange(n, dtype=M.dtype, device=M.device) * 0.1).unsqueeze(-1)
-    for _ in range(iterations):
-        v = P @ x
-        x = v / vector_norm(v, -2, keepdim=True).clamp_min(1e-300)
-    return x.squeeze(-1)
-
-
-def _spd_solve_compact(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``A^-1 b`` for SPD ``(B, n, n)`` ``A`` and ``(B, n)`` ``b``: ``fmgeo.essential._spd_solve_traceable`` with
-    the batched factor and inverse of :func:`_cholesky_compact` / :func:`_lower_inverse_compact`."""
-    Y = _lower_inverse_compact(_cholesky_compact(A))
-    return (Y.transpose(1, 2) @ (Y @ b.unsqueeze(-1))).squeeze(-1)
-
-
-#: fmgeo's unrolled scalar solvers (``fmgeo.essential``, used there when ``torch.jit.is_tracing()``) and their
-#: batched forms for the export
-_COMPACT_SOLVERS = {"_smallest_eigvec_traceable": _smallest_eigvec_compact,
-                    "_spd_solve_traceable": _spd_solve_compact}
-
-
-@contextlib.contextmanager
-def _compact_traceable_solves() -> Iterator[None]:
-    """While tracing, the unrolled solvers fmgeo's essential solve and Sampson refinement trace (a scalar op per
-    matrix entry: 9x9 inverse iteration at every IRLS solve, 5x5 solves at every Gauss-Newton step) become the
-    batched matrix forms above, the same arithmetic to rounding: the tiny test network's graph falls from 58 000
-    to about 19 000 nodes, its export and onnxruntime session creation several-fold (docs/performance.md, "Test
-    suite"). Restored on exit."""
-    import fmgeo.essential as essential
-
-    saved = {name: getattr(essential, name) for name in _COMPACT_SOLVERS}  # a renamed solver fails here, loudly
-    for name, fn in _COMPACT_SOLVERS.items():
-        setattr(essential, name, fn)
-    try:
-        yield
-    finally:
-        for name, fn in saved.items():
-            setattr(essential, name, fn)
-
-
 @contextlib.contextmanager
 def _onnx_friendly_linalg() -> Iterator[None]:
     """While tracing, ``torch.linalg.inv`` / ``torch.inverse`` of 3x3 matrices (intrinsics; kornia inverts with
@@ -271,7 +190,7 @@ def export_onnx(model: FMD, path: str | os.PathLike, width: int, height: int, vi
     # Ctrl-C) leaves the earlier file as it was
     tmp = path.with_name(f".{path.name}.partial-{os.getpid()}.onnx")
     try:
-        with torch.no_grad(), warnings.catch_warnings(), _onnx_friendly_linalg(), _compact_traceable_solves():
+        with torch.no_grad(), warnings.catch_warnings(), _onnx_friendly_linalg():
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             warnings.simplefilter("ignore", UserWarning)  # the exporter's notes on constant folding and indexing
             torch.onnx.export(wrapper, (source, targets, K), str(tmp), input_names=list(INPUT_NAMES),

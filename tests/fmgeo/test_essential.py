@@ -214,3 +214,53 @@ class TestRefinePoseSampson:
             assert gR0 is None or gR0.abs().max() == 0
             grads.append(gx)
         assert torch.allclose(grads[0], grads[1], rtol=1e-4, atol=1e-8)
+
+
+class TestTraceableSolvers:
+    """The plain-op solvers the essential solve and its refinement trace for ONNX (which has no factorisation,
+    eigensolver or linear solve) against torch.linalg, on the nearly singular 9x9 matrices the 8-point makes."""
+
+    @staticmethod
+    def _nearly_singular(seed: int = 5):
+        g = torch.Generator().manual_seed(seed)
+        A = torch.randn(6, 9, 40, generator=g, dtype=torch.float64)
+        U, S, _ = torch.linalg.svd(A @ A.transpose(1, 2))
+        S[:, -1] *= 10.0 ** -torch.arange(6, dtype=torch.float64)  # smallest eigenvalue 1 .. 1e-5 of its size
+        M = U @ torch.diag_embed(S) @ U.transpose(1, 2)
+        return (M + M.transpose(1, 2)) / 2, g
+
+    def test_cholesky_and_lower_inverse(self):
+        from fmgeo.essential import _cholesky_traceable, _lower_inverse_traceable
+
+        M, _ = self._nearly_singular()
+        L = _cholesky_traceable(M)
+        torch.testing.assert_close(L, torch.linalg.cholesky(M), rtol=0, atol=1e-10)
+        torch.testing.assert_close(_lower_inverse_traceable(L) @ L, torch.eye(9, dtype=torch.float64).expand(6, 9, 9),
+                                   rtol=0, atol=1e-9)
+
+    def test_smallest_eigenvector_is_eighs(self):
+        from fmgeo.essential import _smallest_eigvec_traceable
+
+        M, _ = self._nearly_singular()
+        v = _smallest_eigvec_traceable(M)[1:]  # converged where the eigenvalue stands apart: eigh's, up to sign
+        ref = torch.linalg.eigh(M[1:]).eigenvectors[..., 0]
+        torch.testing.assert_close(v * (v * ref).sum(-1, keepdim=True).sign(), ref, rtol=0, atol=1e-8)
+
+    def test_spd_solve_is_linalg_solve(self):
+        from fmgeo.essential import _spd_solve_traceable
+
+        M, g = self._nearly_singular()
+        A5 = M[:, :5, :5] + torch.eye(5, dtype=torch.float64)
+        b = torch.randn(6, 5, generator=g, dtype=torch.float64)
+        torch.testing.assert_close(_spd_solve_traceable(A5, b), torch.linalg.solve(A5, b), rtol=1e-10, atol=1e-12)
+
+    @pytest.mark.filterwarnings("ignore::torch.jit.TracerWarning")
+    def test_traced_solve_equals_eager(self):
+        """The pose a trace of the solve computes (the traceable solvers) is the eager one (eigh, linalg.solve)."""
+        x1, x2, _, _ = _scene(2, 60, 21)
+        x2 = x2 + 1e-3 * torch.randn(x2.shape, generator=torch.Generator().manual_seed(2), dtype=x2.dtype)
+        R0, t0 = fmgeo.pose_from_correspondences(x1, x2)
+        traced = torch.jit.trace(fmgeo.pose_from_correspondences, (x1, x2), check_trace=False)
+        R1, t1 = traced(x1, x2)
+        torch.testing.assert_close(R1, R0, rtol=0, atol=1e-8)
+        torch.testing.assert_close(t1, t0, rtol=0, atol=1e-8)

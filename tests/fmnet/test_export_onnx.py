@@ -150,45 +150,6 @@ def test_inv3_matches_linalg_inv():
     torch.testing.assert_close(_inv3(A), torch.linalg.inv(A))
 
 
-def test_compact_solvers_match_fmgeos_unrolled_ones():
-    """The batched solvers the export traces give fmgeo's unrolled ones' results (the 8-point's 9x9 inverse
-    iteration on nearly singular matrices, as the essential solve makes them; the refinement's 5x5 solves), and the
-    export restores fmgeo's functions afterwards."""
-    import fmgeo.essential as essential
-
-    from fmnet.export_onnx import (_cholesky_compact, _compact_traceable_solves, _lower_inverse_compact,
-                                   _smallest_eigvec_compact, _spd_solve_compact)
-
-    g = torch.Generator().manual_seed(5)
-    A = torch.randn(6, 9, 40, generator=g, dtype=torch.float64)
-    U, S, _ = torch.linalg.svd(A @ A.transpose(1, 2))
-    S[:, -1] *= 10.0 ** -torch.arange(6, dtype=torch.float64)  # smallest eigenvalue 1 .. 1e-5 of its size
-    M = U @ torch.diag_embed(S) @ U.transpose(1, 2)
-    M = (M + M.transpose(1, 2)) / 2
-    L = _cholesky_compact(M)
-    rows = essential._cholesky_traceable(M)
-    unrolled = torch.stack([torch.stack([rows[i][j] if j <= i else torch.zeros(6, dtype=torch.float64)
-                                         for j in range(9)], -1) for i in range(9)], -2)
-    assert torch.equal(L, unrolled)
-    torch.testing.assert_close(L, torch.linalg.cholesky(M), rtol=0, atol=1e-10)
-    torch.testing.assert_close(_lower_inverse_compact(L) @ L, torch.eye(9, dtype=torch.float64).expand(6, 9, 9),
-                               rtol=0, atol=1e-9)
-    torch.testing.assert_close(_smallest_eigvec_compact(M), essential._smallest_eigvec_traceable(M), rtol=0,
-                               atol=1e-12)
-    v = _smallest_eigvec_compact(M)[1:]  # converged where the eigenvalue stands apart: eigh's vector, up to sign
-    ref = torch.linalg.eigh(M[1:]).eigenvectors[..., 0]
-    torch.testing.assert_close(v * (v * ref).sum(-1, keepdim=True).sign(), ref, rtol=0, atol=1e-8)
-    A5 = M[:, :5, :5] + torch.eye(5, dtype=torch.float64)
-    b = torch.randn(6, 5, generator=g, dtype=torch.float64)
-    torch.testing.assert_close(_spd_solve_compact(A5, b), torch.linalg.solve(A5, b), rtol=1e-10, atol=1e-12)
-    torch.testing.assert_close(_spd_solve_compact(A5, b), essential._spd_solve_traceable(A5, b), rtol=1e-10,
-                               atol=1e-12)
-    unrolled = essential._smallest_eigvec_traceable
-    with _compact_traceable_solves():
-        assert essential._smallest_eigvec_traceable is _smallest_eigvec_compact
-    assert essential._smallest_eigvec_traceable is unrolled
-
-
 def test_cli_export(tmp_path, capsys):
     """``fmd export --check`` (a tiny network with the paper's regressed pose: the quickest export) prints one line
     per check input, none of them the trace's, and with the real data also checks 7-Scenes pairs."""
