@@ -30,7 +30,7 @@ from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap, scale
 from fmnet.reconstruct.fuse import FusionConfig, fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeConfig, KeyframeDecision, KeyframeSelector, median_displacement
 from fmnet.reconstruct.options import (DEFAULT_POSES, FUSE_DEPTH_CHOICES, POSE_CHOICES, ReconstructOptions,
-                                       pipeline_poses)
+                                       pair_depth, pipeline_poses)
 from fmnet.reconstruct.outputs import write_trajectory
 from fmnet.reconstruct.refine import BundleAdjustmentResult, TrackBuilder, bundle_adjust, triangulate_track
 from fmnet.reconstruct.run import ReconstructResult, list_frames, reconstruct
@@ -49,6 +49,7 @@ __all__ = [
     "POSE_CHOICES",
     "FUSE_DEPTH_CHOICES",
     "pipeline_poses",
+    "pair_depth",
     # stages
     "KeyframeConfig",
     "KeyframeDecision",

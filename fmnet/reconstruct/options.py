@@ -21,7 +21,7 @@ from fmnet.reconstruct.fuse import FusionConfig
 from fmnet.reconstruct.keyframes import KeyframeConfig
 from fmnet.reconstruct.sweep import SweepConfig
 
-__all__ = ["ReconstructOptions", "DEFAULT_POSES", "POSE_CHOICES", "FUSE_DEPTH_CHOICES", "pipeline_poses"]
+__all__ = ["ReconstructOptions", "DEFAULT_POSES", "POSE_CHOICES", "FUSE_DEPTH_CHOICES", "pipeline_poses", "pair_depth"]
 
 log = logging.getLogger("fmnet.reconstruct")
 
@@ -66,6 +66,23 @@ def pipeline_poses(requested: str) -> tuple[str | None, str]:
         log.info("the pipeline has no --poses auto yet: using the %s poses", _FALLBACK)
         return _FALLBACK, _FALLBACK
     return requested, requested
+
+
+def pair_depth(fuse_depth: str) -> str:
+    """The ``PipelineOptions.depth`` of the keyframe pairs for a ``fuse_depth`` choice.
+
+    With ``"sweep"`` every keyframe is swept again over its neighbours with the refined poses
+    (:mod:`fmnet.reconstruct.sweep`), so the pair's own two-view sweep (``"fused"``) would be computed and thrown
+    away: the pairs give the network's depth only (``"network"``), which the chain's scale, the depth scales and
+    the sweep's depth range use. With ``"network"`` the pair's depth is the one fused, so it keeps the pipeline's
+    default (``"fused"``: its plane sweep where confident).
+
+    Raises:
+        ValueError: an unknown choice.
+    """
+    if fuse_depth not in FUSE_DEPTH_CHOICES:
+        raise ValueError(f"--fuse-depth must be one of {', '.join(FUSE_DEPTH_CHOICES)}, got {fuse_depth!r}")
+    return "network" if fuse_depth == "sweep" else "fused"
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ import numpy as np
 from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap
 from fmnet.reconstruct.fuse import fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeSelector
-from fmnet.reconstruct.options import ReconstructOptions, pipeline_poses
+from fmnet.reconstruct.options import ReconstructOptions, pair_depth, pipeline_poses
 from fmnet.reconstruct.outputs import (SUMMARY_KIND, check_output_folder, prepare_output_folder, write_json_atomic,
                                        write_model_atomic, write_trajectory)
 from fmnet.reconstruct.refine import TrackBuilder, bundle_adjust
@@ -136,9 +136,12 @@ class _Run:
         check_camera(self.K, cam_size, self.size, paths[0].name,
                      str(options.colmap if options.intrinsics is None else options.intrinsics))
         self.poses_value, self.poses_used = pipeline_poses(options.poses)
+        # the pair's own plane sweep (PipelineOptions.depth="fused") is not run where the keyframes are swept again
+        # over their neighbours with the refined poses (fuse_depth="sweep"): the fused cloud never sees it, and the
+        # chain's scale and the depth scales need the network's depth only (docs/reconstruct.md)
         self.pipe_options = PipelineOptions(intrinsics=self.K, weights=options.weights, size=options.size,
                                             device=options.device, precision=options.precision,
-                                            poses=self.poses_value)
+                                            poses=self.poses_value, depth=pair_depth(options.fuse_depth))
         self.known = None
         if options.known_poses is not None:
             from fmnet.reconstruct.trajectory_eval import read_ground_truth

@@ -129,6 +129,33 @@ def test_ctrl_c_in_the_sweep_keeps_the_refined_trajectory_and_the_model(sequence
     assert not (tmp_path / "out" / "fused.ply").exists()
 
 
+def test_pairs_skip_their_own_sweep_when_the_keyframes_are_swept_again(sequence, monkeypatch):
+    """fuse_depth="sweep" sweeps every keyframe over its neighbours after the refinement: the pairs must not run the
+    pipeline's two-view sweep as well (its depth was never fused); fuse_depth="network" fuses the pair's depth, so
+    there the pair keeps it."""
+    import fmnet.pipeline.runner as runner
+
+    paths, K, _, _ = sequence
+    calls = []
+    real = runner.sweep_fused_depth
+
+    def counted(*a, **kw):
+        calls.append(1)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(runner, "sweep_fused_depth", counted)
+    r = reconstruct(paths[:3], options=_options(K, refine=False))
+    assert calls == [] and len(r.names) == 3
+    assert r.summary["fusion"]["depth"] == ["sweep"] * 3
+    reconstruct(paths[:3], options=_options(K, refine=False, fuse_depth="network"))
+    assert len(calls) >= 1  # the counter sees the pair's sweep where it runs
+    from fmnet.reconstruct import pair_depth
+
+    assert pair_depth("sweep") == "network" and pair_depth("network") == "fused"
+    with pytest.raises(ValueError, match="--fuse-depth"):
+        pair_depth("tsdf")
+
+
 def test_bad_inputs_fail_before_any_work(sequence, tmp_path):
     paths, K, _, _ = sequence
     with pytest.raises(ValueError, match="at least 2 frames"):
