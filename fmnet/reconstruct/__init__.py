@@ -32,7 +32,8 @@ from fmnet.reconstruct.keyframes import KeyframeConfig, KeyframeDecision, Keyfra
 from fmnet.reconstruct.options import (DEFAULT_POSES, FUSE_DEPTH_CHOICES, POSE_CHOICES, ReconstructOptions,
                                        pair_depth, pipeline_poses)
 from fmnet.reconstruct.outputs import write_trajectory
-from fmnet.reconstruct.refine import BundleAdjustmentResult, TrackBuilder, bundle_adjust, triangulate_track
+from fmnet.reconstruct.refine import (BundleAdjustmentResult, TrackBuilder, bundle_adjust, points_from_depth,
+                                      triangulate_track)
 from fmnet.reconstruct.run import ReconstructResult, list_frames, reconstruct
 from fmnet.reconstruct.sweep import SweepConfig, depth_from_sweep, sweep_keyframes
 from fmnet.reconstruct.trajectory_eval import (TrajectoryErrors, associate_timestamps, evaluate_trajectory,
@@ -60,6 +61,7 @@ __all__ = [
     "scale_from_points",
     "TrackBuilder",
     "triangulate_track",
+    "points_from_depth",
     "bundle_adjust",
     "BundleAdjustmentResult",
     "SweepConfig",

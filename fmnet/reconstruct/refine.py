@@ -5,7 +5,9 @@ an essential-matrix RANSAC with the known camera) and joins the matches into tra
 descriptors of the window (memory bounded on long sequences). :func:`bundle_adjust` triangulates the tracks with
 the chained poses, builds a ``pycolmap.Reconstruction`` (pinhole camera with fixed intrinsics), runs pycolmap's
 bundle adjuster (Cauchy loss) with the gauge of the two first cameras fixed, drops the observations that stay off
-by more than ``max_error`` px, and adjusts again.
+by more than ``max_error`` px, and adjusts again. Given the keyframes' depth at their keypoints, a first round
+starts from points back-projected from that depth instead (:func:`points_from_depth`): the chained translations of
+a rotation-dominant sequence are too poor to triangulate with.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["TrackBuilder", "BundleAdjustmentResult", "triangulate_track", "bundle_adjust"]
+__all__ = ["TrackBuilder", "BundleAdjustmentResult", "triangulate_track", "points_from_depth", "bundle_adjust"]
 
 log = logging.getLogger("fmnet.reconstruct")
 
@@ -221,11 +223,89 @@ def _poses(rec, n: int, fallback: np.ndarray) -> np.ndarray:
     return out
 
 
+def _smallest_angle_ok(X: np.ndarray, centres: np.ndarray, cos_min: float) -> bool:
+    rays = X - centres
+    rays = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+    return bool((rays @ rays.T).min() <= cos_min)
+
+
+def points_from_depth(K: np.ndarray, cam2world: np.ndarray, keypoints: list[np.ndarray],
+                      keypoint_depths: list[np.ndarray | None], tracks: list[np.ndarray]
+                      ) -> tuple[list[np.ndarray], np.ndarray]:
+    """Initial track points from the keyframes' depth: the first observation that has a depth, back-projected.
+
+    Args:
+        K: ``(3, 3)``; cam2world: ``(N, 4, 4)``; keypoints: per keyframe ``(n_i, 2)`` pixels.
+        keypoint_depths: per keyframe ``(n_i,)`` z-depth at its keypoints in ``cam2world``'s units (0 or
+            non-finite = none), or None for a keyframe without depth.
+        tracks: ``(L, 2)`` ``(keyframe, keypoint)`` observations each.
+
+    Returns:
+        ``(tracks that have a depth, (M, 3) their world points)``.
+
+    Raises:
+        ValueError: ``keypoint_depths`` of another count or length than ``keypoints``.
+    """
+    if len(keypoint_depths) != len(keypoints):
+        raise ValueError(f"points_from_depth: {len(keypoint_depths)} depth arrays for {len(keypoints)} keyframes")
+    for i, (z, kp) in enumerate(zip(keypoint_depths, keypoints)):
+        if z is not None and np.shape(z) != (len(kp),):
+            raise ValueError(f"points_from_depth: keyframe {i} has {len(kp)} keypoints and {np.shape(z)} depths")
+    Kinv = np.linalg.inv(np.asarray(K, dtype=np.float64))
+    good, pts = [], []
+    for tr in tracks:
+        for kf, kp in tr:
+            z = keypoint_depths[kf]
+            if z is None or not (np.isfinite(z[kp]) and z[kp] > 0):
+                continue
+            Xc = Kinv @ np.array([*keypoints[kf][kp], 1.0]) * float(z[kp])
+            pts.append(cam2world[kf, :3, :3] @ Xc + cam2world[kf, :3, 3])
+            good.append(tr)
+            break
+    return good, np.array(pts, dtype=np.float64).reshape(-1, 3)
+
+
+def _adjust_from_depth(K, size, names, cam2world, keypoints, keypoint_depths, tracks, max_error, min_angle_deg,
+                       iterations, min_points) -> tuple[np.ndarray, float] | None:
+    """The first round of :func:`bundle_adjust` with ``keypoint_depths``: poses adjusted from depth-initialised
+    points (``(cam2world, initial error)``; None with fewer than ``min_points`` tracks that have a depth)."""
+    good, pts = points_from_depth(K, cam2world, keypoints, keypoint_depths, tracks)
+    if len(good) < min_points:
+        return None
+    cols = np.full((len(good), 3), 200, np.uint8)
+    rec, _ = _build(K, size, names, cam2world, keypoints, good, pts, cols)
+    init_err = float(rec.compute_mean_reprojection_error())
+    n = len(names)
+    _adjust(rec, n, iterations, loss_scale=1.0)
+    # the rays' angles are judged with the adjusted poses (the chained ones are what is being corrected)
+    adjusted = _poses(rec, n, cam2world)
+    centres, cos_min = adjusted[:, :3, 3], np.cos(np.radians(min_angle_deg))
+    for pid in list(rec.point3D_ids()):
+        p = rec.point3D(pid)
+        kfs = [el.image_id - 1 for el in p.track.elements]
+        if p.error > max_error or not _smallest_angle_ok(p.xyz, centres[kfs], cos_min):
+            rec.delete_point3D(pid)
+    if rec.num_points3D() < min_points:
+        return None
+    _adjust(rec, n, iterations, loss_scale=1.0)
+    return _poses(rec, n, cam2world), init_err
+
+
 def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2world: np.ndarray,
                   keypoints: list[np.ndarray], tracks: list[np.ndarray], colors: list[np.ndarray] | None = None,
                   max_error: float = 3.0, init_max_error: float = 20.0, min_angle_deg: float = 1.0,
-                  iterations: int = 50, min_points: int = 30) -> BundleAdjustmentResult:
+                  iterations: int = 50, min_points: int = 30,
+                  keypoint_depths: list[np.ndarray | None] | None = None) -> BundleAdjustmentResult:
     """Triangulate the tracks with the chained poses and refine poses and points together (pycolmap).
+
+    With ``keypoint_depths`` (the keyframes' depth at their keypoints) a first round starts from points
+    back-projected from that depth rather than triangulated with the chained poses (:func:`points_from_depth`):
+    where a pair's translation is barely observable (a camera turning about a point, 1 cm of translation at 1 m)
+    the chained translations are noise, the rays triangulated with them are too, and the adjustment stays near
+    them; the depth holds the structure, so the first round moves the cameras to it. Its points off by more than
+    ``max_error`` or with rays that meet at less than ``min_angle_deg`` (judged with the adjusted poses) are
+    dropped and it adjusts again; then the tracks are triangulated with its poses and adjusted as without
+    ``keypoint_depths``. Measured in docs/reconstruct.md.
 
     Args:
         K: ``(3, 3)`` intrinsics; size: ``(W, H)`` of the keyframes.
@@ -238,6 +318,9 @@ def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2wo
         min_angle_deg: tracks whose rays meet at a smaller angle are not used (too far to fix the poses).
         iterations: Ceres iterations per adjustment.
         min_points: with fewer usable tracks, nothing is refined (``ok = False``).
+        keypoint_depths: per keyframe ``(n_i,)`` z-depth at its keypoints in ``cam2world``'s units (0 or
+            non-finite = none), or None for a keyframe without; None = the tracks are triangulated with
+            ``cam2world`` only.
 
     Returns:
         :class:`BundleAdjustmentResult`.
@@ -250,6 +333,14 @@ def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2wo
     if cam2world.shape != (n, 4, 4) or len(keypoints) != n:
         raise ValueError(f"bundle_adjust: {n} names, {cam2world.shape} poses, {len(keypoints)} keypoint sets")
     K = np.asarray(K, dtype=np.float64)
+    depth_round = None
+    if keypoint_depths is not None and len(tracks) >= min_points:
+        depth_round = _adjust_from_depth(K, size, names, cam2world, keypoints, keypoint_depths, tracks, max_error,
+                                         min_angle_deg, iterations, min_points)
+        if depth_round is None:
+            log.info("bundle adjustment: too few tracks with a depth; triangulating with the chained poses")
+        else:
+            cam2world = depth_round[0]
     w2c = np.linalg.inv(cam2world)
     P = K @ w2c[:, :3, :4]
     centres = cam2world[:, :3, 3]
@@ -277,6 +368,8 @@ def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2wo
         cols.append(colors[kf[0]][kp[0]] if colors is not None else np.array([200, 200, 200], np.uint8))
         errs.append(e.mean())
     init_err = float(np.mean(errs)) if errs else float("nan")
+    if depth_round is not None:  # the error before any adjustment: of the depth's points with the chained poses
+        init_err = depth_round[1]
     if len(good) < min_points:
         log.warning("bundle adjustment skipped: %d usable tracks (< %d); the chained poses are kept",
                     len(good), min_points)

@@ -112,6 +112,7 @@ class _Keyframe:
     sweep_path: Path | None = None  # the plane sweep's depth (final units), on disk
     sweep_depth: np.ndarray | None = None  # held only without an output folder
     sweep_valid_fraction: float | None = None
+    keypoint_depth: np.ndarray | None = None  # the written depth at the keyframe's SIFT keypoints (chain's units)
 
     @property
     def has_depth(self) -> bool:
@@ -171,6 +172,9 @@ class _Run:
     def _write_keyframe(self, kf: _Keyframe, r, scale: float, target: _Keyframe) -> None:
         depth = (r.depth[0].numpy() * scale).astype(np.float32)
         kf.depth_written_scale = scale
+        kp = self.tracks.keypoints[self.keyframes.index(kf)]
+        uv = np.clip(np.round(kp).astype(np.int64), 0, [depth.shape[1] - 1, depth.shape[0] - 1]).reshape(-1, 2)
+        kf.keypoint_depth = depth[uv[:, 1], uv[:, 0]].astype(np.float64)  # the bundle adjustment's first points
         kf.valid_fraction = float(r.valid.float().mean())
         d = depth[depth > 0]
         kf.median_depth = float(np.median(d)) if d.size else float("nan")
@@ -278,7 +282,8 @@ class _Run:
         tracks = [t for t in tracks if len(t) >= 2]
         min_points = 30 if enabled else 10 ** 9
         ba = bundle_adjust(self.K, self.size, names, chained, self.tracks.keypoints[: len(kfs)], tracks,
-                           self.tracks.colors[: len(kfs)], min_points=min_points) if len(kfs) >= 2 else None
+                           self.tracks.colors[: len(kfs)], min_points=min_points,
+                           keypoint_depths=[k.keypoint_depth for k in kfs]) if len(kfs) >= 2 else None
         self.timing["refine_s"] = time.perf_counter() - t0
         return chained, ba
 

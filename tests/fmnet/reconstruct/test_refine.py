@@ -73,3 +73,64 @@ def test_track_builder_links_keyframes(sequence):
     # with the true poses the tracks triangulate within a pixel or two
     r = bundle_adjust(K, (160, 120), [p.name for p in paths[:4]], c2w[:4], tb.keypoints, tracks, tb.colors)
     assert r.ok and r.initial_reprojection_error < 2.0
+
+
+def _turning_scene(n=8, m=400, seed=0):
+    """A camera turning about a point (4 deg a step) with 1 cm steps of translation, points 1-2.5 m away."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    c2w = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        c2w[i, :3, :3] = Rotation.from_euler("yx", [4.0 * i, 1.5 * np.sin(i)], degrees=True).as_matrix()
+        c2w[i, :3, 3] = [0.01 * i, 0.004 * np.cos(2 * i), 0.003 * i]
+    ang = rng.uniform(-0.45, 0.45 + np.radians(4.0 * n), m)
+    r = rng.uniform(1.0, 2.5, m)
+    X = np.stack([r * np.sin(ang), rng.uniform(-0.5, 0.5, m) * r, r * np.cos(ang)], 1)
+    kps, depths, obs = [], [], [[] for _ in range(m)]
+    for i, T in enumerate(c2w):
+        w2c = np.linalg.inv(T)
+        Xc = X @ w2c[:3, :3].T + w2c[:3, 3]
+        p = Xc @ K.T
+        uv = p[:, :2] / p[:, 2:] + rng.normal(0, 0.3, (m, 2))
+        seen = (Xc[:, 2] > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < 160) & (uv[:, 1] >= 0) & (uv[:, 1] < 120)
+        idx = np.flatnonzero(seen)
+        kps.append(uv[idx])
+        depths.append(Xc[idx, 2] * (1.0 + rng.normal(0, 0.05, len(idx))))  # a depth map's 5% noise
+        for k, j in enumerate(idx):
+            obs[j].append((i, k))
+    tracks = [np.array(o) for o in obs if len(o) >= 2]
+    return K, c2w, kps, depths, tracks
+
+
+def test_bundle_adjustment_from_depth_recovers_a_turning_camera():
+    """Where the chained translations are noise (each pair's 1 cm at 1-2 m is barely observable), triangulating
+    with them leaves the adjustment near them; points from the keyframes' depth put the cameras back."""
+    from fmnet.reconstruct import points_from_depth, umeyama_alignment
+
+    K, c2w, kps, depths, tracks = _turning_scene()
+    rng = np.random.default_rng(3)
+    chained = c2w.copy()
+    for i in range(2, len(c2w)):  # right rotations, steps of the right length in random directions
+        step = np.linalg.norm(c2w[i, :3, 3] - c2w[i - 1, :3, 3])
+        d = rng.normal(size=3)
+        chained[i, :3, 3] = chained[i - 1, :3, 3] + step * d / np.linalg.norm(d)
+    names = [f"{i}.png" for i in range(len(c2w))]
+
+    def ate(T):
+        s, R, t = umeyama_alignment(T[:, :3, 3], c2w[:, :3, 3])
+        return float(np.sqrt(np.mean(np.sum((T[:, :3, 3] @ (s * R).T + t - c2w[:, :3, 3]) ** 2, 1))))
+
+    c = c2w[:, :3, 3]
+    extent = float(np.sqrt(np.mean(np.sum((c - c.mean(0)) ** 2, 1))))  # the path's own spread (3 cm)
+    plain = bundle_adjust(K, (160, 120), names, chained, kps, tracks)
+    from_depth = bundle_adjust(K, (160, 120), names, chained, kps, tracks, keypoint_depths=depths)
+    assert from_depth.ok and from_depth.mean_reprojection_error < 0.5
+    assert ate(from_depth.cam2world) < 0.1 * extent
+    assert ate(from_depth.cam2world) < 0.3 * ate(plain.cam2world)  # 1.1 mm against 14 mm (the chain's)
+    # the first points are the depth's back-projections; a keyframe without depth gives none
+    good, X = points_from_depth(K, c2w, kps, [None, *depths[1:]], tracks)
+    assert len(good) == len([t for t in tracks if (t[:, 0] > 0).any()]) and X.shape == (len(good), 3)
+    with pytest.raises(ValueError, match="depth arrays"):
+        points_from_depth(K, c2w, kps, depths[:-1], tracks)
