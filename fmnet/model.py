@@ -42,6 +42,12 @@ STAGES = ("all", "flow", "depth")
 _SCALE_EPS = 1e-6
 MIN_PARALLAX_DEG = 0.5  # fmgeo.triangulate_depth's default: below it a pixel's depth is not determined by the motion
 _MULTIPLE = 32
+#: pixels the networks run at in :meth:`FMD.predict` (``working_size="auto"``) when an input has more: about
+#: 320x256. Measured on the shared real pairs (docs/results.md, "The working size of predict"): at their own
+#: size (640x480, 1241x376) the large motions of 20-frame indoor pairs and of driving leave the network's
+#: search range, the poses fail (7-Scenes 66.7 deg, KITTI 54.7 deg translation), while at about this pixel count
+#: they are 13.6 and 7.7 deg; small motions lose nothing measurable.
+WORKING_PIXELS = 320 * 256
 
 
 @dataclass
@@ -317,6 +323,8 @@ class FMD(nn.Module):
         #: precision of :meth:`predict` when its ``precision`` is None ("fp32", "bf16" or "auto"; see
         #: fmnet/precision.py); the CLI sets it from ``--precision``.
         self.default_precision = "fp32"
+        #: pixel count :meth:`predict` (``working_size="auto"``) shrinks larger inputs to; None = never
+        self.working_pixels: int | None = WORKING_PIXELS
 
     def forward(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
@@ -379,8 +387,16 @@ class FMD(nn.Module):
     def predict(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
                 view_mask: torch.Tensor | None = None, precision: str | None = None,
-                depth_scale: str = "triangulation") -> FMDResult:
+                depth_scale: str = "triangulation",
+                working_size: str | tuple[int, int] | None = "auto") -> FMDResult:
         """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
+
+        Images with more pixels than :attr:`working_pixels` (default :data:`WORKING_PIXELS`, about 320x256) are
+        shrunk to about that many, with their aspect and ``K`` scaled to match, and the outputs are brought back
+        to the input size (flows bilinearly with their vectors scaled, depth and parallax bilinearly, ``valid``
+        where more than half of the interpolation weight is valid); the poses do not depend on the size. The
+        network's search range is a share of the image: at 640x480 and more, the motions of wide-ish indoor pairs
+        and of driving leave it (``working_size``).
 
         Args:
             source: ``(B, 3, H, W)`` in [0, 1].
@@ -399,6 +415,9 @@ class FMD(nn.Module):
                 depth. Measured: given the true poses, the network's depth alone was 1.8-2.5x the ground truth on
                 7-Scenes while the triangulation of its flow was 1.05-1.35x (docs/results.md). ``"network"``: the
                 network's depth as it is.
+            working_size: ``"auto"`` (default): shrink inputs of more than :attr:`working_pixels` pixels to
+                about that many (sides multiples of 32, the images' aspect: 640x480 -> 320x256, 1241x376 ->
+                512x160); ``None``: the networks run at the input size; ``(W, H)``: at that size.
 
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
@@ -413,6 +432,10 @@ class FMD(nn.Module):
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
         _check_predict_inputs(source, targets, T_tgt_src, pose_known)
         H, W = source.shape[-2:]
+        size = _working_size(working_size, int(W), int(H), self.working_pixels)
+        if size != (W, H):
+            return self._predict_resized(size, source, targets, K, T_tgt_src, pose_known, view_mask, precision,
+                                         depth_scale)
         padder = InputPadder(H, W, _MULTIPLE)
         was_training = self.training
         self.eval()
@@ -444,6 +467,34 @@ class FMD(nn.Module):
         return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax,
                          overlap=overlap, translation_observable=observable, degeneracy=kinds)
 
+    def _predict_resized(self, size: tuple[int, int], source: torch.Tensor, targets: torch.Tensor,
+                         K: torch.Tensor, T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
+                         view_mask: torch.Tensor | None, precision: str | None, depth_scale: str) -> FMDResult:
+        """:meth:`predict` with the networks at ``size = (w, h)``, the outputs at the input size."""
+        import torch.nn.functional as F
+
+        B, N, _, H, W = targets.shape
+        w, h = size
+        sx, sy = w / W, h / H
+
+        def shrink(x: torch.Tensor) -> torch.Tensor:  # antialiased bilinear: a convex combination, kept in [0, 1]
+            return F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False,
+                                 antialias=True).clamp_(0.0, 1.0)
+
+        def grow(x: torch.Tensor) -> torch.Tensor:
+            return F.interpolate(x, size=(int(H), int(W)), mode="bilinear", align_corners=False)
+
+        r = self.predict(shrink(source), shrink(targets.flatten(0, 1)).unflatten(0, (B, N)),
+                         fmgeo.scale_intrinsics(K, sx, sy), T_tgt_src, pose_known, view_mask, precision,
+                         depth_scale, working_size=None)
+        vec = torch.tensor([1.0 / sx, 1.0 / sy], dtype=r.flows.dtype, device=r.flows.device).view(1, 2, 1, 1)
+        flows = (grow(r.flows.flatten(0, 1)) * vec).unflatten(0, (B, N))
+        valid = grow(r.valid.to(r.depth.dtype)) > 0.5 if r.valid is not None else None
+        parallax = grow(r.parallax_deg) if r.parallax_deg is not None else None
+        return FMDResult(depth=grow(r.depth), R=r.R, t=r.t, flows=flows, T_tgt_src=r.T_tgt_src, valid=valid,
+                         parallax_deg=parallax, overlap=r.overlap, translation_observable=r.translation_observable,
+                         degeneracy=r.degeneracy)
+
     def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:
         """Write a checkpoint (see :func:`fmnet.checkpoint.save_checkpoint`)."""
         return save_checkpoint(self, path, extra=extra, half=half)
@@ -463,6 +514,35 @@ class FMD(nn.Module):
     def num_parameters(self) -> int:
         """Number of trainable parameters."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+
+def _working_size(working_size: str | tuple[int, int] | None, W: int, H: int,
+                  pixels: int | None) -> tuple[int, int]:
+    """The ``(w, h)`` :meth:`FMD.predict` runs the networks at for a ``W x H`` input (``(W, H)``: unchanged).
+
+    Raises:
+        ValueError: an unknown string, or a size that is not two positive ints of at least 32.
+    """
+    if working_size is None:
+        return W, H
+    if isinstance(working_size, str):
+        if working_size != "auto":
+            raise ValueError(f"working_size must be 'auto', None or (W, H), got {working_size!r}")
+        if pixels is None or W * H <= pixels:
+            return W, H
+        aspect = W / H
+        w = max(_MULTIPLE, int(round((pixels * aspect) ** 0.5 / _MULTIPLE)) * _MULTIPLE)
+        h = max(_MULTIPLE, int(round((pixels / aspect) ** 0.5 / _MULTIPLE)) * _MULTIPLE)
+        return (w, h) if w * h < W * H else (W, H)
+    try:
+        w, h = (int(v) for v in working_size)
+        ok = all(float(v) == int(v) for v in working_size) and min(w, h) >= _MULTIPLE
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"working_size must be 'auto', None or (W, H) with both sides ints >= {_MULTIPLE}, "
+                         f"got {working_size!r}")
+    return w, h
 
 
 def load(path: str | os.PathLike | None = None, device: str | torch.device = "cpu") -> FMD:

@@ -354,7 +354,7 @@ def network_pass(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Te
     """
     device = next(model.parameters()).device
     res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device),
-                        precision=precision)
+                        precision=precision, working_size=None)  # the pipeline chose the size
     return {"flows": res.flows[0].float().cpu(), "R": res.R[0].double().cpu(), "t": res.t[0].double().cpu(),
             "K_net": K.detach().double().cpu()}
 

@@ -56,7 +56,7 @@ def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.T
             raise ValueError("known poses contain non-finite values")
         extra = {"T_tgt_src": T_known[None].float().to(device), "pose_known": known[None].to(device)}
     res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device),
-                        precision=precision, **extra)
+                        precision=precision, working_size=None, **extra)  # the pipeline chose the size
     depth, flows = res.depth[0].float().cpu(), res.flows[0].float().cpu()
     R, t = res.R[0].double().cpu(), res.t[0].double().cpu()
     unit = t[0].norm().clamp_min(1e-12)

@@ -184,6 +184,71 @@ class TestPredict:
         assert m.training and not res.depth.requires_grad
 
 
+class TestWorkingSize:
+    """``predict`` runs the networks at about ``working_pixels`` pixels for larger inputs, the outputs at the
+    input size."""
+
+    @staticmethod
+    def _spy(model, monkeypatch):
+        sizes = []
+        forward = model._forward
+
+        def spy(source, *args, **kwargs):
+            sizes.append(tuple(source.shape[-2:]))
+            return forward(source, *args, **kwargs)
+
+        monkeypatch.setattr(model, "_forward", spy)
+        return sizes
+
+    def test_auto_shrinks_larger_inputs_and_brings_the_outputs_back(self, monkeypatch):
+        import torch.nn.functional as F
+
+        torch.manual_seed(0)
+        m = FMD(tiny_config()).eval()
+        m.working_pixels = 64 * 64
+        sizes = self._spy(m, monkeypatch)
+        S, T, K = _rand(1, 2, 64, 128, seed=3)  # 2x the pixels: 128x64 -> 96x32 (the aspect, multiples of 32)
+        res = m.predict(S, T, K)
+        assert sizes == [(32, 96)]
+        assert res.depth.shape == (1, 1, 64, 128) and res.flows.shape == (1, 2, 2, 64, 128)
+        assert res.valid.shape == (1, 1, 64, 128) and res.valid.dtype == torch.bool
+        small = m.predict(F.interpolate(S, size=(32, 96), mode="bilinear", antialias=True).clamp(0, 1),
+                          F.interpolate(T[0], size=(32, 96), mode="bilinear", antialias=True).clamp(0, 1)[None],
+                          fmgeo.scale_intrinsics(K, 0.75, 0.5), working_size=None)
+        torch.testing.assert_close(res.R, small.R)
+        torch.testing.assert_close(res.t, small.t)
+        up = F.interpolate(small.flows[0], size=(64, 128), mode="bilinear", align_corners=False)
+        torch.testing.assert_close(res.flows[0, :, 0], up[:, 0] / 0.75)  # in pixels of the input
+        torch.testing.assert_close(res.flows[0, :, 1], up[:, 1] / 0.5)
+        torch.testing.assert_close(res.depth, F.interpolate(small.depth, size=(64, 128), mode="bilinear"))
+
+    def test_none_and_small_inputs_run_at_the_input_size(self, monkeypatch):
+        torch.manual_seed(0)
+        m = FMD(tiny_config()).eval()
+        m.working_pixels = 64 * 64
+        sizes = self._spy(m, monkeypatch)
+        m.predict(*_rand(1, 1, 64, 128), working_size=None)
+        a = m.predict(*_rand(1, 1, 64, 64))  # not more than working_pixels: unchanged
+        b = m.predict(*_rand(1, 1, 64, 64), working_size=None)
+        m.working_pixels = None
+        m.predict(*_rand(1, 1, 64, 128))
+        assert sizes == [(64, 128), (64, 64), (64, 64), (64, 128)]
+        assert torch.equal(a.depth, b.depth) and torch.equal(a.flows, b.flows)
+
+    def test_explicit_size(self, model, monkeypatch):
+        sizes = self._spy(model, monkeypatch)
+        res = model.predict(*_rand(1, 1, 40, 70), working_size=(96, 64))
+        assert sizes == [(64, 96)] and res.depth.shape == (1, 1, 40, 70)
+
+    @pytest.mark.parametrize("bad", ["big", (64,), (64, 16), (64.5, 64), "64x64", 64])
+    def test_bad_working_size(self, model, bad):
+        with pytest.raises(ValueError, match="working_size"):
+            model.predict(*_rand(1, 1, 64, 64), working_size=bad)
+
+    def test_loaded_default(self):
+        assert FMD(tiny_config()).working_pixels == fmnet.model.WORKING_PIXELS == 320 * 256
+
+
 _S, _T, _K = torch.rand(1, 3, 64, 64), torch.rand(1, 2, 3, 64, 64), make_K(1, 64, 64)
 
 
