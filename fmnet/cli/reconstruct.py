@@ -51,7 +51,8 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
                    help=f"skip frames whose matches moved less than this fraction of the width (default "
                         f"{kf.min_parallax})")
     p.add_argument("--max-gap", type=int, default=kf.max_gap, help="skip at most this many frames in a row (0: any)")
-    p.add_argument("--window", type=int, default=3, help="keyframes each keyframe is matched with (default 3)")
+    p.add_argument("--window", type=int, default=ReconstructOptions().window,
+                   help="previous keyframes each keyframe is matched with, while they overlap (default %(default)s)")
     p.add_argument("--no-refine", action="store_true", help="keep the chained poses (no bundle adjustment)")
     p.add_argument("--fuse-neighbours", type=int, default=fu.neighbours,
                    help=f"keyframes on each side a depth is checked against (default {fu.neighbours})")

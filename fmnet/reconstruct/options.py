@@ -103,8 +103,8 @@ class ReconstructOptions:
             :func:`fmnet.reconstruct.frame_timestamp` gives them: the result is aligned onto them (Sim(3)) and so
             takes their frame and units. ``--known-poses``.
         keyframes: the keyframe selection's thresholds (``--min-parallax``, ``--max-gap``).
-        window: each keyframe's SIFT features are matched with this many previous keyframes for the bundle
-            adjustment's tracks. ``--window``.
+        window: each keyframe's SIFT features are matched with up to this many previous keyframes (the newest
+            first, while they still overlap) for the bundle adjustment's tracks. ``--window``.
         refine: run the bundle adjustment (``--no-refine`` keeps the chained poses).
         fusion: the depth-consistency filter of ``fused.ply`` (``--fuse-neighbours``, ``--fuse-tol``,
             ``--fuse-views``).
@@ -126,7 +126,7 @@ class ReconstructOptions:
     baseline: float | None = None
     known_poses: str | os.PathLike | None = None
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
-    window: int = 3
+    window: int = 6
     refine: bool = True
     fusion: FusionConfig = field(default_factory=FusionConfig)
     fuse_depth: str = "sweep"

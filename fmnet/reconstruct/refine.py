@@ -1,7 +1,7 @@
 """Global refinement: SIFT tracks over the keyframes and a bundle adjustment of poses and points in pycolmap.
 
-:class:`TrackBuilder` matches each new keyframe with the previous ``window`` keyframes (ratio test, mutual check,
-an essential-matrix RANSAC with the known camera) and joins the matches into tracks (union-find), keeping only the
+:class:`TrackBuilder` matches each new keyframe with up to ``window`` previous keyframes while they overlap (ratio
+test, mutual check, an essential-matrix RANSAC with the known camera) and joins the matches into tracks (union-find), keeping only the
 descriptors of the window (memory bounded on long sequences). :func:`bundle_adjust` triangulates the tracks with
 the chained poses, builds a ``pycolmap.Reconstruction`` (pinhole camera with fixed intrinsics), runs pycolmap's
 bundle adjuster (Cauchy loss) with the gauge of the two first cameras fixed, drops the observations that stay off
@@ -29,13 +29,14 @@ class TrackBuilder:
 
     Args:
         K: ``(3, 3)`` intrinsics of the keyframes' pixels.
-        window: each keyframe is matched with this many previous keyframes.
+        window: each keyframe is matched with up to this many previous keyframes, the newest first, until one
+            has fewer than ``min_inliers`` verified matches (the older ones overlap it less still).
         ransac_px: inlier threshold of the essential-matrix RANSAC (pixels).
         min_inliers: a keyframe pair with fewer RANSAC inliers adds no matches.
     """
 
     K: np.ndarray
-    window: int = 3
+    window: int = 6
     ransac_px: float = 1.5
     min_inliers: int = 20
     keypoints: list = field(default_factory=list)
@@ -86,10 +87,12 @@ class TrackBuilder:
         start = len(self._parent)
         self._offset.append(start)
         self._parent.extend(range(start, start + len(kp)))
-        for prev, desc_prev in self._desc:
+        for prev, desc_prev in reversed(self._desc):  # newest first; the first that no longer overlaps ends it
             m = match_descriptors(desc_prev, descriptors, 0.8, True)
             m = self._verified(self.keypoints[prev], kp, m)
             self.pair_inliers[(prev, kf)] = int(len(m))
+            if len(m) == 0:
+                break
             for a, b in m:
                 ra, rb = self._find(self._offset[prev] + int(a)), self._find(start + int(b))
                 if ra != rb:

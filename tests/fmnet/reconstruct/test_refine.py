@@ -134,3 +134,24 @@ def test_bundle_adjustment_from_depth_recovers_a_turning_camera():
     assert len(good) == len([t for t in tracks if (t[:, 0] > 0).any()]) and X.shape == (len(good), 3)
     with pytest.raises(ValueError, match="depth arrays"):
         points_from_depth(K, c2w, kps, depths[:-1], tracks)
+
+
+def test_track_builder_stops_at_the_first_keyframe_that_no_longer_overlaps(sequence):
+    """Each keyframe is matched with the previous ones newest first; the first without a verified overlap ends the
+    matching (the older ones are further away still), so a long window costs nothing once the view has moved on."""
+    from baselines.classic import SiftConfig, sift_features
+
+    paths, K, _, _ = sequence
+    feats = []
+    for p in (paths[0], paths[1]):
+        img = (read_image(p) * 255 + 0.5).astype(np.uint8)
+        feats.append((sift_features(img, SiftConfig(max_features=2000)), img))
+    rng = np.random.default_rng(0)
+    noise = rng.random(feats[0][0].descriptors.shape).astype(np.float32)  # another view: nothing in common
+    tb = TrackBuilder(K, window=6)
+    tb.add(feats[0][0].keypoints, feats[0][0].descriptors)
+    tb.add(rng.uniform(0, 120, (len(noise), 2)), noise)
+    tb.add(feats[1][0].keypoints, feats[1][0].descriptors)
+    assert tb.pair_inliers[(1, 2)] == 0
+    assert (0, 2) not in tb.pair_inliers  # not matched: keyframe 1 ended the overlap
+    assert all(0 not in t[:, 0] or 2 not in t[:, 0] for t in tb.tracks())
