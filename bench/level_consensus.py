@@ -8,8 +8,8 @@ that size, ``working_size=None``) it prints the median translation error (deg) o
 - a sampled consensus on the same level's flow alone: OpenCV's MAGSAC++ essential matrix over every pixel of the
   level (threshold ``--threshold`` px of the level) and ``cv2.recoverPose``, for levels 5..1: what the flow holds;
 - the final pose when the level-3 pose head's answer is replaced by that consensus where the consensus has more
-  inliers (Sampson distance under the threshold, every pixel counted alike), the finer levels then searching along
-  it (``--substitute``).
+  inliers (Sampson distance under the threshold, every pixel counted alike; more than ``--ratio`` times), the finer
+  levels then searching along it.
 
 Commands (one thread)::
 
@@ -67,8 +67,9 @@ def _inliers(flow: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, thre
     return int((d < threshold ** 2).sum())
 
 
-def _substitute(head, threshold: float):
-    """Wrap a pose head: its pose replaced by the flow's consensus where that has more inliers."""
+def _substitute(head, threshold: float, ratio: float = 1.0):
+    """Wrap a pose head: its pose replaced by the flow's consensus where that has more than ``ratio`` times its
+    inliers."""
     orig = head.forward
 
     def forward(features, flow, K):
@@ -77,8 +78,8 @@ def _substitute(head, threshold: float):
         for m in range(flow.shape[0]):
             f, Kn = flow[m].double().numpy(), K[m].double().numpy()
             c = _consensus(f, Kn, threshold)
-            if c is not None and _inliers(f, Kn, *c, threshold) > _inliers(f, Kn, R[m].double().numpy(),
-                                                                          t[m].double().numpy(), threshold):
+            if c is not None and _inliers(f, Kn, *c, threshold) > ratio * _inliers(
+                    f, Kn, R[m].double().numpy(), t[m].double().numpy(), threshold):
                 R[m], t[m] = torch.from_numpy(c[0]).to(R.dtype), torch.from_numpy(c[1]).to(t.dtype)
         return fmgeo.matrix_to_axis_angle(R), t, R, w
 
@@ -93,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", default="320x256", type=parse_size, help="network size WxH (default 320x256)")
     ap.add_argument("--every", type=int, default=3, help="every n-th pair (default 3)")
     ap.add_argument("--threshold", type=float, default=0.5, help="consensus threshold, px of the level (0.5)")
+    ap.add_argument("--ratio", type=float, default=1.0,
+                    help="substitute where the consensus has more than RATIO times the head's inliers (1.0)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -119,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
             K_l = fmgeo.scale_intrinsics(K.double(), f.shape[2] / Wp, f.shape[1] / Hp)[0].numpy()
             c = _consensus(f, K_l, args.threshold)
             levels.setdefault(lv, []).append(180.0 if c is None else _terr(c[1], t_gt))
-    _substitute(model.flow_motion.pose_heads["3"], args.threshold)
+    _substitute(model.flow_motion.pose_heads["3"], args.threshold, args.ratio)
     substituted = []
     for i in idx:
         s = ds[i]
@@ -134,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
           + f" | {med(final):.1f} |")
     print("| MAGSAC++ on the level's flow | " + " | ".join(f"{med(levels[lv]):.1f}" for lv in (5, 4, 3, 2, 1))
           + " | - |")
-    print(f"| level 3 replaced by the consensus where it has more inliers | - | - | - | - | - | {med(substituted):.1f} |")
+    print(f"| level 3 replaced by the consensus where it has more than {args.ratio:g}x the inliers | - | - | - | - | - "
+          f"| {med(substituted):.1f} |")
     return 0
 
 
