@@ -200,17 +200,16 @@ class TestWorkingSize:
         monkeypatch.setattr(model, "_forward", spy)
         return sizes
 
-    def test_auto_shrinks_larger_inputs_and_brings_the_outputs_back(self, monkeypatch):
+    def test_auto_shrinks_larger_inputs_and_brings_the_outputs_back(self, model, monkeypatch):
         import torch.nn.functional as F
 
-        torch.manual_seed(0)
-        m = FMD(tiny_config()).eval()
-        m.working_pixels = 64 * 64
+        m = model
+        monkeypatch.setattr(m, "working_pixels", 64 * 64)
         sizes = self._spy(m, monkeypatch)
-        S, T, K = _rand(1, 2, 64, 128, seed=3)  # 2x the pixels: 128x64 -> 96x32 (the aspect, multiples of 32)
+        S, T, K = _rand(1, 1, 64, 128, seed=3)  # 2x the pixels: 128x64 -> 96x32 (the aspect, multiples of 32)
         res = m.predict(S, T, K)
         assert sizes == [(32, 96)]
-        assert res.depth.shape == (1, 1, 64, 128) and res.flows.shape == (1, 2, 2, 64, 128)
+        assert res.depth.shape == (1, 1, 64, 128) and res.flows.shape == (1, 1, 2, 64, 128)
         assert res.valid.shape == (1, 1, 64, 128) and res.valid.dtype == torch.bool
         small = m.predict(F.interpolate(S, size=(32, 96), mode="bilinear", antialias=True).clamp(0, 1),
                           F.interpolate(T[0], size=(32, 96), mode="bilinear", antialias=True).clamp(0, 1)[None],
@@ -222,15 +221,14 @@ class TestWorkingSize:
         torch.testing.assert_close(res.flows[0, :, 1], up[:, 1] / 0.5)
         torch.testing.assert_close(res.depth, F.interpolate(small.depth, size=(64, 128), mode="bilinear"))
 
-    def test_none_and_small_inputs_run_at_the_input_size(self, monkeypatch):
-        torch.manual_seed(0)
-        m = FMD(tiny_config()).eval()
-        m.working_pixels = 64 * 64
+    def test_none_and_small_inputs_run_at_the_input_size(self, model, monkeypatch):
+        m = model
+        monkeypatch.setattr(m, "working_pixels", 64 * 64)
         sizes = self._spy(m, monkeypatch)
         m.predict(*_rand(1, 1, 64, 128), working_size=None)
         a = m.predict(*_rand(1, 1, 64, 64))  # not more than working_pixels: unchanged
         b = m.predict(*_rand(1, 1, 64, 64), working_size=None)
-        m.working_pixels = None
+        monkeypatch.setattr(m, "working_pixels", None)
         m.predict(*_rand(1, 1, 64, 128))
         assert sizes == [(64, 128), (64, 64), (64, 64), (64, 128)]
         assert torch.equal(a.depth, b.depth) and torch.equal(a.flows, b.flows)
