@@ -259,6 +259,54 @@ def fuse_again(key: str, out: Path, gt, options) -> dict:
     return {**fused_accuracy(key, out, result, gt), "sweep_s": sweep_s, "keyframes": len(kfs)}
 
 
+def refine_again(key: str, out: Path, gt, window: int, depth_init: bool, init: str = "chained") -> dict:
+    """The tracks and the bundle adjustment of the current code run again on a reconstruction kept in ``out``
+    (its keyframes, chained trajectory and written depth; the pairs are not rerun): what ``reconstruct`` gives with
+    these tracks and this refinement. ``init="gt"`` starts from the ground-truth poses (moved onto the chained
+    trajectory by a Sim(3)) instead: what the adjustment's objective holds at its best start."""
+    from baselines.classic import SiftConfig, sift_features
+    from fmnet.io import read_image
+    from fmnet.reconstruct import (KeyframeConfig, TrackBuilder, associate_timestamps, bundle_adjust, read_trajectory,
+                                   umeyama_alignment)
+
+    summary = json.loads((out / "summary.json").read_text())
+    K, (W, H) = np.array(summary["K"]), summary["image_size"]
+    kfs = summary["keyframes"]
+    ts, chained = read_trajectory(out / "trajectory_chained.txt")
+    if init == "gt":
+        ei, gi = associate_timestamps(ts, gt[0], 0.02)
+        if len(ei) != len(ts):
+            raise ValueError(f"{key}: only {len(ei)} of {len(ts)} keyframes have a ground-truth pose")
+        G = gt[1][gi]
+        s, R, t = umeyama_alignment(G[:, :3, 3], chained[:, :3, 3])
+        chained = G.copy()
+        chained[:, :3, :3] = R @ G[:, :3, :3]
+        chained[:, :3, 3] = s * G[:, :3, 3] @ R.T + t
+    folder = REAL / SEQUENCES[key]["folder"]
+    max_features = summary["options"]["keyframes"].get("max_features", KeyframeConfig().max_features)
+    t0 = time.perf_counter()
+    tb = TrackBuilder(K, window=window)
+    depths = []
+    for k in kfs:
+        img = np.clip(read_image(folder / k["name"]) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        f = sift_features(img, SiftConfig(max_features=max_features))
+        tb.add(f.keypoints, f.descriptors, img)
+        if k["folder"] and (out / k["folder"] / "depth.npy").is_file():
+            D = np.load(out / k["folder"] / "depth.npy").reshape(H, W)
+            uv = np.clip(np.round(f.keypoints).astype(np.int64), 0, [W - 1, H - 1]).reshape(-1, 2)
+            depths.append(D[uv[:, 1], uv[:, 0]].astype(np.float64))
+        else:
+            depths.append(None)
+    tracks_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ba = bundle_adjust(K, (W, H), [k["name"] for k in kfs], chained, tb.keypoints, tb.tracks(), tb.colors,
+                       keypoint_depths=depths if depth_init else None)
+    return {"window": window, "depth_init": depth_init, "init": init, "keyframes": len(kfs),
+            "ate_start": _ate(ts, chained, gt), "ate_refined": _ate(ts, ba.cam2world, gt), "ok": ba.ok,
+            "points": int(len(ba.points)), "mean_reprojection_error_px": ba.mean_reprojection_error,
+            "tracks_s": tracks_s, "refine_s": time.perf_counter() - t0}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sequences", nargs="+", default=list(SEQUENCES), choices=list(SEQUENCES))
@@ -271,6 +319,12 @@ def main() -> None:
                     help="run COLMAP only, against the reconstructions kept under --out by an earlier run")
     ap.add_argument("--fuse-only", action="store_true",
                     help="only the sweep and the fusion again, on the reconstructions kept under --out")
+    ap.add_argument("--refine-only", action="store_true",
+                    help="only the tracks and the bundle adjustment again, on the reconstructions kept under --out")
+    ap.add_argument("--window", type=int, default=None, help="the tracks' window (default ReconstructOptions's)")
+    ap.add_argument("--no-depth-init", action="store_true", help="with --refine-only: triangulate with the chain")
+    ap.add_argument("--refine-init", default="chained", choices=("chained", "gt"),
+                    help="with --refine-only: start from the chained poses or from the ground truth's")
     ap.add_argument("--fuse-views", type=int, default=None, help="the fusion's min_consistent (default FusionConfig's)")
     ap.add_argument("--fuse-tol", type=float, default=None, help="the fusion's rel_tol (default FusionConfig's)")
     ap.add_argument("--out", default=None, help="keep the reconstructions under this folder")
@@ -291,8 +345,15 @@ def main() -> None:
                               min_consistent=args.fuse_views or fusion.min_consistent,
                               rel_tol=args.fuse_tol or fusion.rel_tol)
         opts = ReconstructOptions(intrinsics=spec["K"], poses=args.poses or DEFAULT_POSES, size=args.size,
-                                  fuse_depth=args.fuse_depth or ReconstructOptions().fuse_depth, fusion=fusion)
+                                  fuse_depth=args.fuse_depth or ReconstructOptions().fuse_depth, fusion=fusion,
+                                  window=args.window or ReconstructOptions().window)
         out = Path(args.out) / key if args.out else Path(tempfile.mkdtemp(prefix=f"fmd_bench_{key}_"))
+        if args.refine_only:
+            entry = refine_again(key, out, gt, args.window or ReconstructOptions().window, not args.no_depth_init,
+                                 args.refine_init)
+            report[key] = entry
+            print(json.dumps({key: entry}, indent=1, default=float), flush=True)
+            continue
         if args.fuse_only:
             entry = fuse_again(key, out, gt, opts)
             report[key] = entry
