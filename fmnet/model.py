@@ -28,7 +28,7 @@ from fmnet.checkpoint import (TRAINING_KIND, check_device, check_recorded_sha256
 from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
 from fmnet.flow_motion import FlowMotionNet
-from fmnet.padding import InputPadder
+from fmnet.padding import InputPadder, default_size
 from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, rotation_photometric_ratio
 from fmnet.precision import autocast as precision_autocast
 from fmnet.precision import resolve_precision
@@ -530,9 +530,7 @@ def _working_size(working_size: str | tuple[int, int] | None, W: int, H: int,
             raise ValueError(f"working_size must be 'auto', None or (W, H), got {working_size!r}")
         if pixels is None or W * H <= pixels:
             return W, H
-        aspect = W / H
-        w = max(_MULTIPLE, int(round((pixels * aspect) ** 0.5 / _MULTIPLE)) * _MULTIPLE)
-        h = max(_MULTIPLE, int(round((pixels / aspect) ** 0.5 / _MULTIPLE)) * _MULTIPLE)
+        w, h = default_size(W, H, pixels, _MULTIPLE)
         return (w, h) if w * h < W * H else (W, H)
     try:
         w, h = (int(v) for v in working_size)

@@ -1,11 +1,12 @@
-"""Padding of images to a multiple of the network's stride and cropping of its outputs back."""
+"""Padding of images to a multiple of the network's stride, cropping of its outputs back, and the network size for an
+image of a given pixel budget (:func:`default_size`)."""
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 
-__all__ = ["InputPadder"]
+__all__ = ["InputPadder", "default_size"]
 
 
 class InputPadder:
@@ -50,3 +51,27 @@ class InputPadder:
     def unpad(self, x: torch.Tensor) -> torch.Tensor:
         """``(..., H', W')`` -> ``(..., H, W)`` (crops the padding)."""
         return x[..., : self.height, : self.width]
+
+
+def default_size(width: int, height: int, pixels: int = 320 * 256, multiple: int = 32) -> tuple[int, int]:
+    """The network input size for an image: about ``pixels`` pixels, sides multiples of ``multiple``, same aspect.
+
+    A 640x480 image gives 320x256, a 1920x1080 one 384x224, a 320x256 one stays 320x256.
+
+    Args:
+        width: image width in pixels.
+        height: image height in pixels.
+        pixels: the pixel count to aim for (the model's training resolution).
+        multiple: both sides are rounded to a multiple of this (at least ``multiple``).
+
+    Returns:
+        ``(W, H)``.
+    """
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {width}x{height}")
+    aspect = width / height
+    w_exact = (pixels * aspect) ** 0.5
+    h_exact = w_exact / aspect
+    w = max(multiple, int(round(w_exact / multiple)) * multiple)
+    h = max(multiple, int(round(h_exact / multiple)) * multiple)
+    return w, h

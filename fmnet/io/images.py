@@ -20,6 +20,8 @@ import cv2
 import numpy as np
 import torch
 
+from fmnet.padding import default_size
+
 __all__ = [
     "IMAGE_EXTENSIONS",
     "MAX_IMAGE_PIXELS",
@@ -229,30 +231,6 @@ def parse_size(text: str) -> tuple[int, int]:
     if match is None or int(match.group(1)) <= 0 or int(match.group(2)) <= 0:
         raise ValueError(f"size {text!r} is not WxH with positive integers (for example 320x256)")
     return int(match.group(1)), int(match.group(2))
-
-
-def default_size(width: int, height: int, pixels: int = 320 * 256, multiple: int = 32) -> tuple[int, int]:
-    """The network input size for an image: about ``pixels`` pixels, sides multiples of ``multiple``, same aspect.
-
-    A 640x480 image gives 320x256, a 1920x1080 one 384x224, a 320x256 one stays 320x256.
-
-    Args:
-        width: image width in pixels.
-        height: image height in pixels.
-        pixels: the pixel count to aim for (the model's training resolution).
-        multiple: both sides are rounded to a multiple of this (at least ``multiple``).
-
-    Returns:
-        ``(W, H)``.
-    """
-    if width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive, got {width}x{height}")
-    aspect = width / height
-    w_exact = (pixels * aspect) ** 0.5
-    h_exact = w_exact / aspect
-    w = max(multiple, int(round(w_exact / multiple)) * multiple)
-    h = max(multiple, int(round(h_exact / multiple)) * multiple)
-    return w, h
 
 
 def resize_image(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
