@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup chromium demo test test-fast typecheck test-floors bench clean
+.PHONY: setup chromium demo test test-slow test-all test-fast typecheck test-floors bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -29,11 +29,21 @@ demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
 test: $(STAMP) chromium typecheck
-	# everything, the heavy cases marked slow (the cost-volume memory profile) included: one call, so the slow
-	# ones run beside the others on the second worker (a plain pytest run leaves them out: pyproject's addopts)
+	# the suite without the slow group (the ONNX export's tests, the cost-volume memory profile: pyproject's
+	# addopts leaves them out); make test-slow runs those, make test-all everything in one call; CI runs
+	# make test, then make test-slow
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
+
+# the slow group alone: the tests of the one shared ONNX export (tests/fmnet/conftest.py), the CLI's own export,
+# the cost-volume memory profile
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m slow --durations=10
+
+# everything in one pytest call, the slow group beside the others
+test-all: $(STAMP) chromium typecheck
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "slow or not slow" --durations=15
 
-# the suite without the slow group (what a change's author runs between edits)
+# the suite without the slow group and without the type check (what a change's author runs between edits)
 test-fast: $(STAMP) chromium
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
 

@@ -18,10 +18,17 @@ ONNX_W, ONNX_H, ONNX_N = 70, 40, 2
 ONNX_FIXTURE = "onnx_export"
 
 
+@pytest.hookimpl(tryfirst=True)  # before pytest's own -m selection, which must see the marker
 def pytest_collection_modifyitems(config, items):
-    """The tests of the shared export first (a stable sort, the same order on every worker): xdist's ``worksteal``
-    gives the first worker the front of the collection and steals from the back, so one worker exports and makes
-    the onnxruntime session while the other runs other tests, instead of both waiting for it or both making one."""
+    """The tests of the shared export are marked ``slow`` (its set-up is the suite's largest single cost: about
+    20 s of CPU to trace and 10 s for the onnxruntime session; ``make test-slow`` runs them, and CI runs both
+    ``make test`` and ``make test-slow``), and come first (a stable sort, the same order on every worker): xdist's
+    ``worksteal`` gives the first worker the front of the collection and steals from the back, so one worker
+    exports and makes the onnxruntime session while the other runs other tests, instead of both waiting for it or
+    both making one."""
+    for item in items:
+        if ONNX_FIXTURE in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
     items.sort(key=lambda item: ONNX_FIXTURE not in getattr(item, "fixturenames", ()))
 
 

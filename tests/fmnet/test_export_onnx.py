@@ -1,7 +1,8 @@
 """ONNX export (``fmnet.export_onnx``, ``fmd export``): onnxruntime reproduces ``predict`` at the same size.
 
 The tests share one export of the shipped weights at a small size per session (``onnx_export``,
-tests/fmnet/conftest.py, run first); ``fmd export`` exports a tiny network of its own.
+tests/fmnet/conftest.py, run first); ``fmd export`` exports a tiny network of its own. Both are in the ``slow``
+group (``make test-slow``, which CI runs after ``make test``).
 """
 
 from __future__ import annotations
@@ -150,6 +151,7 @@ def test_inv3_matches_linalg_inv():
     torch.testing.assert_close(_inv3(A), torch.linalg.inv(A))
 
 
+@pytest.mark.slow  # an export of its own (about 5 s): with the shared export's tests in make test-slow
 def test_cli_export(tmp_path, capsys):
     """``fmd export --check`` (a tiny network with the paper's regressed pose: the quickest export) prints one line
     per check input, none of them the trace's, and with the real data also checks 7-Scenes pairs."""
