@@ -108,6 +108,35 @@ class TestPlaneSweepCost:
         assert frac > 0.9, f"the true plane beats the mean cost at only {frac:.2%} of the pixels"
 
 
+class TestBoxMean:
+    @pytest.mark.parametrize("shape, window", [((3, 1, 24, 31), 7), ((1, 1, 5, 9), 7), ((2, 1, 6, 4), 3)])
+    def test_matches_the_separable_average(self, shape, window):
+        # the shifted adds give the floats of two avg_pool2d without the padding (so the sweep's depth, fmd infer's
+        # fused depth, is the same to the last bit), = the mean over the box's pixels inside the image, borders
+        # and a box larger than the image included; with autograd too
+        import torch.nn.functional as F
+
+        from baselines.classic.plane_sweep import _box
+
+        x = torch.rand(shape, generator=torch.Generator().manual_seed(0))
+        r = window // 2
+        ref = F.avg_pool2d(x, (1, window), stride=1, padding=(0, r), count_include_pad=False)
+        ref = F.avg_pool2d(ref, (window, 1), stride=1, padding=(r, 0), count_include_pad=False)
+        H, W = shape[-2:]
+        brute = torch.stack([x[..., max(0, i - r):i + r + 1, max(0, j - r):j + r + 1].mean((-1, -2))
+                             for i in range(H) for j in range(W)], -1).reshape(shape)
+        fast = _box(x, window)
+        assert fast.shape == x.shape and fast.dtype == x.dtype
+        assert torch.equal(fast, ref)
+        torch.testing.assert_close(fast, brute, atol=1e-6, rtol=0)
+        g = x.clone().requires_grad_(True)
+        _box(g, window).sum().backward()
+        g_ref = x.clone().requires_grad_(True)
+        F.avg_pool2d(F.avg_pool2d(g_ref, (1, window), stride=1, padding=(0, r), count_include_pad=False),
+                     (window, 1), stride=1, padding=(r, 0), count_include_pad=False).sum().backward()
+        torch.testing.assert_close(g.grad, g_ref.grad)
+
+
 class TestDefaultDepthRange:
     def test_parallax(self):
         K = torch.tensor([[300.0, 0, 160], [0, 300.0, 128], [0, 0, 1]], dtype=torch.float64)
