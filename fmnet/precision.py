@@ -6,9 +6,10 @@ fmgeo/_amp.py). ``auto`` chooses bf16 only where the hardware runs it natively a
 saying so in a log line:
 
 - CPU: bf16 when oneDNN reports bf16 support (``torch.ops.mkldnn._is_mkldnn_bf16_supported()``) *and* the CPU has
-  AMX tiles for bf16 (``amx_bf16`` in ``/proc/cpuinfo``); without AMX, AVX-512-BF16 alone made the small network
-  no faster than fp32 in our measurements, and CPUs without either emulate bf16 very slowly (on an AMD EPYC with
-  AVX2 only: predict 41x and a training step 9.7x the fp32 time, docs/performance.md);
+  bf16 instructions: AMX tiles (``amx_bf16`` in ``/proc/cpuinfo``) or AVX-512-BF16 (``avx512_bf16``; on an AMD EPYC
+  Zen 4 without AMX, one thread: predict 320x256 0.72x and a training step 0.67x of the fp32 time, depth within a
+  median 1.7% of fp32, docs/performance.md "bf16 on AVX-512-BF16 without AMX"); CPUs with neither emulate bf16
+  very slowly (on an AMD EPYC with AVX2 only: predict 41x and a training step 9.7x the fp32 time);
 - CUDA: bf16 when ``torch.cuda.is_bf16_supported()`` (Ampere and later), else fp32.
 
 The choice of the defaults is measured in docs/performance.md (bench/precision.py): on an AMX CPU bf16 keeps the
@@ -90,9 +91,11 @@ def bf16_native(device: str | torch.device = "cpu") -> tuple[bool, str]:
     caps = cpu_capabilities()
     if not caps["mkldnn_bf16"]:
         return False, "oneDNN reports no bf16 support on this CPU"
-    if not caps["amx_bf16"]:
-        return False, "this CPU has no AMX bf16 units (amx_bf16 missing from /proc/cpuinfo)"
-    return True, "AMX bf16 available"
+    if caps["amx_bf16"]:
+        return True, "AMX bf16 available"
+    if caps["avx512_bf16"]:
+        return True, "AVX-512-BF16 available (no AMX)"
+    return False, "this CPU has neither AMX nor AVX-512 bf16 instructions (amx_bf16, avx512_bf16 missing from /proc/cpuinfo)"
 
 
 def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str:

@@ -190,8 +190,9 @@ class OptimSection:
         grad_clip: clip the gradient norm to this value (0 = off).
         amp: ``"none"``, ``"auto"``, ``"bf16"`` or ``"fp16"``: the training forward under ``torch.autocast``.
             ``"bf16"`` applies on the CPU (faster where it has AMX units: a training step in 0.72-0.87x the
-            fp32 time, docs/performance.md; emulated elsewhere, with a warning: 9.7x *slower* on an AVX2-only CPU)
-            and on CUDA; ``"auto"`` is bf16 where the device runs it natively (AMX CPU, CUDA with bf16) and
+            fp32 time; AVX-512-BF16 without AMX: 0.67x, docs/performance.md; emulated elsewhere, with a warning:
+            9.7x *slower* on an AVX2-only CPU) and on CUDA; ``"auto"`` is bf16 where the device runs it natively
+            (AMX or AVX-512-BF16 CPU, CUDA with bf16) and
             ``"none"`` elsewhere (``fmnet.train.resolve_amp``); ``"fp16"`` on CUDA only, with the GradScaler (on a
             CPU it trains in fp32, with a warning). The geometry stays float32
             (fmgeo/_amp.py) and the losses are computed in float32; validation runs in fp32.

@@ -90,12 +90,23 @@ def test_predict_precision_argument(pair):
         model.predict(pair.source, pair.targets, pair.K, precision="fp16")
 
 
-def test_auto_falls_back_without_amx(monkeypatch, caplog):
+def test_auto_falls_back_without_bf16_instructions(monkeypatch, caplog):
     caps = dict(precision.cpu_capabilities())
-    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": False, "mkldnn_bf16": True})
+    monkeypatch.setattr(precision, "cpu_capabilities",
+                        lambda: {**caps, "amx_bf16": False, "avx512_bf16": False, "mkldnn_bf16": True})
     with caplog.at_level(logging.INFO, logger="fmnet.precision"):
         assert precision.resolve_precision("auto", "cpu") == "fp32"
-    assert "no AMX bf16" in caplog.text
+    assert "neither AMX nor AVX-512 bf16" in caplog.text
+    # AVX-512-BF16 without AMX (AMD Zen 4) runs oneDNN's bf16 natively: measured faster than fp32
+    monkeypatch.setattr(precision, "cpu_capabilities",
+                        lambda: {**caps, "amx_bf16": False, "avx512_bf16": True, "mkldnn_bf16": True})
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="fmnet.precision"):
+        assert precision.resolve_precision("auto", "cpu") == "bf16"
+    assert "AVX-512-BF16" in caplog.text
+    monkeypatch.setattr(precision, "cpu_capabilities",
+                        lambda: {**caps, "amx_bf16": False, "avx512_bf16": True, "mkldnn_bf16": False})
+    assert precision.resolve_precision("auto", "cpu") == "fp32"  # no oneDNN bf16: emulated whatever the flags
     monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": True, "mkldnn_bf16": True})
     assert precision.resolve_precision("auto", "cpu") == "bf16"
     assert precision.resolve_precision("fp32", "cpu") == "fp32"
@@ -134,7 +145,8 @@ def test_training_amp_auto_follows_the_hardware(monkeypatch, caplog):
     cpu = torch.device("cpu")
     cfg = TrainConfig()
     auto = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, amp="auto"))
-    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": False, "mkldnn_bf16": False})
+    monkeypatch.setattr(precision, "cpu_capabilities",
+                        lambda: {**caps, "amx_bf16": False, "avx512_bf16": False, "mkldnn_bf16": False})
     assert resolve_amp("auto", cpu) == "none"
     with _autocast(auto, cpu):
         assert not torch.is_autocast_enabled("cpu")
