@@ -440,8 +440,12 @@ def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optio
 
 
 def _pose_cf(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor, iterations: int, s2: torch.Tensor,
-             refine_steps: int, implicit_grad: bool) -> Tuple[torch.Tensor, torch.Tensor]:
+             refine_steps: int, implicit_grad: bool,
+             init: Optional[Tuple[torch.Tensor, torch.Tensor]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
     implicit = implicit_grad and refine_steps > 0
+    if init is not None:  # the Sampson steps from the given pose, then the cheirality choice of its essential
+        R, t = _refine_cf(h1, h2, init[0].double(), init[1].double(), w, refine_steps, s2, implicit)
+        return _motion_cf(_skew(t) @ R, h1, h2, w)
     with torch.no_grad() if implicit else contextlib.nullcontext():
         R, t = _motion_cf(_essential_cf(h1, h2, w, iterations, s2), h1, h2, w)
     if refine_steps > 0:
@@ -452,28 +456,32 @@ def _pose_cf(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor, iterations: in
 @overload
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
                    iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0, stride: int = 1,
-                   implicit_grad: bool = False, return_degeneracy: Literal[False] = False
+                   implicit_grad: bool = False, return_degeneracy: Literal[False] = False,
+                   init: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
                    ) -> Tuple[torch.Tensor, torch.Tensor]: ...
 
 
 @overload
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
                    iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0, stride: int = 1,
-                   implicit_grad: bool = False, *, return_degeneracy: Literal[True]
+                   implicit_grad: bool = False, *, return_degeneracy: Literal[True],
+                   init: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
                    ) -> Tuple[torch.Tensor, torch.Tensor, TwoViewDegeneracy]: ...
 
 
 @overload
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
                    iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0, stride: int = 1,
-                   implicit_grad: bool = False, return_degeneracy: bool = False
+                   implicit_grad: bool = False, return_degeneracy: bool = False,
+                   init: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
                    ) -> Union[Tuple[torch.Tensor, torch.Tensor],
                               Tuple[torch.Tensor, torch.Tensor, TwoViewDegeneracy]]: ...
 
 
 def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor] = None,
                    iterations: int = 3, sigma_px: float = 1.0, refine_steps: int = 0,
-                   stride: int = 1, implicit_grad: bool = False, return_degeneracy: bool = False
+                   stride: int = 1, implicit_grad: bool = False, return_degeneracy: bool = False,
+                   init: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
                    ) -> Union[Tuple[torch.Tensor, torch.Tensor],
                               Tuple[torch.Tensor, torch.Tensor, TwoViewDegeneracy]]:
     """Relative pose from a dense flow field and intrinsics (every pixel a correspondence).
@@ -493,6 +501,11 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         return_degeneracy: also return the model selection of :func:`fmgeo.degeneracy_from_flow` (essential vs
             homography vs pure rotation, noise-adapted thresholds of at least 1 px): whether the flow determines
             this pose at all (not on one plane, nor a pure rotation).
+        init: ``(R (B, 3, 3), t (B, 3))``: start the ``refine_steps`` Sampson steps from this pose instead of the
+            weighted 8-point + IRLS (``iterations`` is then unused), then take the decomposition of the refined
+            essential matrix that puts the most weight in front of both cameras (so ``t`` and ``-t`` starts give
+            the same answer). A prior on the motion: e.g. ``R = I``, ``t = (0, 0, -1)`` (forward motion), where the
+            8-point's basin is a wrong one (driving, docs/experiments.md). Needs ``refine_steps >= 1``.
 
     Returns:
         ``R (B, 3, 3)`` and unit ``t (B, 3)`` of ``T_tgt_src``; with ``return_degeneracy``,
@@ -506,6 +519,19 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         raise ValueError(f"weights must be (B, 1, H, W) = ({B}, 1, {H}, {W}), got {got}")
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
+    if init is not None:
+        if refine_steps < 1:
+            raise ValueError(f"init needs refine_steps >= 1 (the Sampson steps start from it), got {refine_steps}")
+        if (not isinstance(init, (tuple, list)) or len(init) != 2 or not all(isinstance(x, torch.Tensor) for x in init)
+                or tuple(init[0].shape) != (B, 3, 3) or tuple(init[1].shape) != (B, 3)):
+            described: object = type(init).__name__
+            if isinstance(init, (tuple, list)):
+                described = [tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__ for x in init]
+            raise ValueError(f"init must be (R ({B}, 3, 3), t ({B}, 3)), got {described}")
+        if not (torch.isfinite(init[0]).all() and torch.isfinite(init[1]).all()):
+            raise ValueError("init holds non-finite values")
+        if bool((vector_norm(init[1].detach(), -1) < 1e-9).any()):
+            raise ValueError("init's t must be non-zero (a direction of translation)")
     n_points = ((H + stride - 1) // stride) * ((W + stride - 1) // stride)
     if n_points < 8:
         raise ValueError(f"the 8-point solve needs at least 8 correspondences, got N = {n_points} "
@@ -531,8 +557,11 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         sigma = sigma_px / (0.5 * (K[:, 0, 0] + K[:, 1, 1]).abs()).clamp_min(_EPS)  # (B,) calibrated units
         ones = ones.double()
         h1, h2 = torch.cat([x1.double(), ones], dim=1), torch.cat([x2.double(), ones], dim=1)
+        if init is not None:
+            t0 = init[1].to(h1.device, torch.float64)
+            init = (init[0].to(h1.device, torch.float64), t0 / vector_norm(t0, -1, keepdim=True))
         R, t = _pose_cf(h1, h2, w.double().clamp_min(0.0), iterations, _robust_s2(sigma, h1), refine_steps,
-                        implicit_grad)
+                        implicit_grad, init)
     if return_degeneracy:
         from fmgeo.degeneracy import degeneracy_from_flow
 

@@ -151,6 +151,7 @@ class FMDMethod:
         pose_method: another method whose poses replace the network's (e.g. the classic pipeline without its
             depth, ``ClassicMethod(ClassicConfig(depth=False))``: the ``fmd-classic`` method of the CLI). Its
             ``R, t`` are returned and scored; when it fails, the sample fails.
+        motion_prior: ``FMD.predict``'s ``motion_prior`` (None, or ``"forward"``: the ``fmd-forward`` method).
 
     Example:
         >>> out = FMDMethod(fmnet.load())(source, targets, K)
@@ -158,9 +159,14 @@ class FMDMethod:
     """
 
     def __init__(self, model: torch.nn.Module, device: str | torch.device = "cpu", gt_pose: bool = False,
-                 pose_method: Method | None = None) -> None:
+                 pose_method: Method | None = None, motion_prior: str | None = None) -> None:
+        from fmnet.flow_motion import MOTION_PRIORS
+
         if gt_pose and pose_method is not None:
             raise ValueError("FMDMethod: give either gt_pose=True or a pose_method, not both")
+        if motion_prior not in MOTION_PRIORS:
+            raise ValueError(f"FMDMethod: motion_prior must be one of {MOTION_PRIORS}, got {motion_prior!r}")
+        self.motion_prior = motion_prior
         self.model = getattr(model, "module", model)
         self.device = torch.device(device)
         self.uses_gt_pose = bool(gt_pose)
@@ -191,7 +197,7 @@ class FMDMethod:
         self.model.eval()
         try:
             res = self.model.predict(source[None].to(self.device), targets[None].to(self.device),
-                                     K[None].to(self.device), **known)
+                                     K[None].to(self.device), **known, motion_prior=self.motion_prior)
         finally:
             self.model.train(was_training)
         R, t = res.R[0].float().cpu(), res.t[0].float().cpu()

@@ -31,7 +31,11 @@ from fmnet.pose_head import PoseHead
 from fmnet.pose_solver import EssentialPoseHead
 from fmnet.pyramid import FeaturePyramid
 
-__all__ = ["FlowMotionNet", "calibrated_correspondences"]
+__all__ = ["FlowMotionNet", "calibrated_correspondences", "MOTION_PRIORS"]
+
+# What a caller may know of the camera's motion (``FlowMotionNet.forward``'s ``motion_prior``, ``FMD.predict``):
+# None, or "forward" (a camera that moves along its optical axis: a vehicle's, a walking person's front camera).
+MOTION_PRIORS = (None, "forward")
 
 
 def calibrated_correspondences(flow: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -106,7 +110,7 @@ class FlowMotionNet(nn.Module):
 
     def forward(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 R_known: torch.Tensor | None = None, t_known: torch.Tensor | None = None,
-                pose_known: torch.Tensor | None = None) -> dict:
+                pose_known: torch.Tensor | None = None, motion_prior: str | None = None) -> dict:
         """Flow and pose of every target relative to the source (inputs are assumed checked by the caller).
 
         Args:
@@ -116,6 +120,10 @@ class FlowMotionNet(nn.Module):
             R_known: ``(B, N, 3, 3)`` known rotations, used where ``pose_known``.
             t_known: ``(B, N, 3)`` known translations, used where ``pose_known``.
             pose_known: ``(B, N)`` bool.
+            motion_prior: None (default): every pose head solves from its own weighted 8-point; ``"forward"``:
+                the first (coarsest) pose head's Sampson steps start from forward motion (``R = I``,
+                ``t = (0, 0, -1)``) instead (:data:`MOTION_PRIORS`, ``FMD.predict``), the finer heads as usual.
+                Essential pose heads only.
 
         Returns:
             dict with ``flows`` (5 tensors, level 5 -> 1, ``(B, N, 2, H / 2**l, W / 2**l)``), ``rotations`` and
@@ -125,6 +133,11 @@ class FlowMotionNet(nn.Module):
             ``config.flow.pose_passes = K > 1`` the epipolar levels run ``K`` times, each further pass from the same
             coarser flow along the finest pose of the pass before; the outputs of those levels are the last pass's.
         """
+        if motion_prior not in MOTION_PRIORS:
+            raise ValueError(f"motion_prior must be one of {MOTION_PRIORS}, got {motion_prior!r}")
+        if motion_prior is not None and not isinstance(self.pose_heads[str(self.pose_levels[0])], EssentialPoseHead):
+            raise ValueError(f"motion_prior={motion_prior!r} needs the essential pose solver "
+                             f"(pose_solver = 'essential'), this network has {self.config.flow.pose_solver!r}")
         B, N = targets.shape[:2]
         M = B * N
         with record_function("fmd.pyramid"):
@@ -188,7 +201,11 @@ class FlowMotionNet(nn.Module):
                 with record_function("fmd.pose_head"):
                     head = self.pose_heads[str(level)]
                     if isinstance(head, EssentialPoseHead):
-                        r, t, R_solved, _ = head(feats, flow, K_l)
+                        init = None
+                        if motion_prior == "forward" and level == self.pose_levels[0]:
+                            init = (torch.eye(3, dtype=flow.dtype, device=flow.device).expand(M, 3, 3),
+                                    flow.new_tensor([0.0, 0.0, -1.0]).expand(M, 3))
+                        r, t, R_solved, _ = head(feats, flow, K_l, init)
                         r, t = r.to(flow.dtype), t.to(flow.dtype)
                     else:
                         coords = calibrated_correspondences(flow, K_l)

@@ -27,7 +27,7 @@ from fmnet.checkpoint import (TRAINING_KIND, check_device, check_recorded_sha256
                               torch_load_file)
 from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
-from fmnet.flow_motion import FlowMotionNet
+from fmnet.flow_motion import MOTION_PRIORS, FlowMotionNet
 from fmnet.padding import InputPadder, default_size
 from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, rotation_photometric_ratio
 from fmnet.precision import autocast as precision_autocast
@@ -355,7 +355,7 @@ class FMD(nn.Module):
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, _MULTIPLE)
         return self._forward(source, targets, K, T_tgt_src, pose_known, view_mask, stage)
 
-    def _forward(self, source, targets, K, T_tgt_src, pose_known, view_mask, stage):
+    def _forward(self, source, targets, K, T_tgt_src, pose_known, view_mask, stage, motion_prior=None):
         dtype = next(self.parameters()).dtype
         source, targets, K = source.to(dtype), targets.to(dtype), K.to(dtype)
         R_known = t_known = None
@@ -366,7 +366,7 @@ class FMD(nn.Module):
             t_known = torch.where(pose_known[..., None], t_known, torch.zeros_like(t_known))
         frozen = stage == "depth"
         with torch.no_grad() if frozen else contextlib.nullcontext():
-            out = self.flow_motion(source, targets, K, R_known, t_known, pose_known)
+            out = self.flow_motion(source, targets, K, R_known, t_known, pose_known, motion_prior)
         features = out.pop("features")
         if stage == "flow":
             return out
@@ -388,7 +388,8 @@ class FMD(nn.Module):
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
                 view_mask: torch.Tensor | None = None, precision: str | None = None,
                 depth_scale: str = "triangulation",
-                working_size: str | tuple[int, int] | None = "auto") -> FMDResult:
+                working_size: str | tuple[int, int] | None = "auto",
+                motion_prior: str | None = None) -> FMDResult:
         """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
 
         Images with more pixels than :attr:`working_pixels` (default :data:`WORKING_PIXELS`, about 320x256) are
@@ -406,7 +407,7 @@ class FMD(nn.Module):
             pose_known: ``(B, N)`` bool (default: all given poses are known).
             view_mask: ``(B, N)`` bool (default: all targets valid).
             precision: ``"fp32"``, ``"bf16"`` (the networks under ``torch.autocast`` in bfloat16, the geometry in
-                float32) or ``"auto"`` (bf16 where the CPU has AMX or the GPU has bf16, else fp32, logged; see
+                float32) or ``"auto"`` (bf16 where the CPU has AMX or AVX-512 bf16 or the GPU has bf16, else fp32, logged; see
                 fmnet/precision.py); None = :attr:`default_precision` (``"fp32"`` unless set). The outputs are
                 float32 (float64 for a float64 model) in every precision.
             depth_scale: ``"triangulation"`` (default): the network's depth is multiplied by
@@ -418,6 +419,13 @@ class FMD(nn.Module):
             working_size: ``"auto"`` (default): shrink inputs of more than :attr:`working_pixels` pixels to
                 about that many (sides multiples of 32, the images' aspect: 640x480 -> 320x256, 1241x376 ->
                 512x160); ``None``: the networks run at the input size; ``(W, H)``: at that size.
+            motion_prior: None (default) or ``"forward"``: the camera moves (mostly) along its optical axis, as a
+                vehicle's or a walking person's front camera does. The coarsest pose level's solve then starts from
+                forward motion instead of its own weighted 8-point, whose basin is a wrong one on driving (the
+                finer levels search along the pose they are given and cannot leave it). Measured on the KITTI
+                stretch at 512x160: own translation 56.5 -> 4.5 deg (median, 17 pairs), while on 7-Scenes
+                (sideways hand-held motion) it is 16.6 -> 59.2: a prior for forward-moving cameras only
+                (docs/results.md, "A motion prior for forward-moving cameras"). Essential pose solver only.
 
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
@@ -429,13 +437,15 @@ class FMD(nn.Module):
         """
         if depth_scale not in ("triangulation", "network"):
             raise ValueError(f"depth_scale must be 'triangulation' or 'network', got {depth_scale!r}")
+        if motion_prior not in MOTION_PRIORS:
+            raise ValueError(f"motion_prior must be one of {MOTION_PRIORS}, got {motion_prior!r}")
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
         _check_predict_inputs(source, targets, T_tgt_src, pose_known)
         H, W = source.shape[-2:]
         size = _working_size(working_size, int(W), int(H), self.working_pixels)
         if size != (W, H):
             return self._predict_resized(size, source, targets, K, T_tgt_src, pose_known, view_mask, precision,
-                                         depth_scale)
+                                         depth_scale, motion_prior)
         padder = InputPadder(H, W, _MULTIPLE)
         was_training = self.training
         self.eval()
@@ -444,7 +454,7 @@ class FMD(nn.Module):
         try:
             with precision_autocast(mode, device):
                 out = self._forward(padder.pad(source), padder.pad(targets), K, T_tgt_src, pose_known, view_mask,
-                                    "all")
+                                    "all", motion_prior)
         finally:
             self.train(was_training)
         if mode != "fp32":  # documented output dtype: the model's (float32), whatever the compute dtype
@@ -469,7 +479,8 @@ class FMD(nn.Module):
 
     def _predict_resized(self, size: tuple[int, int], source: torch.Tensor, targets: torch.Tensor,
                          K: torch.Tensor, T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
-                         view_mask: torch.Tensor | None, precision: str | None, depth_scale: str) -> FMDResult:
+                         view_mask: torch.Tensor | None, precision: str | None, depth_scale: str,
+                         motion_prior: str | None = None) -> FMDResult:
         """:meth:`predict` with the networks at ``size = (w, h)``, the outputs at the input size."""
         import torch.nn.functional as F
 
@@ -486,7 +497,7 @@ class FMD(nn.Module):
 
         r = self.predict(shrink(source), shrink(targets.flatten(0, 1)).unflatten(0, (B, N)),
                          fmgeo.scale_intrinsics(K, sx, sy), T_tgt_src, pose_known, view_mask, precision,
-                         depth_scale, working_size=None)
+                         depth_scale, working_size=None, motion_prior=motion_prior)
         vec = torch.tensor([1.0 / sx, 1.0 / sy], dtype=r.flows.dtype, device=r.flows.device).view(1, 2, 1, 1)
         flows = (grow(r.flows.flatten(0, 1)) * vec).unflatten(0, (B, N))
         valid = grow(r.valid.to(r.depth.dtype)) > 0.5 if r.valid is not None else None

@@ -22,6 +22,8 @@ from fmnet.blocks import conv
 
 __all__ = ["EssentialPoseHead"]
 
+_PRIOR_STEPS = 8  # the fewest Sampson steps from a motion prior (the shipped network's refine_steps)
+
 
 class EssentialPoseHead(nn.Module):
     """Per-pixel confidences + ``fmgeo.pose_from_flow``.
@@ -58,8 +60,12 @@ class EssentialPoseHead(nn.Module):
         self.max_points = int(max_points)
         self.eval_refine_steps = None if eval_refine_steps is None else int(eval_refine_steps)
 
-    def forward(self, features: torch.Tensor, flow: torch.Tensor,
-                K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, features: torch.Tensor, flow: torch.Tensor, K: torch.Tensor,
+                init: tuple[torch.Tensor, torch.Tensor] | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The pose of each pair; ``init`` ``(R (M, 3, 3), t (M, 3))``: start the Sampson steps from this pose
+        instead of the weighted 8-point + IRLS (``fmgeo.pose_from_flow``'s ``init``; a motion prior, at least 8
+        steps even where the eval setting has fewer)."""
         h, w = flow.shape[-2:]
         scale = flow.new_tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)]).reshape(1, 2, 1, 1)
         x = torch.cat([features, (flow * scale).to(features.dtype)], dim=1)
@@ -74,7 +80,10 @@ class EssentialPoseHead(nn.Module):
         else:
             weights = torch.sigmoid(self.logit(self.hidden(x)).to(geo))
         steps = self.refine_steps if self.training or self.eval_refine_steps is None else self.eval_refine_steps
+        if init is not None:
+            steps = max(steps, self.refine_steps, _PRIOR_STEPS)
+            init = (init[0].to(geo), init[1].to(geo))
         R, t = fmgeo.pose_from_flow(flow.to(geo), K.to(geo), weights, self.iterations, self.sigma_px, steps,
-                                    stride=stride)
+                                    stride=stride, init=init)
         r = fmgeo.matrix_to_axis_angle(R)
         return r, t, R, weights

@@ -36,7 +36,10 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="device of the network (cpu, cuda, cuda:K)")
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
                    help="precision of the network: fp32 (default: the published tables), bf16 (autocast, geometry "
-                        "in float32) or auto (bf16 where the CPU has AMX / the GPU has bf16, else fp32)")
+                        "in float32) or auto (bf16 where the CPU has AMX or AVX-512 bf16 / the GPU has bf16, else fp32)")
+    p.add_argument("--working-size", choices=("auto", "none"), default="auto",
+                   help="the network methods' FMD.predict working size: auto (default: inputs of more than about "
+                        "320x256 pixels are shrunk to that) or none (the network runs at --size)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
 
 
@@ -70,8 +73,10 @@ def parse_options(items: list[str]) -> dict[str, Any]:
 MethodFactory = Callable[[Optional[str], str, str], Callable]
 
 
-def _fmd_factory(gt_pose: bool = False, classic_poses: bool = False) -> MethodFactory:
-    """``FMDMethod`` of the weights; given the true poses (``gt_pose``) or the classic pipeline's."""
+def _fmd_factory(gt_pose: bool = False, classic_poses: bool = False,
+                 motion_prior: str | None = None) -> MethodFactory:
+    """``FMDMethod`` of the weights; given the true poses (``gt_pose``) or the classic pipeline's, or with a
+    motion prior (``FMD.predict``'s ``motion_prior``)."""
     def factory(weights: str | None, device: str, precision: str) -> Callable:
         from fmnet.evaluate import FMDMethod
         from fmnet.model import load_any_model
@@ -83,7 +88,7 @@ def _fmd_factory(gt_pose: bool = False, classic_poses: bool = False) -> MethodFa
             pose_method = ClassicMethod(ClassicConfig(depth=False))
         model = load_any_model(weights, device=device)
         model.default_precision = precision  # FMD.predict's precision (fmnet/precision.py)
-        return FMDMethod(model, device=device, gt_pose=gt_pose, pose_method=pose_method)
+        return FMDMethod(model, device=device, gt_pose=gt_pose, pose_method=pose_method, motion_prior=motion_prior)
 
     return factory
 
@@ -122,6 +127,7 @@ METHOD_FACTORIES: dict[str, MethodFactory] = {
     "fmd-auto": _fmd_auto,
     "fmd-gtpose": _fmd_factory(gt_pose=True),
     "fmd-classic": _fmd_factory(classic_poses=True),
+    "fmd-forward": _fmd_factory(motion_prior="forward"),
     "classic": _classic,
     "colmap": _colmap,
     "trivial": _trivial,
@@ -138,27 +144,38 @@ def _known_methods() -> str:
 
 
 def build_methods(names: list[str], weights: str | None, device: str,
-                  precision: str = "fp32") -> dict[str, Callable]:
+                  precision: str = "fp32", working_size: str = "auto") -> dict[str, Callable]:
     """Method callables by name, in order.
 
     A name is a built-in method (:data:`METHOD_FACTORIES`: ``fmd`` = ``FMDMethod`` (the network's own poses),
     ``fmd-auto`` = ``fmnet.pipeline.auto.AutoMethod`` (the default pipeline of ``fmd infer``),
     ``fmd-gtpose`` = ``FMDMethod``
     given the ground-truth poses, ``fmd-classic`` = ``FMDMethod`` given the classic pipeline's poses,
+    ``fmd-forward`` = ``FMDMethod`` with ``motion_prior="forward"`` (a forward-moving camera: driving),
     ``classic``, ``colmap``, ``trivial`` = ``fmnet.evaluate.TrivialMethod``), an entry point of the
     ``fmd.methods`` group, or ``module:callable`` (``fmnet.evaluate.load_method``: a class is instantiated with no
     arguments, a function is used as it is). Built-in names win over entry points of the same name.
 
+    ``working_size``: ``"auto"`` (``FMD.predict``'s default: inputs of more than ``FMD.working_pixels`` pixels
+    are shrunk) or ``"none"`` (the built-in network methods run at the evaluation size: their model's
+    ``working_pixels`` is set to None).
+
     Raises:
         ValueError: an unknown name, a spec that cannot be loaded, or a method that cannot be called as
-            ``method(source, targets, K)`` (the message names it).
+            ``method(source, targets, K)`` (the message names it), an unknown ``working_size``.
     """
     from fmnet.evaluate import check_method_signature, load_method
+    from fmnet.model import FMD
 
+    if working_size not in ("auto", "none"):
+        raise ValueError(f"--working-size must be auto or none, got {working_size!r}")
     methods: dict[str, Callable] = {}
     for name in names:
         if name in METHOD_FACTORIES:
             methods[name] = METHOD_FACTORIES[name](weights, device, precision)
+            model = getattr(methods[name], "model", None)
+            if working_size == "none" and isinstance(model, FMD):
+                model.working_pixels = None
             continue
         try:
             methods[name] = load_method(name)
@@ -274,7 +291,8 @@ def run_evaluation(args: argparse.Namespace, method_names: list[str], views: lis
         raise ValueError(f"--bootstrap must be >= 0, got {resamples}")
     options = parse_options(args.option)
     check_dataset_options(args.format, options)  # before the model loads
-    methods = build_methods(method_names, args.weights, args.device, getattr(args, "precision", "fp32"))
+    methods = build_methods(method_names, args.weights, args.device, getattr(args, "precision", "fp32"),
+                            getattr(args, "working_size", "auto"))
     parts = []
     for v in views:
         dataset = _make_dataset(args.format, args.data, v, size, options)

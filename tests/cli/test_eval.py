@@ -43,6 +43,30 @@ class TestEvalCommand:
         printed = capsys.readouterr().out
         assert printed == md.read_text() and "| fmd | 3 |" in printed
 
+    def test_forward_prior_and_working_size(self, tmp_path, monkeypatch):
+        """``fmd-forward`` beside ``fmd`` in one run (the shipped network: essential pose heads), and
+        ``--working-size none`` reaches the network methods' models."""
+        import fmnet.cli._evalcommon as common
+        from fmnet.model import FMD
+
+        seen = {}
+        orig = FMD.predict
+
+        def spy(self, *a, **kw):
+            seen.setdefault(kw.get("motion_prior"), set()).add(self.working_pixels)
+            return orig(self, *a, **kw)
+
+        monkeypatch.setattr(FMD, "predict", spy)
+        js = tmp_path / "r.json"
+        rc = main(["eval", "--format", "synthetic", "--option", "seed=2000", "--size", "96x64", "--views", "2",
+                   "--limit", "1", "--method", "fmd,fmd-forward", "--working-size", "none", "--bootstrap", "0",
+                   "--json", str(js), "--quiet"])
+        assert rc == 0 and list(json.loads(js.read_text())) == ["fmd", "fmd-forward"]
+        assert seen == {None: {None}, "forward": {None}}
+        assert "fmd-forward" in common.METHODS
+        with pytest.raises(ValueError, match="working-size"):
+            common.build_methods(["fmd"], None, "cpu", working_size="half")
+
     @pytest.mark.parametrize("args, message", [
         (["--format", "tum"], "--data: the 'tum' format needs a dataset path"),
         (["--format", "tum", "--data", "/no/such"], "dataset not found"),

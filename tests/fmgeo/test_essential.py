@@ -150,6 +150,64 @@ class TestPoseFromFlow:
             fmgeo.pose_from_flow(torch.zeros(1, 2, 8, 8), torch.eye(3))
 
 
+class TestPoseFromFlowInit:
+    """``init``: the Sampson steps start from a given pose (a motion prior) instead of the 8-point."""
+
+    @staticmethod
+    def _forward_flow(B=2, H=24, W=40, dtype=torch.float64):
+        K = torch.tensor([[[28.0, 0, 19.5], [0, 28.0, 11.5], [0, 0, 1]]], dtype=dtype).expand(B, 3, 3)
+        R = fmgeo.axis_angle_to_matrix(torch.tensor([[0.01, -0.03, 0.0], [-0.02, 0.02, 0.01]], dtype=dtype))
+        t = torch.nn.functional.normalize(torch.tensor([[0.05, 0.02, -1.0], [-0.1, 0.0, -1.0]], dtype=dtype), dim=-1)
+        yy, xx = torch.meshgrid(torch.linspace(0, 1, H, dtype=dtype), torch.linspace(0, 1, W, dtype=dtype),
+                                indexing="ij")
+        depth = (5.0 + 10.0 * (1 - yy) + 3.0 * torch.sin(5 * xx))[None, None].expand(B, 1, H, W)
+        return fmgeo.rigid_flow(depth, K, R, t * 0.8), K, R, t
+
+    def _init(self, B, dtype, z):
+        return (torch.eye(3, dtype=dtype).expand(B, 3, 3), torch.tensor([0.0, 0.0, z], dtype=dtype).expand(B, 3))
+
+    @pytest.mark.parametrize("z", [-1.0, 1.0])
+    def test_forward_start_converges_to_the_truth_either_sign(self, z):
+        """From forward (or backward: the cheirality choice picks the sign) motion, the steps reach the true pose."""
+        flow, K, R, t = self._forward_flow()
+        R_est, t_est = fmgeo.pose_from_flow(flow, K, refine_steps=8, init=self._init(2, flow.dtype, z))
+        assert fmgeo.rotation_error_deg(R_est, R).max() < 1e-3
+        assert fmgeo.translation_error_deg(t_est, t).max() < 1e-2
+
+    def test_it_is_the_start(self):
+        """One step from the truth stays there; one step from a far start does not reach it (the start is used)."""
+        flow, K, R, t = self._forward_flow()
+        R1, t1 = fmgeo.pose_from_flow(flow, K, refine_steps=1, init=(R, t))
+        assert fmgeo.translation_error_deg(t1, t).max() < 1e-6
+        far = (torch.eye(3, dtype=flow.dtype).expand(2, 3, 3),
+               torch.tensor([1.0, 0.0, 0.0], dtype=flow.dtype).expand(2, 3))
+        _, t_far = fmgeo.pose_from_flow(flow, K, refine_steps=1, init=far)
+        assert fmgeo.translation_error_deg(t_far, t).min() > 1.0
+
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    def test_dtypes_and_gradients(self, dtype):
+        flow, K, R, t = self._forward_flow(dtype=dtype)
+        flow = flow.clone().requires_grad_(True)
+        R_est, t_est = fmgeo.pose_from_flow(flow, K, refine_steps=8, init=self._init(2, dtype, -1.0))
+        assert R_est.dtype == t_est.dtype == dtype
+        (R_est.sum() + t_est.sum()).backward()
+        assert flow.grad is not None and torch.isfinite(flow.grad).all()
+
+    def test_bad_init(self):
+        flow, K, _, _ = self._forward_flow()
+        good = self._init(2, flow.dtype, -1.0)
+        with pytest.raises(ValueError, match="refine_steps"):
+            fmgeo.pose_from_flow(flow, K, refine_steps=0, init=good)
+        with pytest.raises(ValueError, match="init must be"):
+            fmgeo.pose_from_flow(flow, K, refine_steps=4, init=(good[0][:1], good[1]))
+        with pytest.raises(ValueError, match="init must be"):
+            fmgeo.pose_from_flow(flow, K, refine_steps=4, init=good[1])
+        with pytest.raises(ValueError, match="non-finite"):
+            fmgeo.pose_from_flow(flow, K, refine_steps=4, init=(good[0], good[1] * float("nan")))
+        with pytest.raises(ValueError, match="non-zero"):
+            fmgeo.pose_from_flow(flow, K, refine_steps=4, init=(good[0], good[1] * 0))
+
+
 class TestRefinePoseSampson:
     def test_reduces_the_error_under_noise(self):
         x1, x2, R, t = _scene(6, 400, 11, depth=(2.0, 5.0))

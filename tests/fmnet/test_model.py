@@ -3,6 +3,8 @@ metric scale, the tri ablation, stages, bad inputs, and fmnet.load."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -248,6 +250,47 @@ class TestWorkingSize:
 
 
 _S, _T, _K = torch.rand(1, 3, 64, 64), torch.rand(1, 2, 3, 64, 64), make_K(1, 64, 64)
+
+
+class TestMotionPrior:
+    """``predict(motion_prior="forward")``: the coarsest pose head starts from forward motion."""
+
+    @pytest.fixture(scope="class")
+    def essential(self):
+        torch.manual_seed(0)
+        cfg = tiny_config()
+        cfg = dataclasses.replace(cfg, flow=dataclasses.replace(cfg.flow, pose_solver="essential",
+                                                                pose_refine_steps=2))
+        return FMD(cfg).eval()
+
+    def test_only_the_coarsest_head_starts_from_the_prior(self, essential, monkeypatch):
+        from fmnet.pose_solver import EssentialPoseHead
+
+        inits = []
+        orig = EssentialPoseHead.forward
+
+        def spy(self, features, flow, K, init=None):
+            inits.append(None if init is None else (init[0].clone(), init[1].clone()))
+            return orig(self, features, flow, K, init)
+
+        monkeypatch.setattr(EssentialPoseHead, "forward", spy)
+        S, T, K = _rand(1, 2, 64, 64, seed=4)
+        a = essential.predict(S, T, K)
+        assert inits == [None, None, None]
+        inits.clear()
+        b = essential.predict(S, T, K, motion_prior="forward")
+        assert len(inits) == 3 and inits[1] is None and inits[2] is None
+        R0, t0 = inits[0]
+        assert torch.equal(R0, torch.eye(3).expand(2, 3, 3)) and torch.equal(t0, torch.tensor([[0.0, 0, -1]] * 2))
+        assert b.R.shape == a.R.shape and torch.isfinite(b.depth).all()
+        assert not torch.equal(a.t, b.t)  # the start changed the answer of this random network
+
+    def test_bad_prior_and_the_regression_head(self, essential, model):
+        S, T, K = _rand(1, 1, 64, 64)
+        with pytest.raises(ValueError, match="motion_prior"):
+            essential.predict(S, T, K, motion_prior="backward")
+        with pytest.raises(ValueError, match="essential pose solver"):
+            model.predict(S, T, K, motion_prior="forward")  # tiny_config's default: the paper's regression
 
 
 class TestBadInputs:
