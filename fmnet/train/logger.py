@@ -17,12 +17,14 @@ from typing import Any
 
 __all__ = ["TRAIN_COLUMNS", "VAL_COLUMNS", "CsvLog", "TrainLogger"]
 
+# cpu_minutes: the training process's CPU time so far (the budget's clock, resumes included), so runs can be compared
+# at equal CPU-minutes; files of runs older than the column have it empty
 TRAIN_COLUMNS = ("step", "stage", "lr", "loss", "flow", "motion", "depth", "gradient", "epe", "rot_deg",
-                 "trans_deg", "seconds_per_step", "photometric", "smoothness")
+                 "trans_deg", "seconds_per_step", "photometric", "smoothness", "cpu_minutes")
 log = logging.getLogger(__name__)
 
 VAL_COLUMNS = ("step", "stage", "epe", "rot_deg", "trans_deg", "l1_inv", "sc_inv", "l1_rel", "samples",
-               "failures")
+               "failures", "cpu_minutes")
 
 
 class CsvLog:

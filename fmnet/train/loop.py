@@ -423,7 +423,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
             return
         if info.is_main:
             row = _validate(bare, val_sets[v], dev)
-            row.update(step=state["step"], stage=stage.name)
+            row.update(step=state["step"], stage=stage.name, cpu_minutes=float(state["cpu_seconds"]) / 60.0)
             logger.log_val(row)
             logger.flush()
             state["last_val"] = {k: row[k] for k in row}
@@ -443,7 +443,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                 if views != v:
                     continue
                 xrow = _validate(bare, ds, dev)
-                xrow.update(step=state["step"], stage=stage.name)
+                xrow.update(step=state["step"], stage=stage.name, cpu_minutes=float(state["cpu_seconds"]) / 60.0)
                 if name not in extra_logs:
                     extra_logs[name] = CsvLog(out / f"val_{name}.csv", VAL_COLUMNS, fresh=not resumed)
                     if resumed:
@@ -542,7 +542,8 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
                 n_steps = max(len(window.get("loss", [])), 1)
                 row = {k: sum(v) / len(v) for k, v in window.items() if v}
                 row.update(step=step, stage=stage.name, lr=lr_used,
-                           seconds_per_step=(now - t_window) / n_steps)
+                           seconds_per_step=(now - t_window) / n_steps,
+                           cpu_minutes=(cpu_before + time.process_time() - cpu_start) / 60.0)
                 logger.log_train(row)
                 bar.set_postfix(stage=stage.name, loss=f"{row.get('loss', float('nan')):.3f}")
                 window, t_window = {}, now

@@ -70,6 +70,12 @@ class TestTrain:
             val = list(csv.DictReader(fh))
         assert [v["stage"] for v in val] == ["flow", "fusion"], val
         assert float(val[-1]["l1_rel"]) > 0 and float(val[0]["epe"]) > 0, val
+        # the budget's clock beside every row: the CPU time so far, growing, as in the checkpoint
+        cpu = [float(v["cpu_minutes"]) for v in val]
+        assert 0 < cpu[0] < cpu[1] and abs(cpu[1] - ck["cpu_seconds"] / 60) < 1e-3, (cpu, ck["cpu_seconds"])
+        with open(tmp_path / "train.csv") as fh:
+            train_cpu = [float(r["cpu_minutes"]) for r in csv.DictReader(fh)]
+        assert train_cpu == sorted(train_cpu) and train_cpu[0] > 0, train_cpu
 
     def test_existing_run_needs_resume(self, tmp_path, monkeypatch, one_thread):
         patch_build_dataset(monkeypatch)
