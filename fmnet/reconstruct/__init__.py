@@ -26,7 +26,7 @@
 
 # The modules import OpenCV, pycolmap and fmnet.io (the ``cli`` extra) only when they run, so that ``fmd --help``
 # lists ``fmd reconstruct`` without them; fmnet.io names the missing extra then.
-from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap, scale_from_points
+from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap, scale_from_points, two_view_depths
 from fmnet.reconstruct.fuse import FusionConfig, fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeConfig, KeyframeDecision, KeyframeSelector, median_displacement
 from fmnet.reconstruct.options import (DEFAULT_POSES, FUSE_DEPTH_CHOICES, POSE_CHOICES, ReconstructOptions,
@@ -59,6 +59,7 @@ __all__ = [
     "ChainedTrajectory",
     "scale_from_overlap",
     "scale_from_points",
+    "two_view_depths",
     "TrackBuilder",
     "triangulate_track",
     "points_from_depth",

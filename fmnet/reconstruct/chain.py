@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["scale_from_overlap", "scale_from_points", "ChainedTrajectory"]
+__all__ = ["scale_from_overlap", "scale_from_points", "two_view_depths", "ChainedTrajectory"]
 
 log = logging.getLogger("fmnet.reconstruct")
 
@@ -78,6 +78,61 @@ def scale_from_points(z_model: np.ndarray, z_pair: np.ndarray, min_points: int =
     ok = np.isfinite(z_model) & np.isfinite(z_pair) & (z_model > 0) & (z_pair > 0)
     n = int(ok.sum())
     return (float(np.median(z_model[ok] / z_pair[ok])) if n >= min_points else None), n
+
+
+def two_view_depths(pts_a: np.ndarray, pts_b: np.ndarray, K: np.ndarray, T_b_a: np.ndarray,
+                    min_angle_deg: float = 1.0, max_error_px: float = 2.0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depths of matched pixels in both cameras of a pair, triangulated (midpoint of the rays) with its pose.
+
+    The depths are in the units of the pose's translation: triangulated with a pair's unit-length pose, the ratio
+    of the model's depth of the same keypoints to them is the pair's scale (:func:`scale_from_points`), from
+    geometry alone (the three-view scale of visual odometry), where the network's depth may be off in scale from
+    one pair to the next (docs/reconstruct.md, "KITTI's chained trajectory").
+
+    Args:
+        pts_a: ``(N, 2)`` pixels in camera ``a``; ``pts_b``: ``(N, 2)`` the matching pixels in camera ``b``.
+        K: ``(3, 3)`` intrinsics of both.
+        T_b_a: ``(4, 4)`` ``X_b = R X_a + t``.
+        min_angle_deg: a point whose rays meet at a smaller angle is not kept (its depth is not determined).
+        max_error_px: nor one that reprojects farther than this from either pixel.
+
+    Returns:
+        ``(z_a (N,), z_b (N,), ok (N,) bool)``: the depths in each camera and the points kept (in front of both
+        cameras, the angle and the reprojection error within the limits).
+
+    Raises:
+        ValueError: pixels that are not ``(N, 2)`` of one ``N``, a ``K`` or ``T`` of the wrong shape.
+    """
+    a, b = np.asarray(pts_a, np.float64), np.asarray(pts_b, np.float64)
+    K, T = np.asarray(K, np.float64), np.asarray(T_b_a, np.float64)
+    if a.ndim != 2 or a.shape[1:] != (2,) or b.shape != a.shape:
+        raise ValueError(f"two_view_depths: pixels must be (N, 2) and (N, 2), got {a.shape} and {b.shape}")
+    if K.shape != (3, 3) or T.shape != (4, 4):
+        raise ValueError(f"two_view_depths: K must be (3, 3) and T (4, 4), got {K.shape} and {T.shape}")
+    R, t = T[:3, :3], T[:3, 3]
+    Kinv = np.linalg.inv(K)
+    ra = np.c_[a, np.ones(len(a))] @ Kinv.T  # rays of a (z = 1), in a's camera
+    rb = (np.c_[b, np.ones(len(b))] @ Kinv.T) @ R  # rays of b, rotated into a's camera
+    cb = -R.T @ t  # b's centre in a's camera
+    # the ray parameters closest to each other: la ra - lb rb = cb, least squares
+    a11, a12, a22 = (ra * ra).sum(1), -(ra * rb).sum(1), (rb * rb).sum(1)
+    b1, b2 = ra @ cb, -(rb @ cb)
+    det = a11 * a22 - a12 * a12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        la = (a22 * b1 - a12 * b2) / det
+        lb = (a11 * b2 - a12 * b1) / det
+        X = 0.5 * (ra * la[:, None] + cb + rb * lb[:, None])
+        Xb = X @ R.T + t
+        va, vb = X, X - cb
+        cos = (va * vb).sum(1) / (np.linalg.norm(va, axis=1) * np.linalg.norm(vb, axis=1))
+        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        pa, pb = X @ K.T, Xb @ K.T
+        err = np.maximum(np.linalg.norm(pa[:, :2] / pa[:, 2:] - a, axis=1),
+                         np.linalg.norm(pb[:, :2] / pb[:, 2:] - b, axis=1))
+    ok = ((la > 0) & (lb > 0) & (X[:, 2] > 0) & (Xb[:, 2] > 0) & (angle >= min_angle_deg) & (err <= max_error_px)
+          & np.isfinite(err))
+    return X[:, 2], Xb[:, 2], ok
 
 
 @dataclass

@@ -33,6 +33,10 @@ class TrackBuilder:
             has fewer than ``min_inliers`` verified matches (the older ones overlap it less still).
         ransac_px: inlier threshold of the essential-matrix RANSAC (pixels).
         min_inliers: a keyframe pair with fewer RANSAC inliers adds no matches.
+
+    Attributes:
+        newest_matches: ``(K, 2)`` the verified matches (keypoint of the previous keyframe, keypoint of the newest)
+            of the last :meth:`add` (empty when they did not verify or for the first keyframe).
     """
 
     K: np.ndarray
@@ -42,6 +46,7 @@ class TrackBuilder:
     keypoints: list = field(default_factory=list)
     colors: list = field(default_factory=list)
     pair_inliers: dict = field(default_factory=dict)
+    newest_matches: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     _desc: deque = field(default_factory=deque)
     _parent: list = field(default_factory=list)
     _offset: list = field(default_factory=list)
@@ -87,10 +92,13 @@ class TrackBuilder:
         start = len(self._parent)
         self._offset.append(start)
         self._parent.extend(range(start, start + len(kp)))
+        self.newest_matches = np.zeros((0, 2), np.int64)
         for prev, desc_prev in reversed(self._desc):  # newest first; the first that no longer overlaps ends it
             m = match_descriptors(desc_prev, descriptors, 0.8, True)
             m = self._verified(self.keypoints[prev], kp, m)
             self.pair_inliers[(prev, kf)] = int(len(m))
+            if prev == kf - 1:
+                self.newest_matches = np.asarray(m, np.int64).reshape(-1, 2)
             if len(m) == 0:
                 break
             for a, b in m:

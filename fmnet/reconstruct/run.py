@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap
+from fmnet.reconstruct.chain import ChainedTrajectory, scale_from_overlap, scale_from_points, two_view_depths
 from fmnet.reconstruct.fuse import fuse_depth_maps
 from fmnet.reconstruct.keyframes import KeyframeSelector
 from fmnet.reconstruct.options import ReconstructOptions, pair_depth, pipeline_poses
@@ -159,6 +159,8 @@ class _Run:
         self.chain = ChainedTrajectory()
         self.keyframes: list[_Keyframe] = []
         self.model_depth: np.ndarray | None = None  # the last keyframe pair's depth of its source, model scale
+        # the last keyframe's keypoints triangulated with the pair before it, model scale (NaN: none)
+        self.model_keypoint_depth: np.ndarray | None = None
         self.processed = 0
         self.timing = {"keyframes_s": 0.0, "pairs_s": 0.0, "refine_s": 0.0, "sweep_s": 0.0, "fuse_s": 0.0}
 
@@ -169,9 +171,13 @@ class _Run:
         [r] = run_pipeline([src.path, tgt.path], out=None, options=self.pipe_options, model=self.model)
         return r
 
-    def _write_keyframe(self, kf: _Keyframe, r, scale: float, target: _Keyframe) -> None:
-        depth = (r.depth[0].numpy() * scale).astype(np.float32)
-        kf.depth_written_scale = scale
+    def _write_keyframe(self, kf: _Keyframe, r, scale: float, target: _Keyframe,
+                        depth_scale: float | None = None) -> None:
+        """Write ``kf``'s pair result: the pose's translation times ``scale``, the depth times ``depth_scale``
+        (default ``scale``)."""
+        depth_scale = scale if depth_scale is None else depth_scale
+        depth = (r.depth[0].numpy() * depth_scale).astype(np.float32)
+        kf.depth_written_scale = depth_scale
         kp = self.tracks.keypoints[self.keyframes.index(kf)]
         uv = np.clip(np.round(kp).astype(np.int64), 0, [depth.shape[1] - 1, depth.shape[0] - 1]).reshape(-1, 2)
         kf.keypoint_depth = depth[uv[:, 1], uv[:, 0]].astype(np.float64)  # the bundle adjustment's first points
@@ -188,7 +194,8 @@ class _Run:
         unit = "metre" if self.options.baseline is not None else "units of the first keyframe pair's translation"
         kf.folder = self.out / "keyframes" / Path(kf.name).stem
         summary = {"keyframe_of": SUMMARY_KIND, "pair_target": target.name, "poses_from": r.poses_from,
-                   "chain_scale": scale, **{k: v for k, v in r.summary.items() if k != "per_target"}}
+                   "chain_scale": scale, "depth_scale": depth_scale,
+                   **{k: v for k, v in r.summary.items() if k != "per_target"}}
         files = write_prediction(kf.folder, tensor_from_image(self.read_image(kf.path)), r.K, depth,
                                  r.flows, T, source_name=kf.name, target_names=[target.name], unit=unit,
                                  valid=r.valid[0], summary=summary, colmap_points=0)
@@ -210,22 +217,51 @@ class _Run:
         r = self._pair(prev, kf)
         D = r.depth[0].numpy().astype(np.float64)
         T = r.T_tgt_src[0].numpy().astype(np.float64)
+        # the pair's verified SIFT matches triangulated with its pose (the pair's unit)
+        m = self.tracks.newest_matches
+        kp_prev, kp_kf = self.tracks.keypoints[-2], self.tracks.keypoints[-1]
+        z_prev, z_kf, ok = two_view_depths(kp_prev[m[:, 0]], kp_kf[m[:, 1]], self.K, T)
         if len(self.keyframes) == 2:
             scale, source = (self.options.baseline or 1.0), "first pair"
         else:
-            T_prev = np.linalg.inv(self.chain.cam2world[-1]) @ self.chain.cam2world[-2]  # X_prev-kf = T X_prev-prev
-            scale, n = scale_from_overlap(self.model_depth, self.K, T_prev, D)
-            if scale is None:
-                scale, source = self.chain.scales[-1], f"previous pair's (overlap only {n} px)"
-                log.warning("keyframe %s: the depth overlaps the model in %d px only; keeping the previous "
-                            "pair's scale", prev.name, n)
-            else:
-                source = f"depth overlap ({n} px)"
+            scale, source = self._pair_scale(prev, D, z_prev, ok, m)
+        # the depth in the model's scale: where the triangulated keypoints determine it, their median ratio to the
+        # network's depth (the network's depth of a pair can be off in scale from the pair's translation); else the
+        # translation's scale
+        uv = np.clip(np.round(kp_prev[m[ok, 0]]).astype(np.int64), 0, [D.shape[1] - 1, D.shape[0] - 1]).reshape(-1, 2)
+        d_scale, _ = (scale_from_points(z_prev[ok] * scale, D[uv[:, 1], uv[:, 0]])
+                      if source.startswith(("first pair", "triangulated")) else (None, 0))
+        d_scale = scale if d_scale is None else d_scale
         self.chain.add_pair(T, scale, source)
         prev.scale_source = source
-        self._write_keyframe(prev, r, scale, kf)
-        self.model_depth = D * scale
+        self._write_keyframe(prev, r, scale, kf, depth_scale=d_scale)
+        self.model_depth = D * d_scale
+        self.model_keypoint_depth = np.full(len(kp_kf), np.nan)
+        self.model_keypoint_depth[m[ok, 1]] = z_kf[ok] * scale
         self.timing["pairs_s"] += time.perf_counter() - t0
+
+    def _pair_scale(self, prev: _Keyframe, D: np.ndarray, z_prev: np.ndarray, ok: np.ndarray, m: np.ndarray
+                    ) -> tuple[float, str]:
+        """The scale of the pair ``(prev, new)``: from the keypoints of ``prev`` triangulated by both the pair before
+        (model scale) and this one (the pair's unit) where at least 20 are (geometry alone, the three-view scale),
+        else from the overlap of the network's depth with the model's, else the previous pair's."""
+        z_model = self.model_keypoint_depth
+        if z_model is not None and len(m):
+            s_tri, n_tri = scale_from_points(z_model[m[ok, 0]], z_prev[ok])
+        else:
+            s_tri, n_tri = None, 0
+        T_prev = np.linalg.inv(self.chain.cam2world[-1]) @ self.chain.cam2world[-2]  # X_prev-kf = T X_prev-prev
+        s_ov, n = scale_from_overlap(self.model_depth, self.K, T_prev, D)
+        if s_tri is not None:
+            if s_ov is not None and abs(np.log(s_ov / s_tri)) > np.log(1.25):
+                log.info("keyframe %s: the depth overlap's scale is %.2fx the triangulated keypoints'; the "
+                         "keypoints' is kept", prev.name, s_ov / s_tri)
+            return s_tri, f"triangulated keypoints ({n_tri})"
+        if s_ov is not None:
+            return s_ov, f"depth overlap ({n} px)"
+        log.warning("keyframe %s: the depth overlaps the model in %d px only and %d keypoints are triangulated by "
+                    "both pairs; keeping the previous pair's scale", prev.name, n, n_tri)
+        return self.chain.scales[-1], f"previous pair's (overlap only {n} px)"
 
     def finish_last(self) -> None:
         """The last keyframe's depth, from a pair with the keyframe before it (scale: their chained distance)."""

@@ -156,6 +156,41 @@ def test_pairs_skip_their_own_sweep_when_the_keyframes_are_swept_again(sequence,
         pair_depth("tsdf")
 
 
+def test_a_pair_whose_network_depth_is_off_in_scale_keeps_the_chain(tmp_path, monkeypatch):
+    """The network's depth of a pair can be off in scale from the pair's translation (KITTI: by 10-30% from one
+    driving pair to the next, docs/reconstruct.md). The chained scale must come from the keypoints both pairs
+    triangulate, not from that depth's overlap with the model: with the second pair's depth 0.6x, the overlap
+    alone made that step 1.66x too long. The chain must not move when one pair's network depth is rescaled."""
+    from tests.fmnet.reconstruct._sequence import render_sequence
+
+    paths, K, c2w, _ = render_sequence(tmp_path / "seq", n=4, step=0.15, size=(320, 240))
+    real = run_module._Run._pair
+
+    def chained(factor: float):
+        calls = []
+
+        def pair(self, src, tgt):
+            r = real(self, src, tgt)
+            calls.append(src.name)
+            if len(calls) == 2:
+                r.depth = r.depth * factor
+            return r
+
+        monkeypatch.setattr(run_module._Run, "_pair", pair)
+        r = reconstruct(paths, options=_options(K, refine=False, fuse_depth="network"))
+        assert len(r.names) == 4
+        return r
+
+    a, b = chained(1.0), chained(0.6)
+    steps = [np.linalg.norm(np.diff(r.cam2world_chained[:, :3, 3], axis=0), axis=1) for r in (a, b)]
+    np.testing.assert_allclose(steps[1], steps[0], rtol=0.02)
+    gt = np.linalg.norm(np.diff(c2w[:, :3, 3], axis=0), axis=1)
+    ratio = steps[1] / gt / (steps[1][0] / gt[0])
+    assert np.abs(ratio - 1).max() < 0.15, f"chained step lengths / true ones: {np.round(ratio, 3)}"
+    sources = [k["scale_source"] for k in b.summary["keyframes"]]
+    assert sources[0] == "first pair" and all(s.startswith("triangulated keypoints") for s in sources[1:3])
+
+
 def test_bad_inputs_fail_before_any_work(sequence, tmp_path):
     paths, K, _, _ = sequence
     with pytest.raises(ValueError, match="at least 2 frames"):
