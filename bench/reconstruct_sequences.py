@@ -307,6 +307,100 @@ def refine_again(key: str, out: Path, gt, window: int, depth_init: bool, init: s
             "tracks_s": tracks_s, "refine_s": time.perf_counter() - t0}
 
 
+def pair_scales_again(key: str, out: Path, gt) -> dict:
+    """Per keyframe pair of a reconstruction kept in ``out`` (its chained trajectory, its keyframes' pair poses and
+    network depth): the pose's errors against the ground truth, and the ratio of its step length to the previous
+    pair's three ways: the ground truth's, the kept chain's, and the one the keypoints triangulated by both pairs
+    give (:func:`fmnet.reconstruct.two_view_depths`, the tracks' verified matches); also the median ratio of the
+    pair's triangulated keypoints to its network depth (1 = the depth agrees with the pair's translation)."""
+    from baselines.classic import SiftConfig, match_descriptors, sift_features
+    from fmnet.io import read_image
+    from fmnet.reconstruct import (KeyframeConfig, TrackBuilder, associate_timestamps, read_trajectory,
+                                   scale_from_points, two_view_depths)
+
+    summary = json.loads((out / "summary.json").read_text())
+    K, (W, H) = np.array(summary["K"]), summary["image_size"]
+    kfs = summary["keyframes"]
+    ts, chained = read_trajectory(out / "trajectory_chained.txt")
+    ei, gi = associate_timestamps(ts, gt[0], 0.02)
+    if len(ei) != len(ts):
+        raise ValueError(f"{key}: only {len(ei)} of {len(ts)} keyframes have a ground-truth pose")
+    G = gt[1][gi]
+    step_gt = np.linalg.norm(np.diff(G[:, :3, 3], axis=0), axis=1)
+    step_ch = np.linalg.norm(np.diff(chained[:, :3, 3], axis=0), axis=1)
+    folder = REAL / SEQUENCES[key]["folder"]
+    max_features = summary["options"]["keyframes"].get("max_features", KeyframeConfig().max_features)
+    tb = TrackBuilder(K)
+
+    def features(name: str):
+        img = np.clip(read_image(folder / name) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        return sift_features(img, SiftConfig(max_features=max_features))
+
+    rows, prev, z_model = [], features(kfs[0]["name"]), None
+    for k in range(len(kfs) - 1):
+        cur = features(kfs[k + 1]["name"])
+        kf_summary = json.loads((out / kfs[k]["folder"] / "summary.json").read_text())
+        T = np.loadtxt(out / kfs[k]["folder"] / "poses.txt")
+        T[:3, 3] /= np.linalg.norm(T[:3, 3])
+        D = np.load(out / kfs[k]["folder"] / "depth.npy").reshape(H, W) / kf_summary.get(
+            "chain_depth_scale", kf_summary["chain_scale"])
+        T_gt = np.linalg.inv(G[k + 1]) @ G[k]
+        dR = T[:3, :3] @ T_gt[:3, :3].T
+        t_gt = T_gt[:3, 3] / np.linalg.norm(T_gt[:3, 3])
+        m = tb._verified(prev.keypoints, cur.keypoints, match_descriptors(prev.descriptors, cur.descriptors))
+        za, zb, ok = two_view_depths(prev.keypoints[m[:, 0]], cur.keypoints[m[:, 1]], K, T)
+        uv = np.clip(np.round(prev.keypoints[m[ok, 0]]).astype(np.int64), 0, [W - 1, H - 1]).reshape(-1, 2)
+        row = {"keyframe": kfs[k]["name"], "scale_source": kfs[k]["scale_source"],
+               "rotation_error_deg": float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))),
+               "direction_error_deg": float(np.degrees(np.arccos(np.clip(T[:3, 3] @ t_gt, -1, 1)))),
+               "network_depth_vs_triangulated": scale_from_points(za[ok], D[uv[:, 1], uv[:, 0]])[0]}
+        if k > 0:
+            s_tri, n = (scale_from_points(z_model[m[ok, 0]], za[ok]) if len(m) else (None, 0))
+            row.update({"step_ratio_gt": float(step_gt[k] / step_gt[k - 1]),
+                        "step_ratio_chained": float(step_ch[k] / step_ch[k - 1]),
+                        "step_ratio_triangulated": s_tri, "triangulated_by_both": n})
+        rows.append(row)
+        z_model = np.full(len(cur.keypoints), np.nan)
+        z_model[m[ok, 1]] = zb[ok]
+        prev = cur
+
+    def err(name: str) -> np.ndarray:
+        return np.array([abs(r[name] / r["step_ratio_gt"] - 1) for r in rows[1:] if r.get(name) is not None])
+
+    return {"pairs": rows, "chained_step_ratio_error": {"max": float(err("step_ratio_chained").max()),
+                                                        "median": float(np.median(err("step_ratio_chained")))},
+            "triangulated_step_ratio_error": ({"max": float(err("step_ratio_triangulated").max()),
+                                               "median": float(np.median(err("step_ratio_triangulated"))),
+                                               "pairs": int(len(err("step_ratio_triangulated")))}
+                                              if len(err("step_ratio_triangulated")) else None)}
+
+
+# the stages of a reconstruction as functions of its modules: (file, function) whose cumulative CPU time is the stage's
+CPU_STAGES = {
+    "keyframe selection (SIFT, matches to the last keyframe)": ("reconstruct/keyframes.py", "add"),
+    "tracks (matches with the window, MAGSAC)": ("reconstruct/refine.py", "add"),
+    "pairs: the pipeline (poses, network)": ("reconstruct/run.py", "_pair"),
+    "pairs: writing the keyframe folders": ("reconstruct/run.py", "_write_keyframe"),
+    "bundle adjustment": ("reconstruct/run.py", "refine"),
+    "plane sweep": ("reconstruct/run.py", "sweep_depths"),
+    "fusion": ("reconstruct/fuse.py", "fuse_depth_maps"),
+    "total": ("reconstruct/run.py", "reconstruct"),
+    "  (in these) SIFT detection": ("~", "<method 'detectAndCompute' of 'cv2.Feature2D' objects>"),
+    "  (in these) descriptor matching": ("classic/features.py", "match_descriptors"),
+    "  (in the sweep) box means": ("classic/plane_sweep.py", "_box"),
+    "  (in the sweep) SGM": ("classic/sgm.py", "sgm_aggregate"),
+}
+
+
+def cpu_stages(profile) -> dict:
+    """CPU seconds per stage (:data:`CPU_STAGES`) of a ``cProfile.Profile(time.process_time)`` of a reconstruction."""
+    import pstats
+
+    stats = pstats.Stats(profile).stats
+    return {label: float(sum(v[3] for k, v in stats.items() if k[0].endswith(f) and k[2] == fn))
+            for label, (f, fn) in CPU_STAGES.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sequences", nargs="+", default=list(SEQUENCES), choices=list(SEQUENCES))
@@ -321,12 +415,18 @@ def main() -> None:
                     help="only the sweep and the fusion again, on the reconstructions kept under --out")
     ap.add_argument("--refine-only", action="store_true",
                     help="only the tracks and the bundle adjustment again, on the reconstructions kept under --out")
+    ap.add_argument("--pair-scales", action="store_true",
+                    help="only the per-pair poses and step-length ratios (ground truth, chained, triangulated) of the "
+                         "reconstructions kept under --out")
     ap.add_argument("--window", type=int, default=None, help="the tracks' window (default ReconstructOptions's)")
     ap.add_argument("--no-depth-init", action="store_true", help="with --refine-only: triangulate with the chain")
     ap.add_argument("--refine-init", default="chained", choices=("chained", "gt"),
                     help="with --refine-only: start from the chained poses or from the ground truth's")
     ap.add_argument("--fuse-views", type=int, default=None, help="the fusion's min_consistent (default FusionConfig's)")
     ap.add_argument("--fuse-tol", type=float, default=None, help="the fusion's rel_tol (default FusionConfig's)")
+    ap.add_argument("--cpu-stages", action="store_true",
+                    help="profile the reconstruction (cProfile, CPU time) and report the CPU seconds per stage; with "
+                         "OMP_NUM_THREADS=1 these are the CPU times of one thread")
     ap.add_argument("--out", default=None, help="keep the reconstructions under this folder")
     ap.add_argument("--json", default=None, help="write the figures here")
     args = ap.parse_args()
@@ -354,6 +454,11 @@ def main() -> None:
             report[key] = entry
             print(json.dumps({key: entry}, indent=1, default=float), flush=True)
             continue
+        if args.pair_scales:
+            entry = pair_scales_again(key, out, gt)
+            report[key] = entry
+            print(json.dumps({key: entry}, indent=1, default=float), flush=True)
+            continue
         if args.fuse_only:
             entry = fuse_again(key, out, gt, opts)
             report[key] = entry
@@ -375,16 +480,27 @@ def main() -> None:
             print(json.dumps({key: entry}, indent=1, default=float), flush=True)
             continue
         load0 = os.getloadavg()[0]
+        profile = None
+        if args.cpu_stages:
+            import cProfile
+
+            profile = cProfile.Profile(time.process_time)
+            profile.enable()
         t0 = time.perf_counter()
         r = reconstruct(paths, out=out, options=opts)
         secs = time.perf_counter() - t0
+        if profile is not None:
+            profile.disable()
         entry = {"frames": len(paths), "keyframes": len(r.names), "seconds": secs, "per_frame_s": secs / len(paths),
                  "load": [load0, os.getloadavg()[0]], "poses_used": r.summary["poses_used"],
                  "mean_reprojection_error_px": r.mean_reprojection_error,
                  "skipped": {f["name"]: f["reason"] for f in r.frames if f["status"] == "skipped"},
                  "ate_refined": _ate(r.timestamps, r.cam2world, gt),
                  "ate_chained": _ate(r.timestamps, r.cam2world_chained, gt),
-                 "fused_points": int(len(r.points))}
+                 "fused_points": int(len(r.points)),
+                 "scale_sources": [k["scale_source"] for k in r.summary["keyframes"]]}
+        if profile is not None:
+            entry["cpu_stages_s"] = cpu_stages(profile)
         if gt_depth(key, r.names[0]) is not None and len(r.points):
             entry["fused_accuracy"] = fused_accuracy(key, out, r, gt)
         if not args.no_colmap:

@@ -194,7 +194,7 @@ class _Run:
         unit = "metre" if self.options.baseline is not None else "units of the first keyframe pair's translation"
         kf.folder = self.out / "keyframes" / Path(kf.name).stem
         summary = {"keyframe_of": SUMMARY_KIND, "pair_target": target.name, "poses_from": r.poses_from,
-                   "chain_scale": scale, "depth_scale": depth_scale,
+                   "chain_scale": scale, "chain_depth_scale": depth_scale,
                    **{k: v for k, v in r.summary.items() if k != "per_target"}}
         files = write_prediction(kf.folder, tensor_from_image(self.read_image(kf.path)), r.K, depth,
                                  r.flows, T, source_name=kf.name, target_names=[target.name], unit=unit,
