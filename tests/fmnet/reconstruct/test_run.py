@@ -163,7 +163,7 @@ def test_a_pair_whose_network_depth_is_off_in_scale_keeps_the_chain(tmp_path, mo
     alone made that step 1.66x too long. The chain must not move when one pair's network depth is rescaled."""
     from tests.fmnet.reconstruct._sequence import render_sequence
 
-    paths, K, c2w, _ = render_sequence(tmp_path / "seq", n=4, step=0.15, size=(320, 240))
+    paths, K, c2w, _ = render_sequence(tmp_path / "seq", n=4, step=0.15, size=(256, 192))
     real = run_module._Run._pair
 
     def chained(factor: float):
