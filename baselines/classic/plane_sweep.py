@@ -128,26 +128,30 @@ def plane_sweep_cost(gray_src: torch.Tensor, grays_tgt: torch.Tensor, K: torch.T
     for i in range(grays_tgt.shape[0]):
         A = K @ Rs[i].to(dt) @ Kinv @ pix  # (3, HW)
         b = (K @ ts[i].to(dt))[:, None]  # (3, 1)
-        for chunk in torch.split(torch.arange(inv_depths.shape[0]), 16):
-            rho = inv_depths[chunk].to(dt)[:, None, None]  # (d, 1, 1)
+        for lo in range(0, inv_depths.shape[0], 16):  # chunks of 16 planes (contiguous: slices, no index copies)
+            hi = min(lo + 16, inv_depths.shape[0])
+            rho = inv_depths[lo:hi].to(dt)[:, None, None]  # (d, 1, 1)
             h = A[None] + rho * b[None]  # x_t ~ d A x + K t  ==  A x + rho K t
             z = h[:, 2]
             ok_z = z > 1e-6
-            zs = torch.where(ok_z, z, torch.ones_like(z))
+            zs = torch.where(ok_z, z, 1.0)
             ut, vt = h[:, 0] / zs, h[:, 1] / zs
             inside = ok_z & (ut >= -0.5) & (ut <= W - 0.5) & (vt >= -0.5) & (vt <= H - 0.5)
-            grid = torch.stack([(2 * ut + 1) / W - 1, (2 * vt + 1) / H - 1], dim=-1).reshape(-1, H, W, 2)
-            grid = torch.where(inside.reshape(-1, H, W, 1), grid, torch.full_like(grid, -2.0))
-            warped = F.grid_sample(grays_tgt[i].to(dt)[None, None].expand(len(chunk), 1, H, W), grid,
+            # (2 u + 1) / W - 1 in place (the same operations in the same order), -2 (outside the image) elsewhere
+            outside = ~inside
+            gu = ut.mul_(2).add_(1).div_(W).sub_(1).masked_fill_(outside, -2.0)
+            gv = vt.mul_(2).add_(1).div_(H).sub_(1).masked_fill_(outside, -2.0)
+            grid = torch.stack([gu, gv], dim=-1).reshape(-1, H, W, 2)
+            warped = F.grid_sample(grays_tgt[i].to(dt)[None, None].expand(hi - lo, 1, H, W), grid,
                                    mode="bilinear", padding_mode="border", align_corners=False)
             mu_t = _box(warped, window)
-            var_t = (_box(warped * warped, window) - mu_t**2).clamp(min=0)
+            var_t = (_box(warped * warped, window) - mu_t**2).clamp_(min=0)
             cov = _box(warped * src, window) - mu_t * mu_s
-            zncc = cov / torch.sqrt(var_s * var_t + 1e-8)
-            c = ((1.0 - zncc.clamp(-1, 1)) * 0.5)[:, 0]
+            zncc = cov.div_(torch.sqrt(var_s * var_t + 1e-8))
+            c = zncc.clamp_(-1, 1).neg_().add_(1.0).mul_(0.5)[:, 0]  # (1 - zncc) / 2
             vis = inside.reshape(-1, H, W).to(dt)
-            cost_sum[chunk] += c * vis
-            seen[chunk] += vis
+            cost_sum[lo:hi] += c * vis
+            seen[lo:hi] += vis
     cost = torch.where(seen > 0, cost_sum / seen.clamp(min=1), torch.ones_like(cost_sum))
     return cost, seen
 
