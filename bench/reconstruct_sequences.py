@@ -408,6 +408,7 @@ def main() -> None:
     ap.add_argument("--poses", default=None, help="pair poses (default: fmnet.reconstruct.DEFAULT_POSES)")
     ap.add_argument("--size", default=None, help="network size WxH (default: the pipeline's)")
     ap.add_argument("--fuse-depth", default=None, help="depth that is fused (default: ReconstructOptions's)")
+    ap.add_argument("--precision", default=None, help="the network's precision (default: ReconstructOptions's)")
     ap.add_argument("--no-colmap", action="store_true")
     ap.add_argument("--colmap-only", action="store_true",
                     help="run COLMAP only, against the reconstructions kept under --out by an earlier run")
@@ -446,7 +447,8 @@ def main() -> None:
                               rel_tol=args.fuse_tol or fusion.rel_tol)
         opts = ReconstructOptions(intrinsics=spec["K"], poses=args.poses or DEFAULT_POSES, size=args.size,
                                   fuse_depth=args.fuse_depth or ReconstructOptions().fuse_depth, fusion=fusion,
-                                  window=args.window or ReconstructOptions().window)
+                                  window=args.window or ReconstructOptions().window,
+                                  precision=args.precision or ReconstructOptions().precision)
         out = Path(args.out) / key if args.out else Path(tempfile.mkdtemp(prefix=f"fmd_bench_{key}_"))
         if args.refine_only:
             entry = refine_again(key, out, gt, args.window or ReconstructOptions().window, not args.no_depth_init,
