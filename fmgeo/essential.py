@@ -83,14 +83,21 @@ def _lower_inverse_traceable(L: torch.Tensor) -> torch.Tensor:
     return X * dinv.unsqueeze(-2)
 
 
-def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 12) -> torch.Tensor:
+def _smallest_eigvec_traceable(M: torch.Tensor, iterations: int = 8, squarings: int = 3) -> torch.Tensor:
     """Eigenvector ``(B, n)`` of the smallest eigenvalue of SPD ``(B, n, n)`` matrices by inverse iteration, in
-    plain ops for ONNX export (which has no eigensolver): ``M^-1`` is formed once from
-    :func:`_cholesky_traceable` and :func:`_lower_inverse_traceable`, then a step is one ``(n, n)`` product (about
-    440 ONNX nodes per 9x9 solve, against 2950 for unrolled substitutions)."""
+    plain ops for ONNX export (which has no eigensolver): ``P = M^-1`` is formed once from
+    :func:`_cholesky_traceable` and :func:`_lower_inverse_traceable` and squared ``squarings`` times (each time
+    divided by its trace), then a step is one ``(n, n)`` product with ``P^(2^squarings)``: the error falls as
+    ``(lambda_1 / lambda_2)^(iterations 2^squarings)`` (64 inverse-iteration steps by default, in about as many
+    ONNX nodes as 12 plain steps). 12 plain steps had not converged on a real 7-Scenes pair at 70x40 with close
+    smallest eigenvalues (the exported pose 1e-2 off the eager one)."""
     n = M.shape[-1]
+    eye = torch.eye(n, dtype=M.dtype, device=M.device)
     Y = _lower_inverse_traceable(_cholesky_traceable(M))
     P = Y.transpose(1, 2) @ Y
+    for _ in range(squarings):
+        P = P / (P * eye).sum((-2, -1), keepdim=True).clamp_min(1e-300)
+        P = P @ P
     x = (torch.ones_like(M[:, 0]) + torch.arange(n, dtype=M.dtype, device=M.device) * 0.1).unsqueeze(-1)
     for _ in range(iterations):
         v = P @ x

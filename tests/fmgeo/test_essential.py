@@ -304,6 +304,21 @@ class TestTraceableSolvers:
         ref = torch.linalg.eigh(M[1:]).eigenvectors[..., 0]
         torch.testing.assert_close(v * (v * ref).sum(-1, keepdim=True).sign(), ref, rtol=0, atol=1e-8)
 
+    def test_smallest_eigenvector_with_close_eigenvalues(self):
+        """The two smallest eigenvalues 0.8 apart (an 8-point of few, nearly degenerate points): the default
+        squarings converge where 12 plain inverse-iteration steps were 0.8^12 = 7% off."""
+        from fmgeo.essential import _smallest_eigvec_traceable
+
+        g = torch.Generator().manual_seed(3)
+        Q, _ = torch.linalg.qr(torch.randn(4, 9, 9, generator=g, dtype=torch.float64))
+        lam = torch.tensor([1.0, 1.25, 3, 5, 8, 13, 21, 34, 55], dtype=torch.float64)
+        M = Q @ torch.diag_embed(lam.expand(4, 9)) @ Q.transpose(1, 2)
+        ref = Q[..., 0]
+        v = _smallest_eigvec_traceable(M)
+        torch.testing.assert_close(v * (v * ref).sum(-1, keepdim=True).sign(), ref, rtol=0, atol=1e-5)
+        old = _smallest_eigvec_traceable(M, iterations=12, squarings=0)  # the former solver: not converged
+        assert float((old * (old * ref).sum(-1, keepdim=True).sign() - ref).abs().max()) > 1e-3
+
     def test_spd_solve_is_linalg_solve(self):
         from fmgeo.essential import _spd_solve_traceable
 
