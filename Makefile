@@ -35,8 +35,9 @@ test: $(STAMP) chromium typecheck
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
 
 # the slow group alone: the tests of the one shared ONNX export (tests/fmnet/conftest.py), the CLI's own export,
-# the cost-volume memory profile
-test-slow: $(STAMP)
+# the cost-volume memory profile, the viewer's headless-Chromium screenshot, the kill-and-resume training run, two
+# reconstruction runs and the one-pair overfit (each 5-20 s)
+test-slow: $(STAMP) chromium
 	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m slow --durations=10
 
 # everything in one pytest call, the slow group beside the others

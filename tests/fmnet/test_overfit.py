@@ -6,6 +6,7 @@ which shows that the flow, motion and depth paths (and the gradient between them
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 import fmgeo
@@ -28,6 +29,7 @@ def _errors(out, p, R_gt, t_gt):
         }
 
 
+@pytest.mark.slow  # 25 training steps (about 6 s): make test-slow, run by CI
 def test_overfit_one_rendered_pair():
     torch.manual_seed(0)
     p = render_pair(64, 64, num_targets=1, seed=0)

@@ -129,6 +129,7 @@ def test_ctrl_c_in_the_sweep_keeps_the_refined_trajectory_and_the_model(sequence
     assert not (tmp_path / "out" / "fused.ply").exists()
 
 
+@pytest.mark.slow  # a reconstruction with the sweep (about 5 s): make test-slow, run by CI
 def test_pairs_skip_their_own_sweep_when_the_keyframes_are_swept_again(sequence, monkeypatch):
     """fuse_depth="sweep" sweeps every keyframe over its neighbours after the refinement: the pairs must not run the
     pipeline's two-view sweep as well (its depth was never fused); fuse_depth="network" fuses the pair's depth, so
@@ -156,6 +157,7 @@ def test_pairs_skip_their_own_sweep_when_the_keyframes_are_swept_again(sequence,
         pair_depth("tsdf")
 
 
+@pytest.mark.slow  # two reconstructions of a rendered sequence (about 7 s): make test-slow, run by CI
 def test_a_pair_whose_network_depth_is_off_in_scale_keeps_the_chain(tmp_path, monkeypatch):
     """The network's depth of a pair can be off in scale from the pair's translation (KITTI: by 10-30% from one
     driving pair to the next, docs/reconstruct.md). The chained scale must come from the keypoints both pairs

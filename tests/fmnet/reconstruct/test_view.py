@@ -103,6 +103,7 @@ def _magenta(picture: np.ndarray) -> int:
     return int(((r - g > 60) & (b - g > 60) & (np.abs(r - b) < 60)).sum())
 
 
+@pytest.mark.slow  # a headless Chromium start and page load (about 9 s): make test-slow, run by CI
 def test_web_viewer_shows_the_cloud_in_headless_chromium(folder, tmp_path):
     """The viewer page, rendered by a real browser, shows the cloud: its magenta points are counted in the picture;
     the same scene without the cloud sent shows none (so the count can fail)."""

@@ -98,6 +98,7 @@ class TestTrain:
 
 
 class TestResume:
+    @pytest.mark.slow  # two training processes, one killed (about 8 s): make test-slow, run by CI
     def test_kill_and_resume_matches_uninterrupted(self, tmp_path, monkeypatch, one_thread):
         patch_build_dataset(monkeypatch)
         d = copy.deepcopy(TINY)
