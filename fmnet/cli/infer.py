@@ -104,6 +104,10 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
                    help="every image is a source in turn, its --neighbours nearest frames the targets")
     p.add_argument("--neighbours", type=int, default=None, metavar="K",
                    help="targets per source with --sequence (default: 2)")
+    p.add_argument("--motion-prior", choices=("forward",), default=None,
+                   help="forward: the camera moves along its optical axis (a car's, a walking person's front camera): "
+                        "where the network's own pose is used (--poses network, or auto where no geometric source "
+                        "passes) its pose solve starts from forward motion (docs/results.md, 'A motion prior')")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages, only warnings and errors")
     p.set_defaults(func=run)
     return p
@@ -114,7 +118,7 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
     return PipelineOptions(intrinsics=args.intrinsics, colmap=args.colmap, weights=args.weights, size=args.size,
                            device=args.device, precision=args.precision, baseline=args.baseline, poses=args.poses,
                            depth=args.depth, source=args.source, glob=args.glob, sequence=args.sequence,
-                           neighbours=args.neighbours)
+                           neighbours=args.neighbours, motion_prior=args.motion_prior)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -75,6 +75,10 @@ class PipelineOptions:
         glob: with a folder, only the images whose name matches (``"*.color.png"``). ``--glob``.
         sequence: every image is a source in turn, its ``neighbours`` nearest frames its targets. ``--sequence``.
         neighbours: targets per source with ``sequence`` (``None`` = 2). ``--neighbours``.
+        motion_prior: ``None`` or ``"forward"``: where the network's own pose is used (``poses="network"``, or
+            ``"auto"`` where no geometric source passes), its coarsest pose level starts from forward motion
+            (:meth:`fmnet.FMD.predict`'s ``motion_prior``: for a camera that moves along its optical axis,
+            driving). ``--motion-prior``.
 
     Raises:
         ValueError: a non-positive ``baseline``, ``neighbours`` without ``sequence``, a ``size`` side below 32, an
@@ -94,6 +98,7 @@ class PipelineOptions:
     glob: str | None = None
     sequence: bool = False
     neighbours: int | None = None
+    motion_prior: str | None = None
 
     def __post_init__(self) -> None:
         if self.intrinsics is not None and not isinstance(self.intrinsics, (str, os.PathLike)):
@@ -114,6 +119,11 @@ class PipelineOptions:
             raise ValueError(f"--size {self.size[0]}x{self.size[1]}: both sides must be at least {MIN_IMAGE_SIDE}")
         if self.depth not in ("fused", "network"):
             raise ValueError(f"--depth must be 'fused' or 'network', got {self.depth!r}")
+        from fmnet.flow_motion import MOTION_PRIORS
+
+        if self.motion_prior not in MOTION_PRIORS:
+            raise ValueError(f"--motion-prior must be one of {', '.join(str(m) for m in MOTION_PRIORS)}, got "
+                             f"{self.motion_prior!r}")
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 

@@ -153,6 +153,30 @@ class TestInferKnownPoses:
         ratio = np.median(db[ok] / da[ok])
         assert abs(ratio - 2.0) < 1e-3, f"depth must follow the file's translation units (ratio {ratio})"
 
+    def test_motion_prior_reaches_the_network(self, scene, tmp_path, monkeypatch):
+        """``--motion-prior forward`` (the shipped weights: essential pose heads) reaches ``FMD.predict`` with
+        ``--poses network`` and with the default ``auto``; a bad value is refused by the options."""
+        from fmnet.model import FMD
+        from fmnet.pipeline import PipelineOptions
+
+        seen = []
+        orig = FMD.predict
+
+        def spy(self, *a, **kw):
+            seen.append(kw.get("motion_prior"))
+            return orig(self, *a, **kw)
+
+        monkeypatch.setattr(FMD, "predict", spy)
+        p = scene["paths"]
+        for i, poses in enumerate(("network", "auto")):
+            seen.clear()
+            rc = main(["infer", str(p[0]), str(p[1]), "--intrinsics", scene["K_arg"], "--out", str(tmp_path / str(i)),
+                       "--size", f"{SIZE[0]}x{SIZE[1]}", "--device", "cpu", "--poses", poses, "--motion-prior",
+                       "forward", "--quiet"])
+            assert rc == 0 and seen and set(seen) == {"forward"}, (poses, seen)
+        with pytest.raises(ValueError, match="--motion-prior"):
+            PipelineOptions(intrinsics=scene["K_arg"], motion_prior="backward")
+
     def test_pose_file_errors(self, scene, checkpoint, tmp_path, caplog):
         one = self._write(tmp_path / "one.txt", scene["T"][:1])
         with caplog.at_level(logging.ERROR):
