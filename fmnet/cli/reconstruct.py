@@ -74,6 +74,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     p.add_argument("--size", help="network input size WxH (default: about the training resolution)")
     p.add_argument("--device", help="cpu, cuda, cuda:N (default: CUDA when available)")
     p.add_argument("--precision", default="auto", help="fp32, bf16 or auto (default auto)")
+    p.add_argument("--motion-prior", choices=("forward",), default=None,
+                   help="forward: a camera moving along its optical axis (driving): the pairs' network passes start "
+                        "their pose solve from forward motion (as fmd infer --motion-prior)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
     p.set_defaults(func=run)
 
@@ -90,7 +93,7 @@ def options_from_args(args: argparse.Namespace):
         fusion=FusionConfig(neighbours=args.fuse_neighbours, rel_tol=args.fuse_tol, min_consistent=args.fuse_views),
         fuse_depth=args.fuse_depth,
         sweep=SweepConfig(neighbours=args.sweep_neighbours, num_planes=args.sweep_planes, max_side=args.sweep_size),
-        max_frames=args.max_frames)
+        max_frames=args.max_frames, motion_prior=args.motion_prior)
 
 
 def run(args: argparse.Namespace) -> int:

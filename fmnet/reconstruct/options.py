@@ -113,6 +113,9 @@ class ReconstructOptions:
             scaled to the adjusted points). ``--fuse-depth``.
         sweep: the plane sweep's options (``--sweep-neighbours``, ``--sweep-planes``, ``--sweep-size``).
         max_frames: use only the first frames (``--max-frames``).
+        motion_prior: ``None`` or ``"forward"`` (a forward-moving camera: driving): the pairs' network passes start
+            their coarsest pose solve from forward motion (:attr:`fmnet.PipelineOptions.motion_prior`).
+            ``--motion-prior``.
     """
 
     intrinsics: str | os.PathLike | tuple | None = None
@@ -132,6 +135,7 @@ class ReconstructOptions:
     fuse_depth: str = "sweep"
     sweep: SweepConfig = field(default_factory=SweepConfig)
     max_frames: int | None = None
+    motion_prior: str | None = None
 
     def __post_init__(self) -> None:
         if self.intrinsics is not None and not isinstance(self.intrinsics, (str, os.PathLike)):
@@ -158,6 +162,11 @@ class ReconstructOptions:
             raise ValueError(f"--max-frames must be at least 2, got {self.max_frames}")
         if self.intrinsics is not None and self.colmap is not None:
             raise ValueError("give the camera once: --intrinsics or --colmap, not both")
+        from fmnet.flow_motion import MOTION_PRIORS
+
+        if self.motion_prior not in MOTION_PRIORS:
+            raise ValueError(f"--motion-prior must be one of {', '.join(str(m) for m in MOTION_PRIORS)}, got "
+                             f"{self.motion_prior!r}")
 
     def replace(self, **changes: Any) -> ReconstructOptions:
         """A copy with ``changes`` applied (checked like a new one)."""

@@ -142,7 +142,8 @@ class _Run:
         # chain's scale and the depth scales need the network's depth only (docs/reconstruct.md)
         self.pipe_options = PipelineOptions(intrinsics=self.K, weights=options.weights, size=options.size,
                                             device=options.device, precision=options.precision,
-                                            poses=self.poses_value, depth=pair_depth(options.fuse_depth))
+                                            poses=self.poses_value, depth=pair_depth(options.fuse_depth),
+                                            motion_prior=options.motion_prior)
         self.known = None
         if options.known_poses is not None:
             from fmnet.reconstruct.trajectory_eval import read_ground_truth

@@ -206,3 +206,15 @@ def test_bad_inputs_fail_before_any_work(sequence, tmp_path):
         ReconstructOptions(intrinsics=K, poses="sideways")
     with pytest.raises(ValueError, match="--baseline"):
         ReconstructOptions(intrinsics=K, baseline=-1.0)
+    with pytest.raises(ValueError, match="--motion-prior"):
+        ReconstructOptions(intrinsics=K, motion_prior="up")
+
+
+def test_motion_prior_reaches_the_pairs(sequence):
+    """``motion_prior`` of the options is the pairs' pipeline option (and so ``FMD.predict``'s)."""
+    from fmnet.reconstruct.run import _Run
+
+    paths, K, _, _ = sequence
+    run = _Run(list(paths[:2]), None, _options(K).replace(motion_prior="forward"), None, False)
+    assert run.pipe_options.motion_prior == "forward"
+    assert _Run(list(paths[:2]), None, _options(K), None, False).pipe_options.motion_prior is None
