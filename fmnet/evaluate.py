@@ -160,12 +160,11 @@ class FMDMethod:
 
     def __init__(self, model: torch.nn.Module, device: str | torch.device = "cpu", gt_pose: bool = False,
                  pose_method: Method | None = None, motion_prior: str | None = None) -> None:
-        from fmnet.flow_motion import MOTION_PRIORS
+        from fmnet.flow_motion import check_motion_prior
 
         if gt_pose and pose_method is not None:
             raise ValueError("FMDMethod: give either gt_pose=True or a pose_method, not both")
-        if motion_prior not in MOTION_PRIORS:
-            raise ValueError(f"FMDMethod: motion_prior must be one of {MOTION_PRIORS}, got {motion_prior!r}")
+        check_motion_prior(motion_prior, "FMDMethod: motion_prior")
         self.motion_prior = motion_prior
         self.model = getattr(model, "module", model)
         self.device = torch.device(device)

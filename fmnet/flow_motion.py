@@ -31,11 +31,18 @@ from fmnet.pose_head import PoseHead
 from fmnet.pose_solver import EssentialPoseHead
 from fmnet.pyramid import FeaturePyramid
 
-__all__ = ["FlowMotionNet", "calibrated_correspondences", "MOTION_PRIORS"]
+__all__ = ["FlowMotionNet", "calibrated_correspondences", "MOTION_PRIORS", "check_motion_prior"]
 
 # What a caller may know of the camera's motion (``FlowMotionNet.forward``'s ``motion_prior``, ``FMD.predict``):
 # None, or "forward" (a camera that moves along its optical axis: a vehicle's, a walking person's front camera).
 MOTION_PRIORS = (None, "forward")
+
+
+def check_motion_prior(value: object, name: str = "motion_prior") -> None:
+    """Raises ValueError naming ``name`` (the caller's argument or option) unless ``value`` is in
+    :data:`MOTION_PRIORS`."""
+    if value not in MOTION_PRIORS:
+        raise ValueError(f"{name} must be one of {', '.join(map(str, MOTION_PRIORS))}, got {value!r}")
 
 
 def calibrated_correspondences(flow: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -133,8 +140,7 @@ class FlowMotionNet(nn.Module):
             ``config.flow.pose_passes = K > 1`` the epipolar levels run ``K`` times, each further pass from the same
             coarser flow along the finest pose of the pass before; the outputs of those levels are the last pass's.
         """
-        if motion_prior not in MOTION_PRIORS:
-            raise ValueError(f"motion_prior must be one of {MOTION_PRIORS}, got {motion_prior!r}")
+        check_motion_prior(motion_prior)
         if motion_prior is not None and not isinstance(self.pose_heads[str(self.pose_levels[0])], EssentialPoseHead):
             raise ValueError(f"motion_prior={motion_prior!r} needs the essential pose solver "
                              f"(pose_solver = 'essential'), this network has {self.config.flow.pose_solver!r}")

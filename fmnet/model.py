@@ -27,7 +27,7 @@ from fmnet.checkpoint import (TRAINING_KIND, check_device, check_recorded_sha256
                               torch_load_file)
 from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
-from fmnet.flow_motion import MOTION_PRIORS, FlowMotionNet
+from fmnet.flow_motion import FlowMotionNet, check_motion_prior
 from fmnet.padding import InputPadder, default_size
 from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, rotation_photometric_ratio
 from fmnet.precision import autocast as precision_autocast
@@ -407,8 +407,8 @@ class FMD(nn.Module):
             pose_known: ``(B, N)`` bool (default: all given poses are known).
             view_mask: ``(B, N)`` bool (default: all targets valid).
             precision: ``"fp32"``, ``"bf16"`` (the networks under ``torch.autocast`` in bfloat16, the geometry in
-                float32) or ``"auto"`` (bf16 where the CPU has AMX or AVX-512 bf16 or the GPU has bf16, else fp32, logged; see
-                fmnet/precision.py); None = :attr:`default_precision` (``"fp32"`` unless set). The outputs are
+                float32) or ``"auto"`` (bf16 where the CPU has AMX or AVX-512 bf16 or the GPU has bf16, else fp32,
+                logged; see fmnet/precision.py); None = :attr:`default_precision` (``"fp32"`` unless set). The outputs are
                 float32 (float64 for a float64 model) in every precision.
             depth_scale: ``"triangulation"`` (default): the network's depth is multiplied by
                 :func:`triangulation_scale`, the median ratio of its own flow's triangulation (with the pose to the
@@ -437,8 +437,7 @@ class FMD(nn.Module):
         """
         if depth_scale not in ("triangulation", "network"):
             raise ValueError(f"depth_scale must be 'triangulation' or 'network', got {depth_scale!r}")
-        if motion_prior not in MOTION_PRIORS:
-            raise ValueError(f"motion_prior must be one of {MOTION_PRIORS}, got {motion_prior!r}")
+        check_motion_prior(motion_prior)
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
         _check_predict_inputs(source, targets, T_tgt_src, pose_known)
         H, W = source.shape[-2:]

@@ -95,7 +95,8 @@ def bf16_native(device: str | torch.device = "cpu") -> tuple[bool, str]:
         return True, "AMX bf16 available"
     if caps["avx512_bf16"]:
         return True, "AVX-512-BF16 available (no AMX)"
-    return False, "this CPU has neither AMX nor AVX-512 bf16 instructions (amx_bf16, avx512_bf16 missing from /proc/cpuinfo)"
+    return False, ("this CPU has neither AMX nor AVX-512 bf16 instructions (amx_bf16, avx512_bf16 missing from "
+                   "/proc/cpuinfo)")
 
 
 def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str:

@@ -53,7 +53,8 @@ def add_parser(subparsers, name: str = "demo", help: str | None = None) -> argpa
                    help="image size (default: 320x256, the evaluation size of docs/results.md)")
     p.add_argument("--device", default=None, metavar="cpu|cuda", help="default: cuda when available, else cpu")
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="auto",
-                   help="network precision: auto (default: bf16 where the CPU has AMX or AVX-512 bf16 or the GPU has bf16, "
+                   help="network precision: auto (default: bf16 where the CPU has AMX or AVX-512 bf16 or the GPU "
+                        "has bf16, "
                         "else fp32, logged), fp32, or bf16 (autocast; the geometry stays float32)")
     p.add_argument("--no-classic", action="store_true", help="skip the classic baseline")
     p.add_argument("--quiet", action="store_true", help="no progress bar; the table is still printed")

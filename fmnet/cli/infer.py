@@ -81,7 +81,8 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
                    help="network input size (default: about the training resolution, multiples of 32, same aspect)")
     p.add_argument("--device", default=None, metavar="cpu|cuda", help="default: cuda when available, else cpu")
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="auto",
-                   help="network precision: auto (default: bf16 where the CPU has AMX or AVX-512 bf16 or the GPU has bf16, "
+                   help="network precision: auto (default: bf16 where the CPU has AMX or AVX-512 bf16 or the GPU "
+                        "has bf16, "
                         "else fp32, logged), fp32, or bf16 (autocast; the geometry stays float32)")
     p.add_argument("--baseline", type=float, metavar="METRES",
                    help="length of the first target's translation: makes depth and poses metric")

@@ -119,11 +119,9 @@ class PipelineOptions:
             raise ValueError(f"--size {self.size[0]}x{self.size[1]}: both sides must be at least {MIN_IMAGE_SIDE}")
         if self.depth not in ("fused", "network"):
             raise ValueError(f"--depth must be 'fused' or 'network', got {self.depth!r}")
-        from fmnet.flow_motion import MOTION_PRIORS
+        from fmnet.flow_motion import check_motion_prior
 
-        if self.motion_prior not in MOTION_PRIORS:
-            raise ValueError(f"--motion-prior must be one of {', '.join(str(m) for m in MOTION_PRIORS)}, got "
-                             f"{self.motion_prior!r}")
+        check_motion_prior(self.motion_prior, "--motion-prior")
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 

@@ -162,11 +162,9 @@ class ReconstructOptions:
             raise ValueError(f"--max-frames must be at least 2, got {self.max_frames}")
         if self.intrinsics is not None and self.colmap is not None:
             raise ValueError("give the camera once: --intrinsics or --colmap, not both")
-        from fmnet.flow_motion import MOTION_PRIORS
+        from fmnet.flow_motion import check_motion_prior
 
-        if self.motion_prior not in MOTION_PRIORS:
-            raise ValueError(f"--motion-prior must be one of {', '.join(str(m) for m in MOTION_PRIORS)}, got "
-                             f"{self.motion_prior!r}")
+        check_motion_prior(self.motion_prior, "--motion-prior")
 
     def replace(self, **changes: Any) -> ReconstructOptions:
         """A copy with ``changes`` applied (checked like a new one)."""

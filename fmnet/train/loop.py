@@ -236,8 +236,8 @@ def _forward_stage(stage: str) -> str:
 def resolve_amp(amp: str, device: torch.device | str) -> str:
     """What ``optim.amp`` runs on ``device``: ``"none"``, ``"bf16"`` or ``"fp16"``.
 
-    ``"auto"`` is bf16 where the device runs it natively (:func:`fmnet.precision.bf16_native`: a CPU with AMX or AVX-512 bf16
-    units, a CUDA GPU with bf16) and ``"none"`` elsewhere; ``"fp16"`` off CUDA is ``"none"``; an explicit
+    ``"auto"`` is bf16 where the device runs it natively (:func:`fmnet.precision.bf16_native`: a CPU with AMX or
+    AVX-512 bf16 units, a CUDA GPU with bf16) and ``"none"`` elsewhere; ``"fp16"`` off CUDA is ``"none"``; an explicit
     ``"bf16"`` is kept everywhere (emulated, and far slower, where the hardware lacks it).
     """
     dev = torch.device(device)
