@@ -18,7 +18,7 @@ import torch.nn.functional as nnf
 from torch import nn
 
 import fmgeo
-from fmnet.blocks import conv
+from fmnet.blocks import Conv2d, conv
 
 __all__ = ["EssentialPoseHead"]
 
@@ -51,7 +51,7 @@ class EssentialPoseHead(nn.Module):
                  eval_refine_steps: int | None = None) -> None:
         super().__init__()
         self.hidden = conv(feature_channels + 2, hidden_channels, 3, 1, slope)
-        self.logit = nn.Conv2d(hidden_channels, 1, 1)
+        self.logit = Conv2d(hidden_channels, 1, 1)
         nn.init.normal_(self.logit.weight, std=1e-3)
         nn.init.constant_(self.logit.bias, 2.0)  # start with every confidence about 0.88 (plain 8-point + IRLS)
         self.iterations = int(iterations)

@@ -172,7 +172,8 @@ class TestPredict:
 
     def test_matches_forward_on_multiple_of_32(self, model, pair):
         res = model.predict(pair.source, pair.targets, pair.K, depth_scale="network")
-        out = model(pair.source, pair.targets, pair.K)
+        with torch.no_grad():  # the inference forms of the blocks (fmnet.blocks), as predict runs them
+            out = model(pair.source, pair.targets, pair.K)
         assert torch.allclose(res.depth, out["depth"]) and torch.allclose(res.R, out["R"])
         scaled = model.predict(pair.source, pair.targets, pair.K)  # the default: the triangulation's scale
         ratio = scaled.depth / res.depth
