@@ -18,7 +18,7 @@ from fmnet.train.config import (STAGES, AugmentSection, ConfigError, DataSection
 from fmnet.train.data import (SizeGroupedBatches, StreamSampler, augment_images, build_dataset, check_data_path, make_loader,
                               perturb_pose, prepare_batch, step_generator)
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
-from fmnet.train.export import export_run, load_any_model, sha256_of
+from fmnet.train.export import average_weights, export_run, load_any_model, sha256_of
 from fmnet.train.logger import TRAIN_COLUMNS, VAL_COLUMNS, CsvLog, TrainLogger
 from fmnet.train.loop import TrainResult, check_data, model_from_config, resolve_amp, train
 from fmnet.train.objective import normalized_depth, stage_loss, step_metrics
@@ -43,7 +43,7 @@ __all__ = [
     "atomic_torch_save", "load_checkpoint", "latest_checkpoint", "capture_rng_state", "restore_rng_state",
     "strip_module_prefix",
     # export
-    "export_run", "load_any_model", "sha256_of",
+    "export_run", "average_weights", "load_any_model", "sha256_of",
     # logs
     "TrainLogger", "CsvLog", "TRAIN_COLUMNS", "VAL_COLUMNS", "colorize_flow", "colorize_scalar",
     "training_panel", "write_png",

@@ -229,12 +229,16 @@ class LogSection:
         every: write the CSV/TensorBoard training scalars every this many steps.
         image_every: write a PNG panel (source / flow / depth / error) every this many steps (0 = off).
         checkpoint_every: write ``checkpoints/last.pt`` every this many steps (and always at the end).
+        keep_every: also keep the weights every this many steps as ``checkpoints/step_NNNNNNN.pt`` (an
+            ``FMD.save`` file, float16; 0 = off, the default), e.g. to average the last ones
+            (``fmnet.train.average_weights``).
         tensorboard: also write TensorBoard event files.
     """
 
     every: int = 10
     image_every: int = 500
     checkpoint_every: int = 200
+    keep_every: int = 0
     tensorboard: bool = True
 
 
@@ -446,7 +450,7 @@ def _check_values(cfg: TrainConfig) -> None:
          f"optim.photometric_weight / smoothness_weight must be >= 0, got {o.photometric_weight} / "
          f"{o.smoothness_weight}")
     need(o.pose_noise_rot_deg >= 0 and o.pose_noise_trans_deg >= 0, "optim.pose_noise_*_deg must be >= 0")
-    for name in ("every", "image_every", "checkpoint_every"):
+    for name in ("every", "image_every", "checkpoint_every", "keep_every"):
         need(getattr(cfg.log, name) >= 0, f"log.{name} must be >= 0, got {getattr(cfg.log, name)}")
     need(cfg.log.every >= 1, f"log.every must be >= 1, got {cfg.log.every}")
     need(len(cfg.stages) >= 1, "stages: at least one [[stages]] table is needed")

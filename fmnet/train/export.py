@@ -27,7 +27,7 @@ from fmnet.config import FMDConfig
 from fmnet.model import FMD, load_any_model  # noqa: F401  (load_any_model: re-exported, it lives with the model)
 from fmnet.train.checkpoint import latest_checkpoint, load_checkpoint
 
-__all__ = ["sha256_of", "load_any_model", "export_run"]
+__all__ = ["sha256_of", "load_any_model", "export_run", "average_weights"]
 
 
 def sha256_of(path: str | Path) -> str:
@@ -104,4 +104,61 @@ def export_run(run_dir: str | Path, dest: str | Path, command: str | None = None
         **copies,
     }
     dest.with_suffix(".json").write_text(json.dumps(record, indent=2, sort_keys=False) + "\n")
+    return dest
+
+
+def average_weights(paths: list[str | Path], dest: str | Path, command: str | None = None) -> Path:
+    """The uniform average of several weights of one network (checkpoint averaging), written as shippable weights.
+
+    Averaging the weights of the last checkpoints of a run (e.g. those ``log.keep_every`` keeps) smooths the
+    step-to-step noise of its last steps, as in Izmailov et al. 2018 (SWA) and fairseq's checkpoint averaging;
+    whether it helps a given run is measured, not assumed (docs/training.md). Floating tensors are averaged in
+    float64; integer buffers are taken from the last file.
+
+    Args:
+        paths: ``FMD.save`` files, training checkpoints or run folders (:func:`load_any_model`), of one
+            configuration; at least one.
+        dest: the ``.pt`` to write (float16), with a ``.json`` record beside it (the sources, their sha256, the
+            command).
+        command: the command line for the record (default: this process's ``sys.argv``).
+
+    Returns:
+        ``dest``.
+
+    Raises:
+        ValueError: no paths, or files of different configurations or parameter names.
+        FileNotFoundError: a path holds no weights.
+    """
+    if not paths:
+        raise ValueError("average_weights: give at least one weights file")
+    models = [load_any_model(p) for p in paths]
+    config = models[0].config.to_dict()
+    keys = list(models[0].state_dict())
+    for p, m in zip(paths[1:], models[1:]):
+        if m.config.to_dict() != config:
+            raise ValueError(f"average_weights: {p} holds another network configuration than {paths[0]}")
+        if list(m.state_dict()) != keys:
+            raise ValueError(f"average_weights: {p} has other parameter names than {paths[0]}")
+    states = [m.state_dict() for m in models]
+    avg = {}
+    for k in keys:
+        ref = states[-1][k]
+        if ref.is_floating_point():
+            avg[k] = (sum(s[k].double() for s in states) / len(states)).to(ref.dtype)
+        else:
+            avg[k] = ref.clone()
+    model = FMD(FMDConfig.from_dict(config))
+    model.load_state_dict(avg, strict=True)
+    dest = Path(dest)
+    sources = [{"path": str(p), "sha256": sha256_of(p) if Path(p).is_file() else None} for p in paths]
+    model.save(dest, extra={"source": "average", "averaged": [str(p) for p in paths]}, half=True)
+    os.chmod(dest, 0o644)
+    record = {
+        "weights": dest.name, "sha256": sha256_of(dest), "size_bytes": dest.stat().st_size, "dtype": "float16",
+        "source_checkpoint": "average", "averaged": sources,
+        "command": command if command is not None else " ".join(sys.argv),
+        "model_config": config, "parameters": sum(p.numel() for p in model.parameters()),
+        "exported_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
+    dest.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
     return dest

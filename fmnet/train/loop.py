@@ -562,6 +562,9 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, info: DistInfo, quiet: boo
             if (cfg.log.checkpoint_every and step % cfg.log.checkpoint_every == 0) or stage_end:
                 save_last(opt, sched, done=stage_end and stage_i == len(cfg.stages) - 1 and not out_of_budget)
                 logger.flush()
+            if info.is_main and cfg.log.keep_every and step % cfg.log.keep_every == 0:
+                bare.save(out / "checkpoints" / f"step_{step:07d}.pt", half=True,
+                          extra={"step": step, "stage": stage.name, "command": command})
             if out_of_budget:
                 break
         del loader

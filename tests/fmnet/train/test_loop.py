@@ -77,6 +77,21 @@ class TestTrain:
             train_cpu = [float(r["cpu_minutes"]) for r in csv.DictReader(fh)]
         assert train_cpu == sorted(train_cpu) and train_cpu[0] > 0, train_cpu
 
+    def test_keep_every_keeps_the_weights_of_those_steps(self, tmp_path, monkeypatch, one_thread):
+        patch_build_dataset(monkeypatch)
+        cfg = _cfg(log={"every": 1, "image_every": 0, "checkpoint_every": 3, "keep_every": 2,
+                        "tensorboard": False}, stages=[{"name": "flow", "steps": 4}])
+        train(cfg, tmp_path, quiet=True, command="fmd train (test)")
+        kept = sorted(p.name for p in (tmp_path / "checkpoints").glob("step_*.pt"))
+        assert kept == ["step_0000002.pt", "step_0000004.pt"], kept
+        from fmnet.checkpoint import read_checkpoint
+        from fmnet.model import load_any_model
+        last = load_checkpoint(tmp_path / "checkpoints" / "last.pt")["model"]
+        final = load_any_model(tmp_path / "checkpoints" / "step_0000004.pt").state_dict()
+        for k, v in last.items():  # float16 copies of the final weights
+            torch.testing.assert_close(final[k], v.float(), rtol=2e-3, atol=1e-4)
+        assert read_checkpoint(tmp_path / "checkpoints" / "step_0000002.pt")["extra"]["step"] == 2
+
     def test_existing_run_needs_resume(self, tmp_path, monkeypatch, one_thread):
         patch_build_dataset(monkeypatch)
         cfg = _cfg(stages=[{"name": "flow", "steps": 1}], val={"samples": 0})
