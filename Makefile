@@ -36,9 +36,10 @@ test: $(STAMP) chromium typecheck
 
 # the slow group alone: the tests of the one shared ONNX export (tests/fmnet/conftest.py), the CLI's own export,
 # the cost-volume memory profile, the viewer's headless-Chromium screenshot, the kill-and-resume training run, two
-# reconstruction runs and the one-pair overfit (each 5-20 s)
+# reconstruction runs and the one-pair overfit (each 5-20 s); --dist loadgroup: one worker takes the export's
+# tests (their xdist_group), the other the rest
 test-slow: $(STAMP) chromium
-	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m slow --durations=10
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m slow --durations=10
 
 # everything in one pytest call, the slow group beside the others
 test-all: $(STAMP) chromium typecheck

@@ -25,10 +25,13 @@ def pytest_collection_modifyitems(config, items):
     ``make test`` and ``make test-slow``), and come first (a stable sort, the same order on every worker): xdist's
     ``worksteal`` gives the first worker the front of the collection and steals from the back, so one worker
     exports and makes the onnxruntime session while the other runs other tests, instead of both waiting for it or
-    both making one."""
+    both making one. They are also one ``xdist_group``: ``make test-slow`` runs with ``--dist loadgroup``, so one
+    worker takes all of them (one export, one onnxruntime session) and the other worker the rest of the slow group,
+    instead of waiting for the first one's export."""
     for item in items:
         if ONNX_FIXTURE in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.slow)
+            item.add_marker(pytest.mark.xdist_group("onnx_export"))
     items.sort(key=lambda item: ONNX_FIXTURE not in getattr(item, "fixturenames", ()))
 
 
