@@ -1,0 +1,16 @@
+#!/bin/bash
+# Per-pair own-pose records (fmd) of a weights file on the held-out teacher pairs at the frames' own sizes (the sets
+# of bench/eval_candidate.sh), for a paired comparison of two files: bench/paired_compare.py.
+#
+# usage: bench/eval_paired.sh WEIGHTS TAG             -> out/paired/TAG/{7scenes,hololens,kitti,tum_xyz}.jsonl
+#        python bench/paired_compare.py TAG_A TAG_B
+set -e
+W=$1; TAG=$2; O=out/paired/$TAG; mkdir -p "$O"
+[ -n "$W" ] && [ -n "$TAG" ] || { echo "usage: $0 WEIGHTS TAG" >&2; exit 2; }
+FMD=${FMD:-.venv/bin/fmd}
+for SPEC in 7scenes:640x480 hololens:540x360 kitti:1241x376 tum_xyz:640x480; do
+  SET=${SPEC%%:*}; SIZE=${SPEC##*:}
+  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format teacher \
+    --data ../shared/data/real --option split=\"val\" --option "only=[\"$SET\"]" --option cache_dir=\"runs/teacher_cache\" \
+    --size $SIZE --bootstrap 0 --json $O/${SET}.json --samples $O/${SET}.jsonl
+done

@@ -1,0 +1,73 @@
+"""Paired comparison of two weights files over the same held-out pairs (``bench/eval_paired.sh`` records).
+
+Per set and over all pairs: on how many pairs B's error is lower than A's (rotation, translation, own-pose L1-rel),
+the two-sided sign test over the pairs where they differ, and the medians.
+
+Usage::
+
+    python bench/paired_compare.py TAG_A TAG_B        # out/paired/TAG_A and out/paired/TAG_B
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from math import comb
+
+SETS = ("7scenes", "hololens", "kitti", "tum_xyz")
+KEYS = ("rot_deg", "trans_deg", "l1_rel")
+
+
+def _load(tag: str, name: str) -> dict:
+    out = {}
+    with open(f"out/paired/{tag}/{name}.jsonl") as fh:
+        for line in fh:
+            r = json.loads(line)
+            if r["method"] == "fmd" and not r["failed"]:
+                out[r["sample"]] = r["values"]
+    return out
+
+
+def sign_test_p(k: int, n: int) -> float:
+    """Two-sided sign test: the probability of a split at least as uneven as ``k`` of ``n`` under p = 1/2."""
+    if n == 0:
+        return 1.0
+    m = min(k, n - k)
+    return min(1.0, 2 * sum(comb(n, i) for i in range(m + 1)) / 2 ** n)
+
+
+def main(argv=None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2:
+        print(__doc__)
+        return 2
+    a_tag, b_tag = args
+    tot = {k: [0, 0] for k in KEYS}
+    every = {k: ([], []) for k in KEYS}
+    for name in SETS:
+        a, b = _load(a_tag, name), _load(b_tag, name)
+        common = sorted(set(a) & set(b))
+        line = f"{name:9s} n={len(common):2d}"
+        for k in KEYS:
+            pairs = [(a[c][k][0], b[c][k][0]) for c in common if a[c].get(k) and b[c].get(k)]
+            if not pairs:
+                continue
+            lower = sum(y < x for x, y in pairs)
+            n = sum(y != x for x, y in pairs)
+            tot[k][0] += lower
+            tot[k][1] += n
+            every[k][0].extend(x for x, _ in pairs)
+            every[k][1].extend(y for _, y in pairs)
+            line += (f" | {k} {b_tag} lower {lower}/{n} median {statistics.median(x for x, _ in pairs):.3g} -> "
+                     f"{statistics.median(y for _, y in pairs):.3g}")
+        print(line)
+    for k, (lower, n) in tot.items():
+        if n:
+            print(f"all {k}: {b_tag} lower on {lower}/{n}, sign test p = {sign_test_p(lower, n):.3g}, median "
+                  f"{statistics.median(every[k][0]):.3g} -> {statistics.median(every[k][1]):.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
