@@ -14,7 +14,8 @@ from fmgeo import scale_intrinsics
 from fmnet.model import MIN_PARALLAX_DEG, parallax_validity
 from fmnet.photometric import MIN_OVERLAP, flow_overlap
 
-__all__ = ["source_validity", "image_detail_ratio", "MIN_VALID_FRACTION", "IDENTICAL_MEAN_ABS", "MIN_DETAIL_RATIO"]
+__all__ = ["source_validity", "image_detail_ratio", "MIN_VALID_FRACTION", "IDENTICAL_MEAN_ABS", "MIN_DETAIL_RATIO",
+           "MIN_MATCHED_FEATURES"]
 
 log = logging.getLogger("fmnet.pipeline")
 
@@ -25,6 +26,9 @@ IDENTICAL_MEAN_ABS = 0.5 / 255  # a target whose mean absolute difference to the
 # and a rendered room 0.12-0.43; 8x8 / 16x16 thumbnails of the same frames upscaled bilinearly 0.009-0.042.
 MIN_DETAIL_RATIO = 0.06
 OBSERVABILITY_MAX_SIDE = 1280  # larger images are area-downscaled for the feature-based observability check
+# A target whose flow fails the overlap check while at least this many SIFT matches agree on one rigid motion (the
+# observability check's RANSAC consensus) overlaps the source: the warning then blames the network's flow instead.
+MIN_MATCHED_FEATURES = 30
 
 
 def image_detail_ratio(image: torch.Tensor, factor: int = 4) -> float:
@@ -139,11 +143,20 @@ def source_validity(flows: torch.Tensor, K: torch.Tensor, T: torch.Tensor, names
         if not same and not overlapping:
             usable[i] = False
             frac = 0.0
-            warnings.append(f"{source} -> {name}: the images do not overlap: only {overlap:.0%} of the source's "
-                            f"textured pixels match the target warped by the flow (at least {MIN_OVERLAP:.0%} for "
-                            "two views of one scene): unrelated images, noise, a blank view, or a motion the network's "
-                            "flow does not follow; this target gives no depth and is left out of the depth's "
-                            "validity")
+            matched = obs.get("num_inliers") if obs.get("observable") is not None else None
+            if matched is not None and matched >= MIN_MATCHED_FEATURES:
+                # the features say the views overlap: what failed is the network's flow
+                warnings.append(f"{source} -> {name}: the network's flow does not follow the motion: only "
+                                f"{overlap:.0%} of the source's textured pixels match the target warped by the flow "
+                                f"(at least {MIN_OVERLAP:.0%} for two views of one scene), though {matched} features "
+                                "match between the views in one rigid motion; this target gives no depth from the "
+                                "network's flow and is left out of the depth's validity")
+            else:
+                warnings.append(f"{source} -> {name}: the images do not overlap: only {overlap:.0%} of the source's "
+                                f"textured pixels match the target warped by the flow (at least {MIN_OVERLAP:.0%} "
+                                "for two views of one scene): unrelated images, noise, a blank view, or a motion the "
+                                "network's flow does not follow; this target gives no depth and is left out of the "
+                                "depth's validity")
         if obs.get("observable") is False:
             usable[i] = False
             frac = 0.0

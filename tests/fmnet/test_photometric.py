@@ -161,6 +161,23 @@ class TestPipelineValidity:
         assert not bool(alone.any()) and info1["usable_parallax"] is False
 
 
+    def test_a_wrong_flow_between_matching_views_blames_the_flow(self, scenes):
+        """Where SIFT matches agree on one motion, the views overlap: a failed overlap check is the flow's fault."""
+        a, b = scenes
+        flows = b["flow"][:1]  # another scene's flow: it does not follow this pair's motion
+        T = a["T_tgt_src"][:1].double()
+        seen = {"observable": True, "rotation_inlier_ratio": 0.2, "num_matches": 400, "num_inliers": 250}
+        few = {"observable": True, "rotation_inlier_ratio": 0.2, "num_matches": 12, "num_inliers": 9}
+        for verdict, expected in ((seen, "the network's flow does not follow the motion"),
+                                  (few, "the images do not overlap")):
+            valid, info, warnings = source_validity(flows, a["K"].double(), T, ["t"], "src", a["source"],
+                                                    a["targets"][:1], observability=[verdict])
+            assert not info["per_target"][0]["overlapping"] and not bool(valid.any())
+            assert any(expected in w for w in warnings), warnings
+        assert any("250 features match" in w for w in source_validity(
+            flows, a["K"].double(), T, ["t"], "src", a["source"], a["targets"][:1], observability=[seen])[2])
+
+
 @pytest.mark.parametrize("shape,radius", [((2, 3, 40, 52), 3), ((1, 1, 5, 4), 3), ((1, 2, 9, 9), 1)])
 def test_box_mean_is_the_mean_of_the_pixels_inside_the_image(shape, radius):
     from fmnet.photometric import _box_mean
