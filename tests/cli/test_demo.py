@@ -78,9 +78,11 @@ class TestDemo:
 
     def test_missing_shipped_weights_message(self, monkeypatch, tmp_path, caplog):
         missing = tmp_path / "fmd_default.pt"
+        # fmnet's own name first: it resolves lazily from fmnet.model, so patched after fmnet.model it would record
+        # (and restore) the patched value, leaking the missing path into later tests of the same process
+        monkeypatch.setattr(fmnet, "DEFAULT_WEIGHTS", missing)
         monkeypatch.setattr(fmnet.model, "DEFAULT_WEIGHTS", missing)
         monkeypatch.setattr(fmnet.cli.demo, "DEFAULT_WEIGHTS", missing)
-        monkeypatch.setattr(fmnet, "DEFAULT_WEIGHTS", missing)
         with caplog.at_level(logging.ERROR):
             rc = main(["demo", "--out", str(tmp_path / "o"), "--no-classic", "--quiet"])
         assert rc == 2
