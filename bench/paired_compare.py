@@ -1,7 +1,8 @@
 """Paired comparison of two weights files over the same held-out pairs (``bench/eval_paired.sh`` records).
 
-Per set and over all pairs: on how many pairs B's error is lower than A's (rotation, translation, own-pose L1-rel),
-the two-sided sign test over the pairs where they differ, and the medians.
+Per set and over all real pairs: on how many pairs B's error is lower than A's (rotation, translation, own-pose
+L1-rel), the two-sided sign test over the pairs where they differ, and the medians; the generated held-out
+configuration on a line of its own (not in the "all" lines).
 
 Usage::
 
@@ -14,8 +15,10 @@ import json
 import statistics
 import sys
 from math import comb
+from pathlib import Path
 
-SETS = ("7scenes", "hololens", "kitti", "tum_xyz")
+SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, summed in the "all" lines
+EXTRA = ("heldout",)  # the generated held-out configuration, reported apart (where both folders have it)
 KEYS = ("rot_deg", "trans_deg", "l1_rel")
 
 
@@ -45,7 +48,9 @@ def main(argv=None) -> int:
     a_tag, b_tag = args
     tot = {k: [0, 0] for k in KEYS}
     every = {k: ([], []) for k in KEYS}
-    for name in SETS:
+    for name in SETS + EXTRA:
+        if name in EXTRA and not all(Path(f"out/paired/{t}/{name}.jsonl").is_file() for t in (a_tag, b_tag)):
+            continue
         a, b = _load(a_tag, name), _load(b_tag, name)
         common = sorted(set(a) & set(b))
         line = f"{name:9s} n={len(common):2d}"
@@ -55,6 +60,10 @@ def main(argv=None) -> int:
                 continue
             lower = sum(y < x for x, y in pairs)
             n = sum(y != x for x, y in pairs)
+            if name in EXTRA:
+                line += (f" | {k} {b_tag} lower {lower}/{n} (p = {sign_test_p(lower, n):.2g}) median "
+                         f"{statistics.median(x for x, _ in pairs):.3g} -> {statistics.median(y for _, y in pairs):.3g}")
+                continue
             tot[k][0] += lower
             tot[k][1] += n
             every[k][0].extend(x for x, _ in pairs)

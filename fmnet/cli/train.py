@@ -49,6 +49,8 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "train", help
                    "record + training-curve CSVs) instead of training")
     p.add_argument("--to", type=Path, default=None, help="destination of --export (default: RUN/export/fmd.pt; "
                    "the shipped weights are replaced only when named here)")
+    p.add_argument("--export-checkpoint", choices=("best", "last"), default="best",
+                   help="what --export writes: the best validation of the last stage (default) or the last weights")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
     p.set_defaults(func=run)
 
@@ -59,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     if args.export is not None:
         from fmnet.train.export import export_run
 
-        dest = export_run(args.export, args.to or Path(args.export) / "export" / "fmd.pt", command=command)
+        dest = export_run(args.export, args.to or Path(args.export) / "export" / "fmd.pt", command=command,
+                          checkpoint=args.export_checkpoint)
         record = json.loads(dest.with_suffix(".json").read_text())
         log.info("exported %s (%s, step %d of %d, sha256 %s)", dest, record["source_checkpoint"],
                  record["exported_step"], record["steps_total"], record["sha256"][:12])

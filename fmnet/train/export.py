@@ -39,20 +39,26 @@ def sha256_of(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def export_run(run_dir: str | Path, dest: str | Path, command: str | None = None) -> Path:
+def export_run(run_dir: str | Path, dest: str | Path, command: str | None = None, checkpoint: str = "best") -> Path:
     """Exports a run's final weights to ``dest`` (fp16) with its ``.json`` record and training-curve CSVs.
 
     Args:
         run_dir: the training run folder (``--out`` of ``fmd train``).
         dest: the ``.pt`` to write.
         command: the export command line for the record (default: this process's ``sys.argv``).
+        checkpoint: ``"best"`` (default): the best validation of the last stage (``best.pt``; the last weights
+            when no validation ran); ``"last"``: the last weights (``last.pt``), e.g. when the validation pairs
+            are the ones the export will be scored on, so that no checkpoint is chosen on them.
 
     Returns:
         ``dest``.
 
     Raises:
         FileNotFoundError: the run has no checkpoint.
+        ValueError: ``checkpoint`` is neither ``"best"`` nor ``"last"``.
     """
+    if checkpoint not in ("best", "last"):
+        raise ValueError(f"checkpoint must be 'best' or 'last', got {checkpoint!r}")
     run = Path(run_dir)
     last = latest_checkpoint(run)
     if last is None:
@@ -61,7 +67,7 @@ def export_run(run_dir: str | Path, dest: str | Path, command: str | None = None
     best_path = run / "checkpoints" / "best.pt"
     best = ckpt.get("best") or {}
     last_stage = len(ckpt["config"]["stages"]) - 1
-    use_best = best_path.is_file() and best.get("stage_index") == ckpt["stage_index"]
+    use_best = checkpoint == "best" and best_path.is_file() and best.get("stage_index") == ckpt["stage_index"]
     model = FMD(FMDConfig.from_dict(ckpt["model_config"]))
     if use_best:
         b = read_checkpoint(best_path)

@@ -52,6 +52,18 @@ class TestTrainCommand:
         sd = torch.load(dest, weights_only=True)["state_dict"]
         assert all(v.dtype == torch.float16 for v in sd.values() if v.is_floating_point()), "export is not fp16"
         FMD.load(dest)  # loads back (as float32)
+        # the last weights instead of the best validation: the record says which
+        last = tmp_path / "w" / "last.pt"
+        assert main(["train", "--export", str(out), "--to", str(last), "--export-checkpoint", "last", "--quiet"]) == 0
+        rec_last = json.loads(last.with_suffix(".json").read_text())
+        assert rec_last["source_checkpoint"] == "last" and rec_last["exported_step"] == 3
+        ck = torch.load(out / "checkpoints" / "last.pt", weights_only=True)["model"]
+        got = torch.load(last, weights_only=True)["state_dict"]
+        assert all(torch.equal(got[k], v.half()) for k, v in ck.items() if v.is_floating_point())
+        from fmnet.train import export_run
+
+        with pytest.raises(ValueError, match="'best' or 'last'"):
+            export_run(out, tmp_path / "w" / "x.pt", checkpoint="final")
         # without --to the export stays in the run folder: the shipped weights are never replaced unless named
         from fmnet.model import DEFAULT_WEIGHTS
 
