@@ -80,6 +80,14 @@ class FMDResult:
             selection (:func:`fmgeo.degeneracy_from_flow`) calls the flow a pure rotation. True for known poses.
         degeneracy: ``B`` lists of N kinds from :func:`fmgeo.degeneracy_from_flow` of the final flow and pose
             (``"rotation"``, ``"planar"`` or ``"none"``), for information.
+        rotation_ratio: ``(B, N)`` the same call's ``rotation_ratio``: the inliers of the best pure rotation over
+            those of the essential model, in the final flow (0 = the flow is far from any pure rotation). A
+            reliability signal for an estimated translation on real frames, larger = less to trust: with the
+            shipped weights on the held-out hand-held pairs, those under 0.03 had a median translation error of
+            6.1 deg against 24.3 for the others (rank correlation with the error 0.68), on the KITTI stretch
+            under 0.1 1.0 deg against 42.0 (0.81); not on the generated held-out scenes (0.25)
+            (``bench/rotation_ratio_reliability.py``). Not a selector (docs/experiments.md,
+            "Choosing the forward prior by the flow's rotation ratio").
     """
 
     depth: torch.Tensor
@@ -92,6 +100,7 @@ class FMDResult:
     overlap: torch.Tensor | None = None
     translation_observable: torch.Tensor | None = None
     degeneracy: list | None = None
+    rotation_ratio: torch.Tensor | None = None
 
 
 def _triangulate_targets(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
@@ -197,9 +206,9 @@ def triangulation_scale(depth: torch.Tensor, flows: torch.Tensor, K: torch.Tenso
 
 def _target_support(source: torch.Tensor, targets: torch.Tensor, flows: torch.Tensor, K: torch.Tensor,
                     R: torch.Tensor, t: torch.Tensor, pose_known: torch.Tensor | None
-                    ) -> tuple[torch.Tensor, torch.Tensor, list]:
-    """Whether the images support each target's flow and pose: ``overlap (B, N)``, ``observable (B, N)`` bool and
-    the kinds of :func:`fmgeo.degeneracy_from_flow` (see :class:`FMDResult`)."""
+                    ) -> tuple[torch.Tensor, torch.Tensor, list, torch.Tensor]:
+    """Whether the images support each target's flow and pose: ``overlap (B, N)``, ``observable (B, N)`` bool, the
+    kinds of :func:`fmgeo.degeneracy_from_flow` and its ``rotation_ratio (B, N)`` (see :class:`FMDResult`)."""
     B, N = flows.shape[:2]
     H, W = flows.shape[-2:]
     src = source.float()[:, None].expand(B, N, *source.shape[1:]).reshape(B * N, -1, H, W)
@@ -215,7 +224,8 @@ def _target_support(source: torch.Tensor, targets: torch.Tensor, flows: torch.Te
     if pose_known is not None:
         observable = observable | pose_known.reshape(-1).to(observable.device)
     kinds = [deg.kind[b * N:(b + 1) * N] for b in range(B)]
-    return overlap.reshape(B, N).to(flows.device), observable.reshape(B, N).to(flows.device), kinds
+    return (overlap.reshape(B, N).to(flows.device), observable.reshape(B, N).to(flows.device), kinds,
+            deg.rotation_ratio.reshape(B, N).to(device=flows.device, dtype=flows.dtype))
 
 
 def _check_bool(x: object, name: str, B: int, N: int) -> torch.Tensor:
@@ -466,7 +476,7 @@ class FMD(nn.Module):
         T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
         flows = padder.unpad(flow)
         tri = _triangulate_targets(flows, K, R, t, MIN_PARALLAX_DEG)  # one triangulation for both uses
-        overlap, observable, kinds = _target_support(source, targets, flows, K, R, t, pose_known)
+        overlap, observable, kinds, rot_ratio = _target_support(source, targets, flows, K, R, t, pose_known)
         usable = (overlap >= MIN_OVERLAP) & observable
         valid, parallax = parallax_validity(flows, K, R, t, usable if view_mask is None else view_mask & usable,
                                             triangulated=tri)
@@ -474,7 +484,8 @@ class FMD(nn.Module):
         if depth_scale == "triangulation":
             depth = depth * triangulation_scale(depth, flows, K, R, t, view_mask, triangulated=tri)[:, None, None, None]
         return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax,
-                         overlap=overlap, translation_observable=observable, degeneracy=kinds)
+                         overlap=overlap, translation_observable=observable, degeneracy=kinds,
+                         rotation_ratio=rot_ratio)
 
     def _predict_resized(self, size: tuple[int, int], source: torch.Tensor, targets: torch.Tensor,
                          K: torch.Tensor, T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
@@ -503,7 +514,7 @@ class FMD(nn.Module):
         parallax = grow(r.parallax_deg) if r.parallax_deg is not None else None
         return FMDResult(depth=grow(r.depth), R=r.R, t=r.t, flows=flows, T_tgt_src=r.T_tgt_src, valid=valid,
                          parallax_deg=parallax, overlap=r.overlap, translation_observable=r.translation_observable,
-                         degeneracy=r.degeneracy)
+                         degeneracy=r.degeneracy, rotation_ratio=r.rotation_ratio)
 
     def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:
         """Write a checkpoint (see :func:`fmnet.checkpoint.save_checkpoint`)."""

@@ -117,6 +117,10 @@ class TestPredictSaysWhen:
         res = model.predict(s["source"][None], tgt[None, None], s["K"][None])
         assert res.translation_observable.tolist() == [[False]], (res.translation_observable, res.degeneracy)
         assert not bool(res.valid.any()), f"{float(res.valid.float().mean()):.0%} of a pure rotation valid"
+        turn_ratio = float(res.rotation_ratio[0, 0])
+        moved = model.predict(s["source"][None], s["targets"][None, 1:], s["K"][None])
+        assert res.rotation_ratio.shape == (1, 1) and res.rotation_ratio.dtype == torch.float32
+        assert turn_ratio > 0.5 > float(moved.rotation_ratio[0, 0]), (turn_ratio, moved.rotation_ratio)
 
     def test_translating_pair_stays_valid(self, model, scene320):
         s = scene320
