@@ -409,6 +409,8 @@ def main() -> None:
     ap.add_argument("--size", default=None, help="network size WxH (default: the pipeline's)")
     ap.add_argument("--fuse-depth", default=None, help="depth that is fused (default: ReconstructOptions's)")
     ap.add_argument("--precision", default=None, help="the network's precision (default: ReconstructOptions's)")
+    ap.add_argument("--refine-intrinsics", action="store_true",
+                    help="the bundle adjustment also refines the focal lengths and principal point")
     ap.add_argument("--no-colmap", action="store_true")
     ap.add_argument("--colmap-only", action="store_true",
                     help="run COLMAP only, against the reconstructions kept under --out by an earlier run")
@@ -448,7 +450,8 @@ def main() -> None:
         opts = ReconstructOptions(intrinsics=spec["K"], poses=args.poses or DEFAULT_POSES, size=args.size,
                                   fuse_depth=args.fuse_depth or ReconstructOptions().fuse_depth, fusion=fusion,
                                   window=args.window or ReconstructOptions().window,
-                                  precision=args.precision or ReconstructOptions().precision)
+                                  precision=args.precision or ReconstructOptions().precision,
+                                  refine_intrinsics=args.refine_intrinsics)
         out = Path(args.out) / key if args.out else Path(tempfile.mkdtemp(prefix=f"fmd_bench_{key}_"))
         if args.refine_only:
             entry = refine_again(key, out, gt, args.window or ReconstructOptions().window, not args.no_depth_init,

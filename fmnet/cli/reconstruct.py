@@ -54,6 +54,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     p.add_argument("--window", type=int, default=ReconstructOptions().window,
                    help="previous keyframes each keyframe is matched with, while they overlap (default %(default)s)")
     p.add_argument("--no-refine", action="store_true", help="keep the chained poses (no bundle adjustment)")
+    p.add_argument("--refine-intrinsics", action="store_true",
+                   help="the bundle adjustment also refines the focal lengths and principal point (a camera whose "
+                        "intrinsics are not known well)")
     p.add_argument("--fuse-neighbours", type=int, default=fu.neighbours,
                    help=f"keyframes on each side a depth is checked against (default {fu.neighbours})")
     p.add_argument("--fuse-tol", type=float, default=fu.rel_tol,
@@ -89,7 +92,7 @@ def options_from_args(args: argparse.Namespace):
         intrinsics=args.intrinsics, colmap=args.colmap, glob=args.glob, weights=args.weights, size=args.size,
         device=args.device, precision=args.precision, poses=args.poses, baseline=args.baseline,
         known_poses=args.known_poses, keyframes=KeyframeConfig(min_parallax=args.min_parallax, max_gap=args.max_gap),
-        window=args.window, refine=not args.no_refine,
+        window=args.window, refine=not args.no_refine, refine_intrinsics=args.refine_intrinsics,
         fusion=FusionConfig(neighbours=args.fuse_neighbours, rel_tol=args.fuse_tol, min_consistent=args.fuse_views),
         fuse_depth=args.fuse_depth,
         sweep=SweepConfig(neighbours=args.sweep_neighbours, num_planes=args.sweep_planes, max_side=args.sweep_size),

@@ -106,6 +106,13 @@ class ReconstructOptions:
         window: each keyframe's SIFT features are matched with up to this many previous keyframes (the newest
             first, while they still overlap) for the bundle adjustment's tracks. ``--window``.
         refine: run the bundle adjustment (``--no-refine`` keeps the chained poses).
+        refine_intrinsics: the bundle adjustment also refines the focal lengths and the principal point (one camera
+            for all frames), for a camera whose intrinsics are not known well; the plane sweep, the fusion,
+            ``summary.json``'s ``K`` and the COLMAP model then use the refined ones (``K_given`` keeps the given;
+            the keyframes' own folders, written before, use the given). Off by default: measured on the shared
+            sequences it helps where the given camera is off and costs where it is not (docs/reconstruct.md,
+            "KITTI's drift is the sample's camera"); refined intrinsics that move by more than 20% are refused
+            (``summary.json``'s ``refinement.intrinsics_rejected``). ``--refine-intrinsics``.
         fusion: the depth-consistency filter of ``fused.ply`` (``--fuse-neighbours``, ``--fuse-tol``,
             ``--fuse-views``).
         fuse_depth: the depth that is fused: ``"sweep"`` (default: a plane sweep over the neighbouring keyframes
@@ -131,6 +138,7 @@ class ReconstructOptions:
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     window: int = 6
     refine: bool = True
+    refine_intrinsics: bool = False
     fusion: FusionConfig = field(default_factory=FusionConfig)
     fuse_depth: str = "sweep"
     sweep: SweepConfig = field(default_factory=SweepConfig)
@@ -158,6 +166,9 @@ class ReconstructOptions:
             raise ValueError(f"--fuse-depth must be one of {', '.join(FUSE_DEPTH_CHOICES)}, got {self.fuse_depth!r}")
         if self.window < 1:
             raise ValueError(f"--window must be at least 1, got {self.window}")
+        if self.refine_intrinsics and not self.refine:
+            raise ValueError("--refine-intrinsics needs the bundle adjustment (it is what refines them): drop "
+                             "--no-refine")
         if self.max_frames is not None and self.max_frames < 2:
             raise ValueError(f"--max-frames must be at least 2, got {self.max_frames}")
         if self.intrinsics is not None and self.colmap is not None:

@@ -160,6 +160,10 @@ class BundleAdjustmentResult:
         initial_reprojection_error: the same before it (with the chained poses).
         num_observations: observations kept; ``num_tracks``: tracks before the filters.
         ok: False when too few points were left to refine (the poses are then the chained ones).
+        K: ``(3, 3)`` the intrinsics after the refinement: the given ones, or with ``refine_intrinsics`` the focal
+            lengths and principal point the adjustment estimated (pixel centres at integers, like the input).
+        intrinsics_rejected: why refined intrinsics were not kept (they moved further than the motion can fix:
+            the adjustment then ran with the given ones), else None.
     """
 
     cam2world: np.ndarray
@@ -172,6 +176,8 @@ class BundleAdjustmentResult:
     num_observations: int
     num_tracks: int
     ok: bool
+    K: np.ndarray | None = None
+    intrinsics_rejected: str | None = None
 
 
 def _build(K, size, names, cam2world, keypoints, tracks, points, colors):
@@ -202,12 +208,12 @@ def _build(K, size, names, cam2world, keypoints, tracks, points, colors):
     return rec, ids
 
 
-def _adjust(rec, n_images: int, iterations: int, loss_scale: float) -> None:
+def _adjust(rec, n_images: int, iterations: int, loss_scale: float, intrinsics: bool = False) -> None:
     import pycolmap
 
     opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_focal_length = False
-    opts.refine_principal_point = False
+    opts.refine_focal_length = bool(intrinsics)
+    opts.refine_principal_point = bool(intrinsics)
     opts.refine_extra_params = False
     opts.print_summary = False
     opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
@@ -218,10 +224,29 @@ def _adjust(rec, n_images: int, iterations: int, loss_scale: float) -> None:
     for i in range(1, n_images + 1):
         if rec.image(i).num_points3D > 0:
             config.add_image(i)
-    config.set_constant_cam_intrinsics(1)
+    if not intrinsics:
+        config.set_constant_cam_intrinsics(1)
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     pycolmap.create_default_bundle_adjuster(opts, config, rec).solve()
     rec.update_point_3d_errors()
+
+
+def _intrinsics(rec) -> np.ndarray:
+    fx, fy, cx, cy = (float(v) for v in rec.camera(1).params)
+    return np.array([[fx, 0.0, cx - 0.5], [0.0, fy, cy - 0.5], [0.0, 0.0, 1.0]])
+
+
+def _intrinsics_change(K: np.ndarray, K_new: np.ndarray, size: tuple[int, int], limit: float) -> str | None:
+    """Why ``K_new`` is too far from ``K`` to keep (None where it is not)."""
+    if not np.isfinite(K_new).all():
+        return "not finite"
+    for i, name in ((0, "fx"), (1, "fy")):
+        if not K_new[i, i] > 0 or abs(K_new[i, i] / K[i, i] - 1.0) > limit:
+            return f"{name} {K[i, i]:.1f} -> {K_new[i, i]:.1f}, more than {limit:.0%}"
+    for i, name, side in ((0, "cx", size[0]), (1, "cy", size[1])):
+        if abs(K_new[i, 2] - K[i, 2]) > limit * side:
+            return f"{name} {K[i, 2]:.1f} -> {K_new[i, 2]:.1f}, more than {limit:.0%} of the image"
+    return None
 
 
 def _poses(rec, n: int, fallback: np.ndarray) -> np.ndarray:
@@ -306,7 +331,8 @@ def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2wo
                   keypoints: list[np.ndarray], tracks: list[np.ndarray], colors: list[np.ndarray] | None = None,
                   max_error: float = 3.0, init_max_error: float = 20.0, min_angle_deg: float = 1.0,
                   iterations: int = 50, min_points: int = 30,
-                  keypoint_depths: list[np.ndarray | None] | None = None) -> BundleAdjustmentResult:
+                  keypoint_depths: list[np.ndarray | None] | None = None,
+                  refine_intrinsics: bool = False, max_intrinsics_change: float = 0.2) -> BundleAdjustmentResult:
     """Triangulate the tracks with the chained poses and refine poses and points together (pycolmap).
 
     With ``keypoint_depths`` (the keyframes' depth at their keypoints) a first round starts from points
@@ -332,6 +358,14 @@ def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2wo
         keypoint_depths: per keyframe ``(n_i,)`` z-depth at its keypoints in ``cam2world``'s units (0 or
             non-finite = none), or None for a keyframe without; None = the tracks are triangulated with
             ``cam2world`` only.
+        refine_intrinsics: also refine the focal lengths and the principal point (one camera for all keyframes)
+            in the adjustments after the first round, for intrinsics that are not known well. Measured in
+            docs/reconstruct.md ("KITTI's drift is the sample's camera"): better where the given camera is off
+            (KITTI's sample, ATE 0.396 -> 0.058 m), worse where it is not (7-Scenes 0.054 -> 0.062).
+        max_intrinsics_change: refined intrinsics whose focal lengths move by more than this share of the given
+            ones, or whose principal point moves by more than this share of the image size, are not kept (a
+            motion that does not fix them, e.g. a camera translating without turning: the focal length then
+            trades against the depth); the adjustment runs again with the given camera and the result says why.
 
     Returns:
         :class:`BundleAdjustmentResult`.
@@ -388,19 +422,35 @@ def bundle_adjust(K: np.ndarray, size: tuple[int, int], names: list[str], cam2wo
                         np.array(cols, np.uint8).reshape(-1, 3))
         return BundleAdjustmentResult(cam2world, np.array(pts).reshape(-1, 3), np.array(cols, np.uint8).reshape(-1, 3),
                                       good, rec, float(rec.compute_mean_reprojection_error()) if good else init_err,
-                                      init_err, int(sum(len(t) for t in good)), len(tracks), False)
-    rec, ids = _build(K, size, names, cam2world, keypoints, good, np.array(pts), np.array(cols, np.uint8))
-    _adjust(rec, n, iterations, loss_scale=1.0)
-    # drop the observations still off by more than max_error, the points left with fewer than 2, and refine again
-    for pid in list(rec.point3D_ids()):
-        p = rec.point3D(pid)
-        if p.error > max_error:
-            rec.delete_point3D(pid)
-    _adjust(rec, n, iterations, loss_scale=1.0)
+                                      init_err, int(sum(len(t) for t in good)), len(tracks), False, K.copy())
+    def rounds(intrinsics: bool):
+        rec, ids = _build(K, size, names, cam2world, keypoints, good, np.array(pts), np.array(cols, np.uint8))
+        _adjust(rec, n, iterations, loss_scale=1.0, intrinsics=intrinsics)
+        # drop the observations still off by more than max_error, the points left with fewer than 2, refine again
+        for pid in list(rec.point3D_ids()):
+            if rec.point3D(pid).error > max_error:
+                rec.delete_point3D(pid)
+        _adjust(rec, n, iterations, loss_scale=1.0, intrinsics=intrinsics)
+        for pid in list(rec.point3D_ids()):  # a point that diverged in the last round (far away, few rays) goes
+            p = rec.point3D(pid)
+            if not np.isfinite(p.error) or p.error > max_error or not np.isfinite(p.xyz).all():
+                rec.delete_point3D(pid)
+        return rec, ids
+
+    note = None
+    if refine_intrinsics:
+        rec, ids = rounds(True)
+        note = _intrinsics_change(K, _intrinsics(rec), size, max_intrinsics_change)
+        if note is not None:
+            log.warning("bundle adjustment: the refined intrinsics are not kept (%s: the motion does not fix "
+                        "them); adjusting with the given ones", note)
+            rec, ids = rounds(False)
+    else:
+        rec, ids = rounds(False)
     refined = _poses(rec, n, cam2world)
     kept = set(rec.point3D_ids())
     sel = [j for j, pid in enumerate(ids) if pid in kept]
     points = np.array([rec.point3D(ids[j]).xyz for j in sel]).reshape(-1, 3)
     return BundleAdjustmentResult(refined, points, np.array(cols, np.uint8)[sel].reshape(-1, 3), [good[j] for j in sel],
                                   rec, float(rec.compute_mean_reprojection_error()), init_err,
-                                  int(rec.compute_num_observations()), len(tracks), True)
+                                  int(rec.compute_num_observations()), len(tracks), True, _intrinsics(rec), note)

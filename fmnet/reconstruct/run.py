@@ -320,7 +320,8 @@ class _Run:
         min_points = 30 if enabled else 10 ** 9
         ba = bundle_adjust(self.K, self.size, names, chained, self.tracks.keypoints[: len(kfs)], tracks,
                            self.tracks.colors[: len(kfs)], min_points=min_points,
-                           keypoint_depths=[k.keypoint_depth for k in kfs]) if len(kfs) >= 2 else None
+                           keypoint_depths=[k.keypoint_depth for k in kfs],
+                           refine_intrinsics=self.options.refine_intrinsics) if len(kfs) >= 2 else None
         self.timing["refine_s"] = time.perf_counter() - t0
         return chained, ba
 
@@ -463,6 +464,13 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
         raise ValueError("no keyframe pair could be posed")
     chained, ba = run.refine(enabled=options.refine and not interrupted)
     refined = ba.cam2world if (ba is not None and ba.ok) else chained
+    K_given = run.K.copy()
+    if options.refine_intrinsics and ba is not None and ba.ok and ba.intrinsics_rejected is None:
+        # the sweep, the fusion and the files use them
+        run.K = np.asarray(ba.K, dtype=np.float64)
+        log.info("intrinsics refined by the bundle adjustment: fx %.2f fy %.2f cx %.2f cy %.2f (given %.2f %.2f "
+                 "%.2f %.2f)", run.K[0, 0], run.K[1, 1], run.K[0, 2], run.K[1, 2], K_given[0, 0], K_given[1, 1],
+                 K_given[0, 2], K_given[1, 2])
     sim = run.normalise(refined, ba)
     final = _apply(sim, refined)
     chained_n = _apply(run.normalise(chained, None), chained)
@@ -527,8 +535,12 @@ def reconstruct(frames: str | os.PathLike | Sequence[str | os.PathLike], out: st
                   "the first keyframe pair's distance = 1"),
         "image_size": list(run.size),
         "K": run.K.tolist(),
+        "K_given": K_given.tolist(),
         "refinement": {
             "bundle_adjustment": bool(ba is not None and ba.ok),
+            "intrinsics_refined": bool(options.refine_intrinsics and ba is not None and ba.ok
+                                       and ba.intrinsics_rejected is None),
+            "intrinsics_rejected": ba.intrinsics_rejected if ba is not None else None,
             "mean_reprojection_error_px": mre,
             "initial_reprojection_error_px": float(ba.initial_reprojection_error) if ba is not None else None,
             "num_points": int(len(ba.points)) if ba is not None else 0,

@@ -155,3 +155,68 @@ def test_track_builder_stops_at_the_first_keyframe_that_no_longer_overlaps(seque
     assert tb.pair_inliers[(1, 2)] == 0
     assert (0, 2) not in tb.pair_inliers  # not matched: keyframe 1 ended the overlap
     assert all(0 not in t[:, 0] or 2 not in t[:, 0] for t in tb.tracks())
+
+
+def _orbit_scene(n=8, m=600, seed=3):
+    """Cameras on an arc looking at a box of points (yaw -20..20 deg, pitch +-6 deg): rotations that fix a focal
+    length, which a translating camera alone does not."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    X = rng.uniform([-1.5, -1.2, -1.5], [1.5, 1.2, 1.5], (m, 3)) + [0, 0, 6.0]
+    c2w = np.tile(np.eye(4), (n, 1, 1))
+    for i, (yaw, pitch) in enumerate(zip(np.linspace(-20, 20, n), 6 * np.sin(np.arange(n)))):
+        a, b = np.radians(yaw), np.radians(pitch)
+        Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+        R = Ry @ Rx
+        c2w[i, :3, :3] = R
+        c2w[i, :3, 3] = np.array([0, 0, 6.0]) - 6.0 * R[:, 2]  # looking at the box's centre from 6 m
+    kps = []
+    for T in c2w:
+        w2c = np.linalg.inv(T)
+        p = (X @ w2c[:3, :3].T + w2c[:3, 3]) @ K.T
+        kps.append(p[:, :2] / p[:, 2:] + rng.normal(0, 0.3, (m, 2)))
+    tracks = [np.stack([np.arange(n), np.full(n, j)], 1) for j in range(m)]
+    return K, X, c2w, kps, tracks
+
+
+def test_bundle_adjustment_refines_intrinsics_that_are_off():
+    """A camera whose focal length is given 6% short and principal point 4 px off: with refine_intrinsics the
+    adjustment recovers both and fits better; with the camera held fixed it keeps the wrong one."""
+    K, X, c2w, kps, tracks = _orbit_scene()
+    K_off = K.copy()
+    K_off[0, 0] *= 0.94
+    K_off[1, 1] *= 0.94
+    K_off[0, 2] += 4.0
+    names = [f"{i}.png" for i in range(len(c2w))]
+    fixed = bundle_adjust(K_off, (160, 120), names, c2w, kps, tracks)
+    free = bundle_adjust(K_off, (160, 120), names, c2w, kps, tracks, refine_intrinsics=True)
+    assert fixed.ok and free.ok
+    np.testing.assert_array_equal(fixed.K, K_off)
+    assert abs(free.K[0, 0] - K[0, 0]) < 0.25 * abs(K_off[0, 0] - K[0, 0]), free.K
+    assert abs(free.K[0, 2] - K[0, 2]) < 0.5 * abs(K_off[0, 2] - K[0, 2]), free.K
+    assert free.mean_reprojection_error < fixed.mean_reprojection_error
+    # the model's camera is the refined one, and every kept point's error is finite
+    fx, fy, cx, cy = free.reconstruction.camera(1).params
+    assert (fx, cx - 0.5) == pytest.approx((free.K[0, 0], free.K[0, 2]))
+    assert all(np.isfinite(free.reconstruction.point3D(p).error) for p in free.reconstruction.point3D_ids())
+    assert free.intrinsics_rejected is None and fixed.intrinsics_rejected is None
+
+
+def test_refined_intrinsics_that_move_too_far_are_refused():
+    """A camera translating sideways without turning does not fix its focal length: the refined one is refused
+    unless the limit allows it, and the poses then come from the given camera."""
+    K, X, c2w, kps, tracks = _scene(n=5, m=300, seed=2)
+    names = [f"{i}.png" for i in range(5)]
+    free = bundle_adjust(K, (160, 120), names, c2w, kps, tracks, refine_intrinsics=True, max_intrinsics_change=1e-6)
+    fixed = bundle_adjust(K, (160, 120), names, c2w, kps, tracks)
+    assert free.ok and free.intrinsics_rejected is not None and "more than" in free.intrinsics_rejected
+    np.testing.assert_array_equal(free.K, K)
+    np.testing.assert_allclose(free.cam2world, fixed.cam2world, atol=1e-9)
+
+
+def test_refine_intrinsics_needs_the_adjustment():
+    from fmnet.reconstruct import ReconstructOptions
+
+    with pytest.raises(ValueError, match="needs the bundle adjustment"):
+        ReconstructOptions(refine=False, refine_intrinsics=True)

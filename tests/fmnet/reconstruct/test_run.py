@@ -218,3 +218,21 @@ def test_motion_prior_reaches_the_pairs(sequence):
     run = _Run(list(paths[:2]), None, _options(K).replace(motion_prior="forward"), None, False)
     assert run.pipe_options.motion_prior == "forward"
     assert _Run(list(paths[:2]), None, _options(K), None, False).pipe_options.motion_prior is None
+
+
+def test_refine_intrinsics_that_the_motion_does_not_fix_are_not_kept(sequence, tmp_path):
+    """Three keyframes of a camera that translates without turning do not fix a focal length (it trades against
+    the depth): the refined camera is refused, the given one is used and written, and the summary says why."""
+    paths, K, c2w, _ = sequence
+    reconstruct([paths[0], *paths[1:3]], out=tmp_path / "out", options=_options(K, refine_intrinsics=True))
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    ref = summary["refinement"]
+    assert ref["bundle_adjustment"] and ref["intrinsics_refined"] is False
+    assert "fx" in ref["intrinsics_rejected"] or "fy" in ref["intrinsics_rejected"], ref["intrinsics_rejected"]
+    np.testing.assert_allclose(summary["K"], summary["K_given"])
+    cam = pycolmap.Reconstruction(str(tmp_path / "out" / "colmap")).camera(1)
+    K_given = np.array(summary["K_given"])
+    np.testing.assert_allclose(np.array(cam.params) - [0, 0, 0.5, 0.5],
+                               [K_given[0, 0], K_given[1, 1], K_given[0, 2], K_given[1, 2]], rtol=1e-9)
+    e = evaluate_trajectory(tmp_path / "out" / "trajectory.txt", (np.arange(6.0), c2w))
+    assert e.ate_rmse < 0.05 * e.gt_path_length
