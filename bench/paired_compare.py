@@ -14,8 +14,9 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-from math import comb
 from pathlib import Path
+
+from fmnet.stats import sign_test_p
 
 SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, summed in the "all" lines
 EXTRA = ("heldout",)  # the generated held-out configuration, reported apart (where both folders have it)
@@ -30,14 +31,6 @@ def _load(tag: str, name: str) -> dict:
             if r["method"] == "fmd" and not r["failed"]:
                 out[r["sample"]] = r["values"]
     return out
-
-
-def sign_test_p(k: int, n: int) -> float:
-    """Two-sided sign test: the probability of a split at least as uneven as ``k`` of ``n`` under p = 1/2."""
-    if n == 0:
-        return 1.0
-    m = min(k, n - k)
-    return min(1.0, 2 * sum(comb(n, i) for i in range(m + 1)) / 2 ** n)
 
 
 def main(argv=None) -> int:

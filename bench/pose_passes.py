@@ -10,6 +10,7 @@ L1-rel with the network's own pose, the flow EPE, and seconds per sample.
 Command (one thread)::
 
     python bench/pose_passes.py --weights fmnet/weights/fmd_default.pt --passes 1,2,3
+    python bench/pose_passes.py --passes 1,2,3 --size own --sets 7scenes,hololens,kitti,tum_xyz,heldout
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ SETS = {
     "7scenes": ("7scenes", "7scenes_redkitchen", {"gap": 2}, {"gap": 2, "stride": 2}, None),
     "hololens": ("folder", "hololens_dvmvs", {"gap": 2}, {"gap": 2, "stride": 2}, None),
     "kitti320": ("kitti", "kitti_odometry_stretch", {"gap": 1, "camera": 0}, {"gap": 2, "camera": 0}, "320x96"),
+    "kitti": ("kitti", "kitti_odometry_stretch", {"gap": 1, "camera": 0}, {"gap": 2, "camera": 0}, None),
     "tum_xyz": ("tum", "tum_fr1_xyz_pairs", None, None, None),
 }
 
@@ -46,6 +48,17 @@ def _dataset(name: str, data: Path, cache: Path, size: tuple[int, int]):
         src["size"] = src_size
     return make_dataset("teacher", data, num_views=2, size=size, sources=[src], split="val", cache_dir=cache,
                         progress=False)
+
+
+OWN_SIZES = {"7scenes": (640, 480), "hololens": (540, 360), "kitti": (1241, 376), "tum_xyz": (640, 480),
+             "heldout": (320, 256)}
+
+
+def _size(spec: str, name: str) -> tuple[int, int]:
+    if spec == "own":
+        return OWN_SIZES[name]
+    w, h = (int(v) for v in spec.lower().split("x"))
+    return w, h
 
 
 def _fmt(fig: dict | None) -> str:
@@ -66,6 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sets", default="7scenes,hololens,kitti320,tum_xyz,heldout")
     ap.add_argument("--data", type=Path, default=Path("../shared/data/real"))
     ap.add_argument("--cache", type=Path, default=Path("runs/teacher_cache"), help="teacher cache (split records)")
+    ap.add_argument("--size", default="192x160",
+                    help="WxH of every set, or 'own': each set at its frames' own size (7-Scenes, TUM 640x480, "
+                         "HoloLens 540x360, KITTI 1241x376, generated 320x256), which predict shrinks to its working "
+                         "size")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -78,17 +95,46 @@ def main(argv: list[str] | None = None) -> int:
         m = FMD(cfg)
         m.load_state_dict(base.state_dict(), strict=True)
         methods[f"passes={k}"] = FMDMethod(m.eval())
+    paired: dict = {}
     print("| set | passes | rot (deg) | trans (deg) | L1-rel own pose | EPE (px) | s/sample | samples |")
     print("|---|---|---|---|---|---|---|---|")
     for name in args.sets.split(","):
-        ds = _dataset(name, args.data, args.cache, (192, 160))
-        res = evaluate(methods, ds, progress=not args.quiet, desc=name)
+        ds = _dataset(name, args.data, args.cache, _size(args.size, name))
+        recs: list[dict] = []
+        res = evaluate(methods, ds, progress=not args.quiet, desc=name, records=recs)
+        for r in recs:
+            paired.setdefault((r["method"], name, r["index"]), r)
         for meth, by_views in res.items():
             e = by_views["2"]
             print(f"| {name} | {meth.split('=')[1]} | {_fmt(e.get('rot_deg'))} | {_fmt(e.get('trans_deg'))} | "
                   f"{_mean(e.get('l1_rel'))} | {_mean(e.get('epe'))} | {e.get('seconds_per_sample') or 0:.2f} | "
                   f"{e['samples']} |", flush=True)
+    _paired_table(paired, list(methods), args.sets.split(","))
     return 0
+
+
+def _first(record: dict, key: str) -> float | None:
+    v = None if record.get("failed") else record.get("values", {}).get(key)
+    return float(v[0]) if v else None
+
+
+def _paired_table(paired: dict, methods: list[str], sets: list[str]) -> None:
+    """Per pair against the first method: on how many pairs each other method's error is lower (sign test)."""
+    from fmnet.stats import sign_test_p
+
+    print("\n| against " + methods[0] + " | set(s) | rot lower | trans lower |")
+    print("|---|---|---|---|")
+    for m in methods[1:]:
+        for group in [[s] for s in sets] + [[s for s in sets if s != "heldout"]]:
+            counts = {}
+            for key in ("rot_deg", "trans_deg"):
+                pairs = [(_first(paired[(methods[0], s, i)], key), _first(r, key)) for (mm, s, i), r in paired.items()
+                         if mm == m and s in group and (methods[0], s, i) in paired]
+                pairs = [(a, b) for a, b in pairs if a is not None and b is not None and a != b]
+                lower = sum(b < a for a, b in pairs)
+                counts[key] = f"{lower}/{len(pairs)} (p = {sign_test_p(lower, len(pairs)):.2g})"
+            label = group[0] if len(group) == 1 else "real (" + ", ".join(group) + ")"
+            print(f"| {m} | {label} | {counts['rot_deg']} | {counts['trans_deg']} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-__all__ = ["RESAMPLES", "SEED", "CONFIDENCE", "MIN_SAMPLES", "bootstrap_interval", "depth_completeness", "fill_nearest",
+__all__ = ["RESAMPLES", "SEED", "CONFIDENCE", "MIN_SAMPLES", "bootstrap_interval", "sign_test_p", "depth_completeness", "fill_nearest",
            "intervals_overlap"]
 
 log = logging.getLogger(__name__)
@@ -143,3 +143,14 @@ def intervals_overlap(a: Sequence[float] | None, b: Sequence[float] | None) -> b
     if a is None or b is None:
         return None
     return bool(a[0] <= b[1] and b[0] <= a[1])
+
+
+def sign_test_p(k: int, n: int) -> float:
+    """Two-sided sign test: the probability of a split at least as uneven as ``k`` of ``n`` under p = 1/2 (paired
+    comparisons: on how many of ``n`` pairs one method's error is the lower); 1 for ``n = 0``."""
+    if n < 0 or not 0 <= k <= n:
+        raise ValueError(f"sign_test_p: need 0 <= k <= n, got k={k}, n={n}")
+    if n == 0:
+        return 1.0
+    m = min(k, n - k)
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(m + 1)) / 2 ** n)

@@ -131,3 +131,14 @@ def test_intervals_overlap():
     assert intervals_overlap([0, 1], [1.5, 2]) is False
     assert intervals_overlap([2, 3], [0, 1]) is False
     assert intervals_overlap(None, [0, 1]) is None
+
+
+def test_sign_test_p():
+    from fmnet.stats import sign_test_p
+
+    assert sign_test_p(0, 5) == pytest.approx(2 / 32)
+    assert sign_test_p(5, 5) == pytest.approx(2 / 32)
+    assert sign_test_p(29, 44) == pytest.approx(0.0488, abs=5e-4)  # the figure docs/results.md quotes
+    assert sign_test_p(22, 44) == 1.0 and sign_test_p(0, 0) == 1.0
+    with pytest.raises(ValueError, match="0 <= k <= n"):
+        sign_test_p(6, 5)
