@@ -409,6 +409,8 @@ def main() -> None:
     ap.add_argument("--size", default=None, help="network size WxH (default: the pipeline's)")
     ap.add_argument("--fuse-depth", default=None, help="depth that is fused (default: ReconstructOptions's)")
     ap.add_argument("--precision", default=None, help="the network's precision (default: ReconstructOptions's)")
+    ap.add_argument("--keyframe-files", default="all", choices=("all", "depth"),
+                    help="what each keyframe's folder holds (ReconstructOptions.keyframe_files)")
     ap.add_argument("--refine-intrinsics", action="store_true",
                     help="the bundle adjustment also refines the focal lengths and principal point")
     ap.add_argument("--no-colmap", action="store_true")
@@ -451,7 +453,7 @@ def main() -> None:
                                   fuse_depth=args.fuse_depth or ReconstructOptions().fuse_depth, fusion=fusion,
                                   window=args.window or ReconstructOptions().window,
                                   precision=args.precision or ReconstructOptions().precision,
-                                  refine_intrinsics=args.refine_intrinsics)
+                                  refine_intrinsics=args.refine_intrinsics, keyframe_files=args.keyframe_files)
         out = Path(args.out) / key if args.out else Path(tempfile.mkdtemp(prefix=f"fmd_bench_{key}_"))
         if args.refine_only:
             entry = refine_again(key, out, gt, args.window or ReconstructOptions().window, not args.no_depth_init,

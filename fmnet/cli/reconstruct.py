@@ -23,7 +23,8 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     """Registers ``fmd reconstruct``."""
     from fmnet.reconstruct.fuse import FusionConfig
     from fmnet.reconstruct.keyframes import KeyframeConfig
-    from fmnet.reconstruct.options import DEFAULT_POSES, FUSE_DEPTH_CHOICES, POSE_CHOICES, ReconstructOptions
+    from fmnet.reconstruct.options import (DEFAULT_POSES, FUSE_DEPTH_CHOICES, KEYFRAME_FILES, POSE_CHOICES,
+                                           ReconstructOptions)
     from fmnet.reconstruct.sweep import SweepConfig
 
     kf, fu, sw = KeyframeConfig(), FusionConfig(), SweepConfig()
@@ -54,6 +55,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     p.add_argument("--window", type=int, default=ReconstructOptions().window,
                    help="previous keyframes each keyframe is matched with, while they overlap (default %(default)s)")
     p.add_argument("--no-refine", action="store_true", help="keep the chained poses (no bundle adjustment)")
+    p.add_argument("--keyframe-files", choices=KEYFRAME_FILES, default=ReconstructOptions().keyframe_files,
+                   help="what each keyframe's folder holds: all (what fmd infer writes) or depth (depth, poses, "
+                        "summary.json: about a tenth of the disk) (default %(default)s)")
     p.add_argument("--refine-intrinsics", action="store_true",
                    help="the bundle adjustment also refines the focal lengths and principal point (a camera whose "
                         "intrinsics are not known well)")
@@ -93,6 +97,7 @@ def options_from_args(args: argparse.Namespace):
         device=args.device, precision=args.precision, poses=args.poses, baseline=args.baseline,
         known_poses=args.known_poses, keyframes=KeyframeConfig(min_parallax=args.min_parallax, max_gap=args.max_gap),
         window=args.window, refine=not args.no_refine, refine_intrinsics=args.refine_intrinsics,
+        keyframe_files=args.keyframe_files,
         fusion=FusionConfig(neighbours=args.fuse_neighbours, rel_tol=args.fuse_tol, min_consistent=args.fuse_views),
         fuse_depth=args.fuse_depth,
         sweep=SweepConfig(neighbours=args.sweep_neighbours, num_planes=args.sweep_planes, max_side=args.sweep_size),

@@ -284,11 +284,16 @@ def _colmap_points(d: np.ndarray, valid: np.ndarray, K: np.ndarray, src: np.ndar
     return points[keep], colors[keep], [o[keep] for o in obs]
 
 
+#: what :func:`write_prediction` can write: everything, or the depth and poses only
+WRITE_FILES = ("all", "depth")
+
+
 def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, targets=None,
                      source_name: str = "source.png", target_names: Sequence[str] | None = None,
                      unit: str = "unit-length translation", depth_gt=None, valid=None,
                      summary: dict | None = None, atomic: bool = True, colmap_points: int = 20000,
-                     extra: Callable[[Path], None] | None = None) -> dict[str, Path | list[Path]]:
+                     extra: Callable[[Path], None] | None = None, files: str = "all"
+                     ) -> dict[str, Path | list[Path]]:
     """Write the depth, flows, poses, point cloud and pictures of one source, then ``summary.json``.
 
     Args:
@@ -310,12 +315,17 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
             each observed in the source and in each target where the flow lands inside it within 2 pixels of the
             point's projection with the written pose (points seen by fewer than two views are left out); 0 = none.
         extra: called with the (temporary) folder before ``summary.json`` is written, to add more files.
+        files: ``"all"`` (default): everything above; ``"depth"``: only ``depth.npy``, ``intrinsics.txt``, the poses
+            (``poses.txt``, ``poses_tum.txt``) and ``summary.json`` (about a tenth of the bytes and the time: for
+            many sources, e.g. the keyframes of ``fmd reconstruct --keyframe-files depth``).
 
     Returns:
         Dict from the kinds above (``"depth_npy"``, ``"depth_pfm"``, ``"depth_png16"``, ``"depth_color"``,
         ``"flo"`` and ``"flow_png"`` (lists), ``"poses"``, ``"tum"``, ``"colmap"``, ``"ply"``, ``"summary"``,
         ``"summary_json"``, ``"source"``, ``"targets"``, ``"intrinsics"``) to paths (in ``folder``).
     """
+    if files not in WRITE_FILES:
+        raise ValueError(f"files must be one of {', '.join(WRITE_FILES)}, got {files!r}")
     folder = Path(folder)
     src = image_from_tensor(source) if hasattr(source, "detach") else np.asarray(source)
     H, W = src.shape[:2]
@@ -341,16 +351,23 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
         raise ValueError(f"target_names has {len(names)} entries for {fl.shape[0]} flows")
     tags = [target_tag(i + 1, n) for i, n in enumerate(names)]
 
-    def write_all(tmp: Path) -> dict[str, Path | list[Path]]:
-        out: dict[str, Path | list[Path]] = {}
-        out["source"] = write_image(tmp / "source.png", src)
-        if targets is not None:
-            out["targets"] = [write_image(tmp / f"target_{tag}.png", image_from_tensor(img))
-                              for tag, img in zip(tags, targets)]
+    def write_core(tmp: Path, out: dict) -> None:  # what every result folder holds
         np.savetxt(tmp / "intrinsics.txt", Kn, fmt="%.9g",
                    header=f"K (3x3) of the {W}x{H} images in this folder; pixel centres at integer coordinates")
         out["intrinsics"] = tmp / "intrinsics.txt"
         out["depth_npy"] = write_depth_npy(tmp / "depth.npy", d)
+        out["poses"] = write_poses_txt(tmp / "poses.txt", T, names, source_name, unit)
+        out["tum"] = write_tum(tmp / "poses_tum.txt", T, names, source_name)
+
+    def write_all(tmp: Path) -> dict[str, Path | list[Path]]:
+        out: dict[str, Path | list[Path]] = {}
+        write_core(tmp, out)
+        if files == "depth":
+            return finish(tmp, out, 0)
+        out["source"] = write_image(tmp / "source.png", src)
+        if targets is not None:
+            out["targets"] = [write_image(tmp / f"target_{tag}.png", image_from_tensor(img))
+                              for tag, img in zip(tags, targets)]
         out["depth_pfm"] = write_pfm(tmp / "depth.pfm", d)
         divisor = depth_png16_divisor(d)
         out["depth_png16"], _ = write_depth_png16(tmp / f"depth_div{divisor}.png", d, divisor, unit=unit)
@@ -358,19 +375,20 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
         out["flo"] = [write_flo(tmp / f"flow_{tag}.flo", f) for tag, f in zip(tags, fl)]
         max_mag = float(np.hypot(fl[:, 0], fl[:, 1]).max()) if fl.size else 1.0
         out["flow_png"] = [write_flow_png(tmp / f"flow_{tag}.png", f, max_mag) for tag, f in zip(tags, fl)]
-        out["poses"] = write_poses_txt(tmp / "poses.txt", T, names, source_name, unit)
-        out["tum"] = write_tum(tmp / "poses_tum.txt", T, names, source_name)
         pts, cols, obs = _colmap_points(d, ok, Kn, src, fl, T, colmap_points)
         out["colmap"] = write_colmap_model(tmp / "colmap", Kn, (W, H), T, names, source_name, points=pts,
                                            colors=cols, observations=obs)
         points, colors = points_from_depth(d, Kn, src)
         out["ply"] = write_ply(tmp / "points.ply", points, colors)
         out["summary"] = write_summary(tmp / "summary.png", src, list(fl), d, depth_gt, names)
+        return finish(tmp, out, 0 if pts is None else int(pts.shape[0]))
+
+    def finish(tmp: Path, out: dict, n_colmap: int) -> dict[str, Path | list[Path]]:
         if extra is not None:
             extra(tmp)
         record = {"format": "fmd-infer", "version": 1, "complete": True, "source": source_name,
                   "targets": names, "size": [W, H], "unit": unit, "valid_fraction": float(ok.mean()),
-                  "colmap_points": 0 if pts is None else int(pts.shape[0]), **(summary or {})}
+                  "colmap_points": n_colmap, "files_written": files, **(summary or {})}
         record["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
         with open(tmp / SUMMARY_NAME, "w") as fh:
             fh.write(json.dumps(record, indent=2, default=_json_default) + "\n")

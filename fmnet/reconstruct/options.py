@@ -21,6 +21,10 @@ from fmnet.reconstruct.fuse import FusionConfig
 from fmnet.reconstruct.keyframes import KeyframeConfig
 from fmnet.reconstruct.sweep import SweepConfig
 
+#: ``ReconstructOptions.keyframe_files``: :data:`fmnet.io.outputs.WRITE_FILES` (kept here so that the options do not
+#: import the writers)
+KEYFRAME_FILES = ("all", "depth")
+
 __all__ = ["ReconstructOptions", "DEFAULT_POSES", "POSE_CHOICES", "FUSE_DEPTH_CHOICES", "pipeline_poses", "pair_depth"]
 
 log = logging.getLogger("fmnet.reconstruct")
@@ -119,6 +123,10 @@ class ReconstructOptions:
             with the refined poses, :mod:`fmnet.reconstruct.sweep`) or ``"network"`` (the pairs' network depth,
             scaled to the adjusted points). ``--fuse-depth``.
         sweep: the plane sweep's options (``--sweep-neighbours``, ``--sweep-planes``, ``--sweep-size``).
+        keyframe_files: what each keyframe's folder holds: ``"all"`` (default: what ``fmd infer`` writes, with
+            pictures, flow, a point cloud and a COLMAP model of the pair: about 11 MB a 640x480 keyframe) or
+            ``"depth"`` (its depth, poses, intrinsics and ``summary.json``: about a tenth; the trajectory, the
+            model and ``fused.ply`` are the same). ``--keyframe-files``.
         max_frames: use only the first frames (``--max-frames``).
         motion_prior: ``None`` or ``"forward"`` (a forward-moving camera: driving): the pairs' network passes start
             their coarsest pose solve from forward motion (:attr:`fmnet.PipelineOptions.motion_prior`).
@@ -142,6 +150,7 @@ class ReconstructOptions:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     fuse_depth: str = "sweep"
     sweep: SweepConfig = field(default_factory=SweepConfig)
+    keyframe_files: str = "all"
     max_frames: int | None = None
     motion_prior: str | None = None
 
@@ -169,6 +178,9 @@ class ReconstructOptions:
         if self.refine_intrinsics and not self.refine:
             raise ValueError("--refine-intrinsics needs the bundle adjustment (it is what refines them): drop "
                              "--no-refine")
+        if self.keyframe_files not in KEYFRAME_FILES:
+            raise ValueError(f"--keyframe-files must be one of {', '.join(KEYFRAME_FILES)}, got "
+                             f"{self.keyframe_files!r}")
         if self.max_frames is not None and self.max_frames < 2:
             raise ValueError(f"--max-frames must be at least 2, got {self.max_frames}")
         if self.intrinsics is not None and self.colmap is not None:

@@ -199,7 +199,8 @@ class _Run:
                    **{k: v for k, v in r.summary.items() if k != "per_target"}}
         files = write_prediction(kf.folder, tensor_from_image(self.read_image(kf.path)), r.K, depth,
                                  r.flows, T, source_name=kf.name, target_names=[target.name], unit=unit,
-                                 valid=r.valid[0], summary=summary, colmap_points=0)
+                                 valid=r.valid[0], summary=summary, colmap_points=0,
+                                 files=self.options.keyframe_files)
         kf.depth_path = Path(files["depth_npy"])
 
     def _depth(self, kf: _Keyframe) -> np.ndarray:

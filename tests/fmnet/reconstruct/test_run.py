@@ -236,3 +236,28 @@ def test_refine_intrinsics_that_the_motion_does_not_fix_are_not_kept(sequence, t
                                [K_given[0, 0], K_given[1, 1], K_given[0, 2], K_given[1, 2]], rtol=1e-9)
     e = evaluate_trajectory(tmp_path / "out" / "trajectory.txt", (np.arange(6.0), c2w))
     assert e.ate_rmse < 0.05 * e.gt_path_length
+
+
+def test_keyframe_files_depth_writes_the_depth_and_the_same_trajectory(result, sequence, tmp_path):
+    """``keyframe_files="depth"``: each keyframe folder holds only its depth (and the sweep's), poses, intrinsics and
+    summary, a fraction of the bytes, while the trajectory, the model and the fused cloud are those of the full
+    write."""
+    from fmnet.io.outputs import WRITE_FILES
+    from fmnet.reconstruct.options import KEYFRAME_FILES
+
+    assert KEYFRAME_FILES == WRITE_FILES
+    r_all, out_all = result
+    paths, K, _, _ = sequence
+    out = tmp_path / "lean"
+    r = reconstruct([paths[0], paths[0], *paths[1:3]], out=out, options=_options(K, keyframe_files="depth"))
+    for kf in sorted((out / "keyframes").iterdir()):
+        names = {p.name for p in kf.iterdir()} - {"depth_sweep.npy"}  # the sweep's depth, written by reconstruct
+        assert names == {"depth.npy", "intrinsics.txt", "poses.txt", "poses_tum.txt", "summary.json"}, names
+        assert json.loads((kf / "summary.json").read_text())["files_written"] == "depth"
+    np.testing.assert_allclose(r.cam2world, r_all.cam2world, atol=1e-9)
+    np.testing.assert_allclose(read_ply(out / "fused.ply")[0], read_ply(out_all / "fused.ply")[0], atol=1e-6)
+    size = sum(p.stat().st_size for p in (out / "keyframes").rglob("*") if p.is_file())
+    size_all = sum(p.stat().st_size for p in (out_all / "keyframes").rglob("*") if p.is_file())
+    assert size < 0.4 * size_all, (size, size_all)
+    with pytest.raises(ValueError, match="keyframe-files"):
+        ReconstructOptions(keyframe_files="pictures")
