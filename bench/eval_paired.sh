@@ -4,11 +4,15 @@
 # bench/paired_compare.py.
 #
 # usage: bench/eval_paired.sh WEIGHTS TAG             -> out/paired/TAG/{7scenes,hololens,kitti,tum_xyz,heldout}.jsonl
+#        HELDOUT_LARGE=1 bench/eval_paired.sh WEIGHTS TAG  also heldout64.jsonl: 64 generated held-out scenes (the
+#            16 and 48 more of the same configuration and seed), where 16 are too few to decide on
+#        ONLY_HELDOUT_LARGE=1 bench/eval_paired.sh WEIGHTS TAG  that one set alone
 #        python bench/paired_compare.py TAG_A TAG_B
 set -e
 W=$1; TAG=$2; O=out/paired/$TAG; mkdir -p "$O"
 [ -n "$W" ] && [ -n "$TAG" ] || { echo "usage: $0 WEIGHTS TAG" >&2; exit 2; }
 FMD=${FMD:-.venv/bin/fmd}
+if [ -n "$ONLY_HELDOUT_LARGE" ]; then HELDOUT_LARGE=1; else
 for SPEC in 7scenes:640x480 hololens:540x360 kitti:1241x376 tum_xyz:640x480; do
   SET=${SPEC%%:*}; SIZE=${SPEC##*:}
   OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format teacher \
@@ -18,3 +22,9 @@ done
 OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format synthetic \
   --option preset=\"heldout\" --option seed=2000 --option length=16 --size 320x256 --bootstrap 0 \
   --json $O/heldout.json --samples $O/heldout.jsonl
+fi
+if [ -n "$HELDOUT_LARGE" ]; then
+  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format synthetic \
+    --option preset=\"heldout\" --option seed=2000 --option length=64 --size 320x256 --bootstrap 0 \
+    --json $O/heldout64.json --samples $O/heldout64.jsonl
+fi

@@ -19,7 +19,8 @@ from pathlib import Path
 from fmnet.stats import sign_test_p
 
 SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, summed in the "all" lines
-EXTRA = ("heldout",)  # the generated held-out configuration, reported apart (where both folders have it)
+# the generated held-out configuration, reported apart (where both folders have it; heldout64: 64 scenes)
+EXTRA = ("heldout", "heldout64")
 KEYS = ("rot_deg", "trans_deg", "l1_rel")
 
 
