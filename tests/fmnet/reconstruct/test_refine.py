@@ -6,19 +6,23 @@ from fmnet.io import read_image
 from fmnet.reconstruct import TrackBuilder, bundle_adjust, triangulate_track
 
 
+def _observe(K, X, c2w, rng):
+    """Every point seen in every view with 0.3 px of noise: ``(keypoints per view, tracks)``."""
+    kps = []
+    for T in c2w:
+        w2c = np.linalg.inv(T)
+        p = (X @ w2c[:3, :3].T + w2c[:3, 3]) @ K.T
+        kps.append(p[:, :2] / p[:, 2:] + rng.normal(0, 0.3, (len(X), 2)))
+    return kps, [np.stack([np.arange(len(c2w)), np.full(len(c2w), j)], 1) for j in range(len(X))]
+
+
 def _scene(n=5, m=300, seed=0):
     rng = np.random.default_rng(seed)
     K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
     X = rng.uniform([-2, -2, 4], [2, 2, 8], (m, 3))
     c2w = np.tile(np.eye(4), (n, 1, 1))
     c2w[:, 0, 3] = 0.3 * np.arange(n)
-    kps = []
-    for T in c2w:
-        w2c = np.linalg.inv(T)
-        p = (X @ w2c[:3, :3].T + w2c[:3, 3]) @ K.T
-        kps.append(p[:, :2] / p[:, 2:] + rng.normal(0, 0.3, (m, 2)))
-    tracks = [np.stack([np.arange(n), np.full(n, j)], 1) for j in range(m)]
-    return K, X, c2w, kps, tracks
+    return (K, X, c2w) + _observe(K, X, c2w, rng)
 
 
 def test_triangulate_track_is_exact_without_noise():
@@ -171,13 +175,7 @@ def _orbit_scene(n=8, m=600, seed=3):
         R = Ry @ Rx
         c2w[i, :3, :3] = R
         c2w[i, :3, 3] = np.array([0, 0, 6.0]) - 6.0 * R[:, 2]  # looking at the box's centre from 6 m
-    kps = []
-    for T in c2w:
-        w2c = np.linalg.inv(T)
-        p = (X @ w2c[:3, :3].T + w2c[:3, 3]) @ K.T
-        kps.append(p[:, :2] / p[:, 2:] + rng.normal(0, 0.3, (m, 2)))
-    tracks = [np.stack([np.arange(n), np.full(n, j)], 1) for j in range(m)]
-    return K, X, c2w, kps, tracks
+    return (K, X, c2w) + _observe(K, X, c2w, rng)
 
 
 def test_bundle_adjustment_refines_intrinsics_that_are_off():
