@@ -57,7 +57,7 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     p.add_argument("--no-refine", action="store_true", help="keep the chained poses (no bundle adjustment)")
     p.add_argument("--keyframe-files", choices=KEYFRAME_FILES, default=ReconstructOptions().keyframe_files,
                    help="what each keyframe's folder holds: all (what fmd infer writes) or depth (depth, poses, "
-                        "summary.json: about a tenth of the disk) (default %(default)s)")
+                        "summary.json: about a fifth of the disk) (default %(default)s)")
     p.add_argument("--refine-intrinsics", action="store_true",
                    help="the bundle adjustment also refines the focal lengths and principal point (a camera whose "
                         "intrinsics are not known well)")

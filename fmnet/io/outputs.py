@@ -316,8 +316,8 @@ def write_prediction(folder: str | Path, source, K, depth, flows, T_tgt_src, *, 
             point's projection with the written pose (points seen by fewer than two views are left out); 0 = none.
         extra: called with the (temporary) folder before ``summary.json`` is written, to add more files.
         files: ``"all"`` (default): everything above; ``"depth"``: only ``depth.npy``, ``intrinsics.txt``, the poses
-            (``poses.txt``, ``poses_tum.txt``) and ``summary.json`` (about a tenth of the bytes and the time: for
-            many sources, e.g. the keyframes of ``fmd reconstruct --keyframe-files depth``).
+            (``poses.txt``, ``poses_tum.txt``) and ``summary.json``, about a ninth of the bytes at 640x480: for
+            many sources, e.g. the keyframes of ``fmd reconstruct --keyframe-files depth``.
 
     Returns:
         Dict from the kinds above (``"depth_npy"``, ``"depth_pfm"``, ``"depth_png16"``, ``"depth_color"``,

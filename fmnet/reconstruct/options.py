@@ -125,8 +125,8 @@ class ReconstructOptions:
         sweep: the plane sweep's options (``--sweep-neighbours``, ``--sweep-planes``, ``--sweep-size``).
         keyframe_files: what each keyframe's folder holds: ``"all"`` (default: what ``fmd infer`` writes, with
             pictures, flow, a point cloud and a COLMAP model of the pair: about 11 MB a 640x480 keyframe) or
-            ``"depth"`` (its depth, poses, intrinsics and ``summary.json``: about a tenth; the trajectory, the
-            model and ``fused.ply`` are the same). ``--keyframe-files``.
+            ``"depth"`` (its depth, poses, intrinsics and ``summary.json``, beside the sweep's depth: 0.21x the
+            bytes on 7-Scenes; the trajectory, the model and ``fused.ply`` are the same). ``--keyframe-files``.
         max_frames: use only the first frames (``--max-frames``).
         motion_prior: ``None`` or ``"forward"`` (a forward-moving camera: driving): the pairs' network passes start
             their coarsest pose solve from forward motion (:attr:`fmnet.PipelineOptions.motion_prior`).
