@@ -457,7 +457,28 @@ def _pose_cf(h1: torch.Tensor, h2: torch.Tensor, w: torch.Tensor, iterations: in
         R, t = _motion_cf(_essential_cf(h1, h2, w, iterations, s2), h1, h2, w)
     if refine_steps > 0:
         R, t = _refine_cf(h1, h2, R, t, w, refine_steps, s2, implicit)
+        t = _orient_cf(h1, h2, R, t, w)
     return R, t
+
+
+def _orient_cf(h1: torch.Tensor, h2: torch.Tensor, R: torch.Tensor, t: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``t`` or ``-t``, whichever puts more weight in front of both cameras with ``R`` (float64, ``(B, 3, N)``).
+
+    The Sampson error does not see the sign of ``t`` (``E`` and ``-E`` have the same epipolar lines), so Gauss-Newton
+    steps from a cheirality-checked start can end with most points behind the cameras; this re-checks it. The sign
+    is a constant of the gradient (``R`` and ``|t|``'s derivatives pass unchanged).
+    """
+    with torch.no_grad():
+        Rx = R @ h1  # (B, 3, N)
+        a = cross(h2, Rx, dim=-2)
+        score = []
+        for s in (1.0, -1.0):
+            bb = cross(h2, (s * t)[..., None].expand_as(Rx), dim=-2)
+            d1 = -(a * bb).sum(1) / (a * a).sum(1).clamp_min(_EPS)
+            d2 = d1 * Rx[:, 2] + s * t[:, 2:3]
+            score.append((((d1 > 0) & (d2 > 0)).to(w.dtype) * w).sum(-1))
+        sign = torch.where(score[1] > score[0], -1.0, 1.0).to(t.dtype)
+    return t * sign[:, None]
 
 
 @overload

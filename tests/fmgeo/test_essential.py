@@ -259,6 +259,32 @@ class TestRefinePoseSampson:
             assert torch.isfinite(b).all()
             assert (a - b).norm() < 0.01 * a.norm(), ((a - b).norm(), a.norm())
 
+    def test_the_sign_after_the_steps_is_the_cheirality_choice(self):
+        # the Sampson error does not see the sign of t: far scenes (parallax about 1 deg) under noise once ended the
+        # steps with most points behind the cameras (10 of 320 problems here); the sign is now re-chosen after them
+        def in_front(x1, x2, R, t):
+            h1, h2 = torch.cat([x1, torch.ones_like(x1[..., :1])], -1), torch.cat([x2, torch.ones_like(x2[..., :1])], -1)
+            Rx = h1 @ R.transpose(1, 2)
+            a, b = torch.cross(h2, Rx, dim=-1), torch.cross(h2, t[:, None].expand_as(Rx), dim=-1)
+            d1 = -(a * b).sum(-1) / (a * a).sum(-1)
+            return ((d1 > 0) & (d1 * Rx[..., 2] + t[:, None, 2] > 0)).double().mean(-1)
+
+        flipped = 0
+        for seed in range(40):
+            x1, x2, R, t = _scene(8, 200, seed, depth=(40.0, 120.0))
+            g = torch.Generator().manual_seed(seed)
+            x2n = x2 + torch.randn(x2.shape, generator=g, dtype=x2.dtype) * 5e-3
+            R1, t1 = fmgeo.pose_from_correspondences(x1, x2n, refine_steps=8)
+            flipped += int((in_front(x1, x2n, R1, -t1) > in_front(x1, x2n, R1, t1)).sum())
+        assert flipped == 0
+
+    def test_the_sign_choice_keeps_the_gradient(self):
+        x1, x2, R, t = _scene(2, 60, 16, depth=(40.0, 120.0))
+        x2n = (x2 + 5e-3).requires_grad_()
+        R1, t1 = fmgeo.pose_from_correspondences(x1, x2n, refine_steps=4, implicit_grad=True)
+        (R1.sum() + t1.sum()).backward()
+        assert torch.isfinite(x2n.grad).all() and x2n.grad.abs().sum() > 0
+
     def test_implicit_grad_records_one_step(self):
         # the implicit gradient does not depend on the starting pose: it is the gradient of the optimum
         x1, x2, R, t = _scene(2, 100, 16)
