@@ -429,7 +429,8 @@ def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optio
         weights: ``(B, N)`` non-negative confidences (None = all 1).
         iterations: IRLS solves (see :func:`essential_from_correspondences`).
         sigma: robust scale in calibrated units.
-        refine_steps: Gauss-Newton steps on the Sampson error after the 8-point (:func:`refine_pose_sampson`).
+        refine_steps: Gauss-Newton steps on the Sampson error after the 8-point (:func:`refine_pose_sampson`);
+            the sign of ``t``, which the Sampson error does not see, is then chosen again by the cheirality vote.
         implicit_grad: with ``refine_steps > 0``, the gradient is that of the refined optimum (the last step of
             :func:`refine_pose_sampson` with ``implicit_grad=True``): the 8-point, IRLS and cheirality solve that
             starts it run without recording a graph.
@@ -522,7 +523,8 @@ def pose_from_flow(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.
         weights: ``(B, 1, H, W)`` non-negative confidences (None = all 1).
         iterations: IRLS solves.
         sigma_px: robust scale in pixels (converted with the mean focal length).
-        refine_steps: Gauss-Newton steps on the Sampson error after the 8-point.
+        refine_steps: Gauss-Newton steps on the Sampson error after the 8-point, then the cheirality choice of
+            the sign of ``t`` again.
         stride: use every ``stride``-th pixel in each direction (1 = all): the solve's cost falls with
             ``stride**2`` while a dense flow field keeps far more correspondences than the 5 unknowns need.
         implicit_grad: see :func:`pose_from_correspondences` (only with ``refine_steps > 0``).
