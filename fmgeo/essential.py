@@ -135,6 +135,11 @@ def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
     the weighted median residual (at least ``sigma``), an analytic Jacobian and a damped 5x5 solve: plain ops,
     differentiable, and exportable to ONNX.
 
+    The Sampson error is the same for ``t`` and ``-t`` (``E`` and ``-E`` have the same epipolar lines), so the steps
+    can end at the reversed translation, with most points behind the cameras; this function does not check it.
+    :func:`pose_from_correspondences` with ``refine_steps > 0`` chooses the sign again by the cheirality vote; after
+    calling this one directly, :func:`motion_from_essential` of ``[t]_x R`` (with the same points) does so too.
+
     Args:
         x1: ``(B, N, 2)`` calibrated source points.
         x2: ``(B, N, 2)`` calibrated target points.

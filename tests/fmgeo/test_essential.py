@@ -278,6 +278,17 @@ class TestRefinePoseSampson:
             flipped += int((in_front(x1, x2n, R1, -t1) > in_front(x1, x2n, R1, t1)).sum())
         assert flipped == 0
 
+    def test_refine_alone_keeps_a_reversed_sign_and_motion_from_essential_restores_it(self):
+        # documented: refine_pose_sampson does not see the sign; motion_from_essential of [t]_x R chooses it
+        x1, x2, R, t = _scene(4, 100, 5)
+        R1, t1 = fmgeo.refine_pose_sampson(x1, x2, R, -t, steps=5)
+        assert torch.allclose(t1, -t, atol=1e-6)
+        tx = torch.zeros(4, 3, 3, dtype=t1.dtype)
+        tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -t1[:, 2], t1[:, 1], -t1[:, 0]
+        tx = tx - tx.transpose(1, 2)
+        R2, t2 = fmgeo.motion_from_essential(tx @ R1, x1, x2)
+        assert torch.allclose(t2, t, atol=1e-6) and torch.allclose(R2, R, atol=1e-6)
+
     def test_the_sign_choice_keeps_the_gradient(self):
         x1, x2, R, t = _scene(2, 60, 16, depth=(40.0, 120.0))
         x2n = (x2 + 5e-3).requires_grad_()
