@@ -409,18 +409,27 @@ def _motion_cf(E: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor,
     Ra, Rb = _polar(cof - tx_E), _polar(cof + tx_E)
     Rs = torch.stack([Ra, Ra, Rb, Rb], dim=1)  # (B, 4, 3, 3)
     ts = torch.stack([t, -t, t, -t], dim=1)  # (B, 4, 3)
-    with torch.no_grad():
-        Rx = Rs @ h1[:, None]  # (B, 4, 3, N)
-        q = h2[:, None].expand_as(Rx)
-        a = cross(q, Rx, dim=-2)
-        bb = cross(q, ts[..., None].expand_as(Rx), dim=-2)
-        d1 = -(a * bb).sum(2) / (a * a).sum(2).clamp_min(_EPS)  # (B, 4, N) depth in the target
-        d2 = d1 * Rx[:, :, 2] + ts[:, :, 2:3]
-        score = (((d1 > 0) & (d2 > 0)).to(w.dtype) * w[:, None]).sum(-1)  # (B, 4)
-        best = score.argmax(dim=1)
+    best = _cheirality_cf(h1, h2, Rs, ts, w).argmax(dim=1)
     R = Rs.gather(1, best[:, None, None, None].expand(-1, 1, 3, 3))[:, 0]
     t = ts.gather(1, best[:, None, None].expand(-1, 1, 3))[:, 0]
     return R, t
+
+
+def _cheirality_cf(h1: torch.Tensor, h2: torch.Tensor, Rs: torch.Tensor, ts: torch.Tensor,
+                   w: torch.Tensor) -> torch.Tensor:
+    """The weight of the points in front of both cameras under each candidate pose (the cheirality vote).
+
+    Args: homogeneous points ``h1, h2`` ``(B, 3, N)``, candidates ``Rs (B, K, 3, 3)``, ``ts (B, K, 3)``, weights
+    ``w (B, N)`` (float64). Returns ``(B, K)``, without a graph (a choice, not a quantity to differentiate).
+    """
+    with torch.no_grad():
+        Rx = Rs @ h1[:, None]  # (B, K, 3, N)
+        q = h2[:, None].expand_as(Rx)
+        a = cross(q, Rx, dim=-2)
+        bb = cross(q, ts[..., None].expand_as(Rx), dim=-2)
+        d1 = -(a * bb).sum(2) / (a * a).sum(2).clamp_min(_EPS)  # (B, K, N) depth in the target
+        d2 = d1 * Rx[:, :, 2] + ts[:, :, 2:3]
+        return (((d1 > 0) & (d2 > 0)).to(w.dtype) * w[:, None]).sum(-1)
 
 
 def pose_from_correspondences(x1: torch.Tensor, x2: torch.Tensor, weights: Optional[torch.Tensor] = None,
@@ -474,16 +483,8 @@ def _orient_cf(h1: torch.Tensor, h2: torch.Tensor, R: torch.Tensor, t: torch.Ten
     steps from a cheirality-checked start can end with most points behind the cameras; this re-checks it. The sign
     is a constant of the gradient (``R`` and ``|t|``'s derivatives pass unchanged).
     """
-    with torch.no_grad():
-        Rx = R @ h1  # (B, 3, N)
-        a = cross(h2, Rx, dim=-2)
-        score = []
-        for s in (1.0, -1.0):
-            bb = cross(h2, (s * t)[..., None].expand_as(Rx), dim=-2)
-            d1 = -(a * bb).sum(1) / (a * a).sum(1).clamp_min(_EPS)
-            d2 = d1 * Rx[:, 2] + s * t[:, 2:3]
-            score.append((((d1 > 0) & (d2 > 0)).to(w.dtype) * w).sum(-1))
-        sign = torch.where(score[1] > score[0], -1.0, 1.0).to(t.dtype)
+    score = _cheirality_cf(h1, h2, torch.stack([R, R], 1), torch.stack([t, -t], 1), w)  # (B, 2)
+    sign = torch.where(score[:, 1] > score[:, 0], -1.0, 1.0).to(t.dtype)
     return t * sign[:, None]
 
 
