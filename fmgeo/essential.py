@@ -138,7 +138,8 @@ def refine_pose_sampson(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: 
     The Sampson error is the same for ``t`` and ``-t`` (``E`` and ``-E`` have the same epipolar lines), so the steps
     can end at the reversed translation, with most points behind the cameras; this function does not check it.
     :func:`pose_from_correspondences` with ``refine_steps > 0`` chooses the sign again by the cheirality vote; after
-    calling this one directly, :func:`motion_from_essential` of ``[t]_x R`` (with the same points) does so too.
+    calling this one directly, :func:`motion_from_essential` of ``[t]_x R`` (with the same points; ``[t]_x`` =
+    ``kornia.geometry.epipolar.cross_product_matrix(t)``) does so too.
 
     Args:
         x1: ``(B, N, 2)`` calibrated source points.

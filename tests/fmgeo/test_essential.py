@@ -8,6 +8,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from kornia.geometry.epipolar import cross_product_matrix
 
 import fmgeo
 
@@ -283,10 +284,7 @@ class TestRefinePoseSampson:
         x1, x2, R, t = _scene(4, 100, 5)
         R1, t1 = fmgeo.refine_pose_sampson(x1, x2, R, -t, steps=5)
         assert torch.allclose(t1, -t, atol=1e-6)
-        tx = torch.zeros(4, 3, 3, dtype=t1.dtype)
-        tx[:, 0, 1], tx[:, 0, 2], tx[:, 1, 2] = -t1[:, 2], t1[:, 1], -t1[:, 0]
-        tx = tx - tx.transpose(1, 2)
-        R2, t2 = fmgeo.motion_from_essential(tx @ R1, x1, x2)
+        R2, t2 = fmgeo.motion_from_essential(cross_product_matrix(t1) @ R1, x1, x2)
         assert torch.allclose(t2, t, atol=1e-6) and torch.allclose(R2, R, atol=1e-6)
 
     def test_the_sign_choice_keeps_the_gradient(self):
