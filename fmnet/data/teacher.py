@@ -67,7 +67,8 @@ DEFAULT_TEACHER_SOURCES: Tuple[Dict[str, Any], ...] = (
     {"name": "scannet", "format": "scannet", "path": "scannet_demo", "split": "train"},
 )
 
-_SOURCE_KEYS = {"name", "format", "path", "options", "val_options", "split", "val_fraction", "size"}
+_SOURCE_KEYS = {"name", "format", "path", "options", "val_options", "split", "val_fraction", "size", "labels"}
+_LABELS = ("teacher", "ground_truth")
 
 
 def _parse_size(value: Any, what: str) -> Tuple[int, int]:
@@ -277,11 +278,13 @@ class TeacherDataset(Dataset):
         path: root the sources' relative paths are resolved against (e.g. ``/work/shared/data/real``).
         num_views: views per sample; 2 for ``labels = "teacher"`` (the teacher labels pairs).
         size: network size ``(W, H)``.
-        sources: list of ``{name, format, path, options, val_options, split, val_fraction, size}`` tables
+        sources: list of ``{name, format, path, options, val_options, split, val_fraction, size, labels}`` tables
             (``format`` one of the posed-frame loaders or ``folder``; ``options`` their keyword arguments, e.g.
             ``gap``; ``val_options`` replace them for the validation part; ``split`` = ``frames`` (default),
             ``train`` or ``val``; ``size`` = this source's network size ``"WxH"`` instead of ``size``, e.g. a
-            driving aspect ``"320x96"`` for KITTI); default :data:`DEFAULT_TEACHER_SOURCES`.
+            driving aspect ``"320x96"`` for KITTI; ``labels`` = this source's labels instead of ``labels``, e.g.
+            the ground truth of the sets that have depth and the teacher's for one without);
+            default :data:`DEFAULT_TEACHER_SOURCES`.
         only: names of the sources to use (default all).
         split: ``train`` or ``val``.
         val_fraction: share of each sequence's frames held out at its end (per source overridable).
@@ -307,13 +310,10 @@ class TeacherDataset(Dataset):
         if split not in ("train", "val"):
             raise ValueError(f"teacher: split must be 'train' or 'val', got {split!r}")
         labels = labels or ("teacher" if split == "train" else "ground_truth")
-        if labels not in ("teacher", "ground_truth"):
+        if labels not in _LABELS:
             raise ValueError(f"teacher: labels must be 'teacher' or 'ground_truth', got {labels!r}")
         if not 0.0 < val_fraction < 1.0:
             raise ValueError(f"teacher: val_fraction must be in (0, 1), got {val_fraction}")
-        if labels == "teacher" and num_views != 2:
-            raise ValueError(f"teacher: the teacher labels pairs, so num_views must be 2 with labels='teacher' "
-                             f"(got {num_views}); use labels='ground_truth' for more views")
         root = Path(path)
         if not root.exists():
             raise FileNotFoundError(f"teacher: data root not found: {root}")
@@ -326,6 +326,13 @@ class TeacherDataset(Dataset):
             if unknown or not {"name", "format", "path"} <= set(s):
                 raise ValueError(f"teacher: a source needs name, format and path (optional {sorted(_SOURCE_KEYS)}), "
                                  f"got keys {sorted(s)}")
+            own = s.get("labels", labels)
+            if own not in _LABELS:
+                raise ValueError(f"teacher: source {s['name']!r}: labels must be 'teacher' or 'ground_truth', "
+                                 f"got {own!r}")
+            if own == "teacher" and num_views != 2:
+                raise ValueError(f"teacher: the teacher labels pairs, so num_views must be 2 with labels='teacher' "
+                                 f"(got {num_views}, source {s['name']!r}); use labels='ground_truth' for more views")
         if only is not None:
             names = {s["name"] for s in srcs}
             missing = sorted(set(only) - names)
@@ -378,7 +385,8 @@ class TeacherDataset(Dataset):
         path = root / s["path"]
         opts = dict(s.get("val_options", s.get("options", {})) if self.split == "val" else s.get("options", {}))
         size = _parse_size(s["size"], f"source {name!r}: size") if "size" in s else self.size
-        teach = self.labels == "teacher"
+        labels = s.get("labels", self.labels)
+        teach = labels == "teacher"
         if teach:
             opts.setdefault("with_flow", False)
         net = _base_dataset(s["format"], path, self.num_views, size, opts)
@@ -389,7 +397,7 @@ class TeacherDataset(Dataset):
             record = {seq: {"frames": len(f), "groups": sum(g[0] == seq for g in net.groups)}
                       for seq, f in net.sequences.items()}
         self.split_record[name] = {"split": where, "format": s["format"], "path": str(path), "options": opts,
-                                   "sequences": record, "groups": len(keep)}
+                                   "labels": labels, "sequences": record, "groups": len(keep)}
         if size != self.size:
             self.split_record[name]["size"] = list(size)
         if not teach:

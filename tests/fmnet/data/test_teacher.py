@@ -160,6 +160,35 @@ def test_mixing_generated_scenes(frames, train_set):
     assert names[0].startswith("teacher:") and not names[1].startswith("teacher:")
 
 
+def test_a_source_can_take_its_own_labels(frames, train_set):
+    root, c2w = frames
+    _, cache = train_set
+    sources = _sources() + [{"name": "truth", "format": "folder", "path": "seq", "options": {"gap": 1},
+                             "labels": "ground_truth"}]
+    ds = make_dataset("teacher", root, num_views=2, size=SIZE, sources=sources, split="train",
+                      val_fraction=VAL_FRACTION, teacher=TEACHER, cache_dir=cache, progress=False)
+    assert ds.labels == "teacher"
+    assert ds.split_record["seq"]["labels"] == "teacher" and ds.split_record["truth"]["labels"] == "ground_truth"
+    # the ground-truth source keeps the pairs the teacher cannot label (the blank frame's), with the true poses
+    truth = [ds[i] for i in range(len(ds)) if not ds[i]["name"].startswith("teacher:")]
+    taught = [ds[i] for i in range(len(ds)) if ds[i]["name"].startswith("teacher:")]
+    assert len(truth) == 4 and len(taught) == len(ds) - 4 >= 1
+    for s in truth:
+        check_sample(s)
+        j = _frame_indices(s["name"])
+        T_gt = torch.linalg.inv(c2w[j + 1]) @ c2w[j]
+        assert torch.allclose(s["T_tgt_src"][0].double(), T_gt, atol=1e-4)
+    with pytest.raises(ValueError, match="source 'truth': labels must be"):
+        make_dataset("teacher", root, num_views=2, size=SIZE, sources=[dict(sources[1], labels="gt")],
+                     cache_dir=cache, progress=False)
+    # more views need every source on the ground truth
+    with pytest.raises(ValueError, match="num_views must be 2 .*source 'seq'"):
+        TeacherDataset(root, num_views=3, size=SIZE, sources=sources, labels=None, cache_dir=cache)
+    multi = TeacherDataset(root, num_views=3, size=SIZE, sources=[sources[1]], val_fraction=VAL_FRACTION,
+                           cache_dir=cache, progress=False)
+    assert multi[0]["targets"].shape[0] == 2
+
+
 def test_bad_options_are_clear_errors(frames, tmp_path):
     root, _ = frames
     with pytest.raises(ValueError, match="num_views must be 2"):
