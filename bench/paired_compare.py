@@ -2,7 +2,9 @@
 
 Per set and over all real pairs: on how many pairs B's error is lower than A's (rotation, translation, own-pose
 L1-rel), the two-sided sign test over the pairs where they differ, and the medians; the generated held-out
-configuration on a line of its own (not in the "all" lines).
+configuration on a line of its own (not in the "all" lines). Over all real pairs and on the generated lines also
+the geometric mean of B's error over A's, pair by pair, with its bootstrap 95% interval, and the Wilcoxon
+signed-rank p of the log ratios (``fmnet.stats.paired_log_ratio``: it weighs how much lower, not only which way).
 
 Usage::
 
@@ -16,7 +18,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from fmnet.stats import sign_test_p
+from fmnet.stats import paired_log_ratio, sign_test_p
 
 SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, summed in the "all" lines
 # the generated held-out configuration, reported apart (where both folders have it; heldout64: 64 scenes)
@@ -32,6 +34,15 @@ def _load(tag: str, name: str) -> dict:
             if r["method"] == "fmd" and not r["failed"]:
                 out[r["sample"]] = r["values"]
     return out
+
+
+def _ratio(xs, ys) -> str:
+    r = paired_log_ratio(xs, ys)
+    if r["ratio"] is None:
+        return ""
+    iv = "" if r["interval"] is None else f" [{r['interval'][0]:.2f}, {r['interval'][1]:.2f}]"
+    p = "" if r["wilcoxon_p"] is None else f", Wilcoxon p = {r['wilcoxon_p']:.2g}"
+    return f", B/A {r['ratio']:.2f}{iv}{p}"
 
 
 def main(argv=None) -> int:
@@ -56,7 +67,8 @@ def main(argv=None) -> int:
             n = sum(y != x for x, y in pairs)
             if name in EXTRA:
                 line += (f" | {k} {b_tag} lower {lower}/{n} (p = {sign_test_p(lower, n):.2g}) median "
-                         f"{statistics.median(x for x, _ in pairs):.3g} -> {statistics.median(y for _, y in pairs):.3g}")
+                         f"{statistics.median(x for x, _ in pairs):.3g} -> {statistics.median(y for _, y in pairs):.3g}"
+                         + _ratio([x for x, _ in pairs], [y for _, y in pairs]))
                 continue
             tot[k][0] += lower
             tot[k][1] += n
@@ -68,7 +80,8 @@ def main(argv=None) -> int:
     for k, (lower, n) in tot.items():
         if n:
             print(f"all {k}: {b_tag} lower on {lower}/{n}, sign test p = {sign_test_p(lower, n):.3g}, median "
-                  f"{statistics.median(every[k][0]):.3g} -> {statistics.median(every[k][1]):.3g}")
+                  f"{statistics.median(every[k][0]):.3g} -> {statistics.median(every[k][1]):.3g}"
+                  + _ratio(every[k][0], every[k][1]))
     return 0
 
 

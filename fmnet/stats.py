@@ -15,6 +15,9 @@ Used by :mod:`fmnet.evaluate`; the protocol is written out in docs/cli.md (``fmd
 - :func:`fill_nearest`: every pixel without a depth takes the depth of the nearest pixel with one (Euclidean
   distance in pixels; ties resolved by ``scipy.ndimage.distance_transform_edt``).
 - :func:`intervals_overlap`: whether two closed intervals share a point.
+- :func:`sign_test_p`, :func:`paired_log_ratio`: paired comparisons of two methods on the same samples: the sign
+  test of on how many one is lower, and the geometric mean of the per-sample error ratios with a bootstrap interval
+  and the Wilcoxon signed-rank test of their logarithms (which also weighs by how much, not only which way).
 
 Example:
     >>> iv = bootstrap_interval([[1.0], [2.0], [3.0], [10.0]])
@@ -30,8 +33,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
-__all__ = ["RESAMPLES", "SEED", "CONFIDENCE", "MIN_SAMPLES", "bootstrap_interval", "sign_test_p", "depth_completeness", "fill_nearest",
-           "intervals_overlap"]
+__all__ = ["RESAMPLES", "SEED", "CONFIDENCE", "MIN_SAMPLES", "bootstrap_interval", "sign_test_p", "paired_log_ratio",
+           "depth_completeness", "fill_nearest", "intervals_overlap"]
 
 log = logging.getLogger(__name__)
 
@@ -154,3 +157,57 @@ def sign_test_p(k: int, n: int) -> float:
         return 1.0
     m = min(k, n - k)
     return min(1.0, 2 * sum(math.comb(n, i) for i in range(m + 1)) / 2 ** n)
+
+
+def paired_log_ratio(a: Sequence[float], b: Sequence[float], resamples: int = RESAMPLES, seed: int = SEED,
+                     confidence: float = CONFIDENCE, floor: float = 1e-6) -> dict[str, float | int | list[float] | None]:
+    """How much lower B's errors are than A's on the same samples: the geometric mean of ``b / a``.
+
+    Errors such as angles span orders of magnitude across pairs (0.3 deg on one, 40 on another), so a paired
+    comparison on their logarithms weighs each pair alike; the sign test (:func:`sign_test_p`) uses only the
+    direction of each difference, this also its size.
+
+    Args:
+        a: errors of method A, one per sample, shape ``(N,)``.
+        b: errors of method B on the same samples, in the same order.
+        resamples: bootstrap draws of the samples for the interval (0: none).
+        seed: seed of ``numpy.random.default_rng``.
+        confidence: central share of the bootstrap distribution, in (0, 1).
+        floor: errors below it count as ``floor`` (an exact 0 has no logarithm).
+
+    Returns:
+        ``{"n", "ratio", "interval", "wilcoxon_p"}``: the number of pairs with both values finite, the geometric
+        mean of ``b / a`` (< 1: B lower), its percentile-bootstrap interval (``None`` below :data:`MIN_SAMPLES`
+        pairs or without resamples) and the two-sided Wilcoxon signed-rank p-value of ``log(b / a)`` (``None``
+        below :data:`MIN_SAMPLES` pairs or when every pair is tied); ``ratio`` is ``None`` without pairs.
+
+    Raises:
+        ValueError: ``a`` and ``b`` of different lengths, ``resamples`` < 0, ``confidence`` outside (0, 1) or
+            ``floor`` <= 0.
+    """
+    x, y = np.asarray(a, dtype=np.float64).ravel(), np.asarray(b, dtype=np.float64).ravel()
+    if x.shape != y.shape:
+        raise ValueError(f"paired_log_ratio: a and b must pair up, got {x.size} and {y.size} values")
+    if resamples < 0:
+        raise ValueError(f"resamples must be >= 0, got {resamples}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    if not floor > 0:
+        raise ValueError(f"floor must be > 0, got {floor}")
+    keep = np.isfinite(x) & np.isfinite(y)
+    d = np.log(np.maximum(y[keep], floor)) - np.log(np.maximum(x[keep], floor))
+    out: dict[str, float | int | list[float] | None] = {"n": int(d.size), "ratio": None, "interval": None,
+                                                         "wilcoxon_p": None}
+    if not d.size:
+        return out
+    out["ratio"] = float(np.exp(d.mean()))
+    if d.size >= MIN_SAMPLES and resamples > 0:
+        rng = np.random.default_rng(seed)
+        means = d[rng.integers(0, d.size, size=(resamples, d.size))].mean(1)
+        q = [50.0 * (1.0 - confidence), 50.0 * (1.0 + confidence)]
+        out["interval"] = [float(v) for v in np.exp(np.percentile(means, q))]
+    if d.size >= MIN_SAMPLES and np.any(d != 0):
+        from scipy.stats import wilcoxon
+
+        out["wilcoxon_p"] = float(wilcoxon(d, zero_method="wilcox").pvalue)
+    return out

@@ -142,3 +142,32 @@ def test_sign_test_p():
     assert sign_test_p(22, 44) == 1.0 and sign_test_p(0, 0) == 1.0
     with pytest.raises(ValueError, match="0 <= k <= n"):
         sign_test_p(6, 5)
+
+
+def test_paired_log_ratio():
+    from fmnet.stats import paired_log_ratio, sign_test_p
+
+    rng = np.random.default_rng(1)
+    a = np.exp(rng.normal(size=40)) * 10
+    half = paired_log_ratio(a, a / 2)
+    assert half["n"] == 40 and half["ratio"] == pytest.approx(0.5)
+    lo, hi = half["interval"]
+    assert lo == pytest.approx(0.5) and hi == pytest.approx(0.5)
+    assert half["wilcoxon_p"] < 1e-6
+    # B = A times noise centred on 1: the interval covers 1 and the test does not reject
+    same = paired_log_ratio(a, a * np.exp(rng.normal(scale=0.3, size=40)))
+    assert same["interval"][0] < 1 < same["interval"][1] and same["wilcoxon_p"] > 0.05
+    # the size of the differences counts, not only their direction: 20 pairs 10% higher and 20 pairs 3x lower
+    mixed = np.concatenate([np.full(20, 1.1), np.full(20, 1 / 3)])
+    r = paired_log_ratio(a, a * mixed)
+    assert r["ratio"] < 0.7 and r["wilcoxon_p"] < 0.05
+    assert sign_test_p(20, 40) == 1.0
+    # non-finite pairs are left out; zeros are floored; ties give no test
+    r = paired_log_ratio([1.0, float("nan"), 0.0, 2.0], [1.0, 3.0, 0.0, 2.0])
+    assert r["n"] == 3 and r["ratio"] == pytest.approx(1.0) and r["interval"] is None and r["wilcoxon_p"] is None
+    assert paired_log_ratio(np.ones(6), np.ones(6))["wilcoxon_p"] is None
+    assert paired_log_ratio([], [])["ratio"] is None
+    with pytest.raises(ValueError, match="pair up"):
+        paired_log_ratio([1.0, 2.0], [1.0])
+    with pytest.raises(ValueError, match="floor"):
+        paired_log_ratio([1.0], [1.0], floor=0)
