@@ -1,0 +1,155 @@
+"""Predict again on the target derotated by the network's own rotation (a mixed result, not in ``predict``).
+
+The coarse levels of the flow-motion network search a window of a few pixels at 1/32-1/8 of the input, so a pair
+whose flow is mostly rotational (a turning head, a panning camera) can leave that window. Derotating the target by
+the rotation of a first pass (the infinite homography ``M = K R1^T K^-1`` maps the target's pixels to those of a
+camera turned back by ``R1``; ``kornia.geometry.transform.warp_perspective``) leaves a pair with the translation's
+parallax and the first pass's rotation error; a second ``predict`` on (source, derotated target) gives ``R', t'``,
+and the pose of the original pair is ``R = R1 R'``, ``t = R1 t'``. ``--passes K`` repeats this K - 1 times, each
+time derotating by the rotation so far. Outside the target's field of view the warp repeats its border pixels
+(``--padding border``; ``zeros`` leaves black corners whose edge the network matches to the source's image border,
+and ``reflection`` mirrors structure that is not there: both were worse).
+
+For each held-out real pair of the teacher split (the frames' own size through ``predict``'s working size, as
+``bench/eval_paired.sh``) and/or the generated held-out configuration (seed 2000), the own rotation / translation
+errors of each pass and, per set and over all real pairs, the paired comparison of pass k with the first pass (on
+how many pairs lower, sign test, the geometric mean of the error ratios with its bootstrap interval, Wilcoxon).
+
+Usage::
+
+    OMP_NUM_THREADS=1 python bench/derotation.py --passes 3 --sets real      # about 3 minutes on one core
+    OMP_NUM_THREADS=1 python bench/derotation.py --passes 3 --sets heldout64
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import statistics
+import sys
+
+import torch
+from kornia.geometry.transform import warp_perspective
+
+import fmgeo
+import fmnet
+from fmnet.data.factory import make_dataset
+from fmnet.stats import paired_log_ratio, sign_test_p
+
+REAL = "../shared/data/real"
+SETS = {"7scenes": (640, 480), "hololens": (540, 360), "kitti": (1241, 376), "tum_xyz": (640, 480)}
+
+
+def derotated_poses(model: fmnet.FMD, src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, passes: int,
+                    padding: str = "border") -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The pose ``(R (B, 3, 3), t (B, 3))`` of ``src (B, 3, H, W)`` to ``tgt (B, 3, H, W)`` after each pass."""
+    r = model.predict(src, tgt[:, None], K)
+    R_acc, t = r.R[:, 0].double(), r.t[:, 0].double()
+    out = [(R_acc, t)]
+    H, W = tgt.shape[-2:]
+    Kd = K.double()
+    for _ in range(passes - 1):
+        M = Kd @ R_acc.transpose(-1, -2) @ torch.linalg.inv(Kd)  # target pixel -> turned-back camera pixel
+        if padding == "crop":
+            warped = warp_perspective(tgt, M.to(tgt.dtype), (H, W), padding_mode="zeros")
+            x0, y0, x1, y1 = _valid_box(M, H, W)
+            Kc = K.clone()
+            Kc[:, 0, 2] -= x0
+            Kc[:, 1, 2] -= y0
+            r = model.predict(src[..., y0:y1, x0:x1], warped[:, None, :, y0:y1, x0:x1], Kc)
+        else:
+            warped = warp_perspective(tgt, M.to(tgt.dtype), (H, W), padding_mode=padding)
+            r = model.predict(src, warped[:, None], K)
+        t = (R_acc @ r.t[:, 0].double()[..., None])[..., 0]
+        R_acc = R_acc @ r.R[:, 0].double()
+        out.append((R_acc, t))
+    return out
+
+
+def _valid_box(M: torch.Tensor, H: int, W: int, step: int = 4) -> tuple[int, int, int, int]:
+    """The central window ``x0, y0, x1, y1`` (margins grown in ``step`` px, each side on its own) in which every
+    pixel of the warp by ``M (1, 3, 3)`` comes from inside the target."""
+    ones = torch.ones(1, 1, H, W, dtype=torch.float32)
+    valid = warp_perspective(ones, M.float(), (H, W), padding_mode="zeros")[0, 0] > 0.999
+    x0, y0, x1, y1 = 0, 0, W, H
+    while x1 - x0 > 64 and y1 - y0 > 64 and not bool(valid[y0:y1, x0:x1].all()):
+        win = valid[y0:y1, x0:x1]
+        bad = {"left": (~win[:, :step]).sum(), "right": (~win[:, -step:]).sum(), "top": (~win[:step]).sum(),
+               "bottom": (~win[-step:]).sum()}
+        side = max(bad, key=lambda k: int(bad[k]))
+        if side == "left":
+            x0 += step
+        elif side == "right":
+            x1 -= step
+        elif side == "top":
+            y0 += step
+        else:
+            y1 -= step
+    return x0, y0, x1, y1
+
+
+def _compare(name: str, rows: list[dict], passes: int) -> None:
+    for k in range(1, passes):
+        for q in ("rot", "trans"):
+            a, b = [r[q][0] for r in rows], [r[q][k] for r in rows]
+            lower, n = sum(y < x for x, y in zip(a, b)), sum(y != x for x, y in zip(a, b))
+            pr = paired_log_ratio(a, b)
+            iv = "" if pr["interval"] is None else f" [{pr['interval'][0]:.2f}, {pr['interval'][1]:.2f}]"
+            wp = "" if pr["wilcoxon_p"] is None else f", Wilcoxon p = {pr['wilcoxon_p']:.2g}"
+            print(f"| {name} | {len(rows)} | {k + 1} | {q} | {statistics.median(a):.2f} -> {statistics.median(b):.2f} | "
+                  f"{lower}/{n} (p = {sign_test_p(lower, n):.2g}) | {pr['ratio']:.2f}{iv}{wp} |")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
+    p.add_argument("--passes", type=int, default=3)
+    p.add_argument("--padding", default="border", choices=("border", "zeros", "reflection", "crop"))
+    p.add_argument("--sets", default="real", help="comma-separated: real (the 44 held-out real pairs), heldout (16 "
+                   "generated scenes), heldout64 (64)")
+    p.add_argument("--quiet", action="store_true", help="no per-pair lines")
+    args = p.parse_args(argv)
+    if args.passes < 2:
+        p.error("--passes must be >= 2")
+    logging.basicConfig(level=logging.WARNING)
+    model = fmnet.load(args.weights)
+    groups: dict[str, list[dict]] = {}
+
+    def score(name: str, s: dict) -> None:
+        T = s["T_tgt_src"][0].double()
+        with torch.no_grad():
+            poses = derotated_poses(model, s["source"][None], s["targets"][:1], s["K"][None], args.passes,
+                                    args.padding)
+        row = {"rot": [float(fmgeo.rotation_error_deg(R, T[None, :3, :3])) for R, _ in poses],
+               "trans": [float(fmgeo.translation_error_deg(t, T[None, :3, 3])) for _, t in poses]}
+        groups.setdefault(name, []).append(row)
+        if not args.quiet:
+            print(f"{name} {len(groups[name]) - 1}: rot {' -> '.join(f'{v:.2f}' for v in row['rot'])}, "
+                  f"trans {' -> '.join(f'{v:.1f}' for v in row['trans'])}", flush=True)
+
+    for which in args.sets.split(","):
+        if which == "real":
+            for name, size in SETS.items():
+                ds = make_dataset("teacher", REAL, num_views=2, size=size, split="val", only=[name],
+                                  cache_dir="runs/teacher_cache", progress=False)
+                for i in range(len(ds)):
+                    score(name, ds[i])
+        elif which in ("heldout", "heldout64"):
+            ds = make_dataset("synthetic", None, num_views=2, size=(320, 256), preset="heldout", seed=2000,
+                              length=64 if which == "heldout64" else 16)
+            for i in range(len(ds)):
+                score(which, ds[i])
+        else:
+            p.error(f"--sets: unknown set {which!r}")
+    print(f"\nmedian own rotation / translation error (deg), pass k against pass 1 ({args.padding} padding)\n")
+    print("| set | pairs | pass | error | median | lower on | B/A [95%] |")
+    print("|---|---|---|---|---|---|---|")
+    for name, rows in groups.items():
+        _compare(name, rows, args.passes)
+    if sum(n in SETS for n in groups) > 1:
+        _compare("all real", [r for n, rows in groups.items() if n in SETS for r in rows], args.passes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
