@@ -120,11 +120,13 @@ def main(argv=None) -> int:
         with torch.no_grad():
             poses = derotated_poses(model, s["source"][None], s["targets"][:1], s["K"][None], args.passes,
                                     args.padding)
-        row = {"rot": [float(fmgeo.rotation_error_deg(R, T[None, :3, :3])) for R, _ in poses],
+        R1 = poses[0][0][0]
+        angle = float(torch.rad2deg(torch.arccos(((torch.diagonal(R1).sum() - 1) / 2).clamp(-1, 1))))
+        row = {"angle": angle, "rot": [float(fmgeo.rotation_error_deg(R, T[None, :3, :3])) for R, _ in poses],
                "trans": [float(fmgeo.translation_error_deg(t, T[None, :3, 3])) for _, t in poses]}
         groups.setdefault(name, []).append(row)
         if not args.quiet:
-            print(f"{name} {len(groups[name]) - 1}: rot {' -> '.join(f'{v:.2f}' for v in row['rot'])}, "
+            print(f"{name} {len(groups[name]) - 1}: |R1| {angle:.1f} deg, rot {' -> '.join(f'{v:.2f}' for v in row['rot'])}, "
                   f"trans {' -> '.join(f'{v:.1f}' for v in row['trans'])}", flush=True)
 
     for which in args.sets.split(","):
