@@ -53,6 +53,11 @@ def _sources():
     return [{"name": "seq", "format": "folder", "path": "seq", "options": {"gap": 1}}]
 
 
+def _with_copy(name, **extra):
+    """The sequence source and a second source over the same frames, with other settings."""
+    return _sources() + [dict(_sources()[0], name=name, **extra)]
+
+
 def _train(root, cache, **kw):
     return make_dataset("teacher", root, num_views=2, size=SIZE, sources=_sources(), split="train",
                         val_fraction=VAL_FRACTION, teacher=TEACHER, cache_dir=cache, progress=False, **kw)
@@ -163,8 +168,7 @@ def test_mixing_generated_scenes(frames, train_set):
 def test_a_source_can_take_its_own_labels(frames, train_set):
     root, c2w = frames
     _, cache = train_set
-    sources = _sources() + [{"name": "truth", "format": "folder", "path": "seq", "options": {"gap": 1},
-                             "labels": "ground_truth"}]
+    sources = _with_copy("truth", labels="ground_truth")
     ds = make_dataset("teacher", root, num_views=2, size=SIZE, sources=sources, split="train",
                       val_fraction=VAL_FRACTION, teacher=TEACHER, cache_dir=cache, progress=False)
     assert ds.labels == "teacher"
@@ -204,8 +208,7 @@ def test_bad_options_are_clear_errors(frames, tmp_path):
 def test_a_source_size_and_generated_sizes_give_items_of_several_sizes(frames, train_set):
     root, _ = frames
     _, cache = train_set
-    sources = _sources() + [{"name": "wide", "format": "folder", "path": "seq", "options": {"gap": 1},
-                             "size": "128x32"}]
+    sources = _with_copy("wide", size="128x32")
     ds = make_dataset("teacher", root, num_views=2, size=SIZE, sources=sources, split="train",
                       val_fraction=VAL_FRACTION, teacher=TEACHER, cache_dir=cache, progress=False,
                       mix={"share": 0.5, "options": {"length": 4, "preset": "default", "seed": 1},
