@@ -120,8 +120,8 @@ def main(argv=None) -> int:
         with torch.no_grad():
             poses = derotated_poses(model, s["source"][None], s["targets"][:1], s["K"][None], args.passes,
                                     args.padding)
-        R1 = poses[0][0][0]
-        angle = float(torch.rad2deg(torch.arccos(((torch.diagonal(R1).sum() - 1) / 2).clamp(-1, 1))))
+        R1 = poses[0][0]
+        angle = float(fmgeo.rotation_error_deg(R1, torch.eye(3, dtype=R1.dtype)[None]))  # |R1|
         row = {"angle": angle, "rot": [float(fmgeo.rotation_error_deg(R, T[None, :3, :3])) for R, _ in poses],
                "trans": [float(fmgeo.translation_error_deg(t, T[None, :3, 3])) for _, t in poses]}
         groups.setdefault(name, []).append(row)
