@@ -19,11 +19,16 @@ Usage::
 
     OMP_NUM_THREADS=1 python bench/derotation.py --passes 3 --sets real      # about 3 minutes on one core
     OMP_NUM_THREADS=1 python bench/derotation.py --passes 3 --sets heldout64
+    # another weights file's passes against the shipped file's first pass, pair by pair
+    OMP_NUM_THREADS=1 python bench/derotation.py --passes 3 --sets real,heldout64 --json out/derot_shipped.json
+    OMP_NUM_THREADS=1 python bench/derotation.py --weights W.pt --passes 3 --sets real,heldout64 \\
+        --against out/derot_shipped.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import statistics
 import sys
@@ -88,10 +93,14 @@ def _valid_box(M: torch.Tensor, H: int, W: int, step: int = 4) -> tuple[int, int
     return x0, y0, x1, y1
 
 
-def _compare(name: str, rows: list[dict], passes: int) -> None:
-    for k in range(1, passes):
+def _compare(name: str, rows: list[dict], passes: int, base: list[dict] | None = None) -> None:
+    """Pass k of ``rows`` against pass 1 of ``base`` (default: of ``rows`` itself), pair by pair."""
+    base = rows if base is None else base
+    if len(base) != len(rows):
+        raise SystemExit(f"--against: {name} has {len(base)} pairs there and {len(rows)} here")
+    for k in range(1 if base is rows else 0, passes):
         for q in ("rot", "trans"):
-            a, b = [r[q][0] for r in rows], [r[q][k] for r in rows]
+            a, b = [r[q][0] for r in base], [r[q][k] for r in rows]
             lower, n = sum(y < x for x, y in zip(a, b)), sum(y != x for x, y in zip(a, b))
             pr = paired_log_ratio(a, b)
             iv = "" if pr["interval"] is None else f" [{pr['interval'][0]:.2f}, {pr['interval'][1]:.2f}]"
@@ -108,6 +117,9 @@ def main(argv=None) -> int:
     p.add_argument("--sets", default="real", help="comma-separated: real (the 44 held-out real pairs), heldout (16 "
                    "generated scenes), heldout64 (64)")
     p.add_argument("--quiet", action="store_true", help="no per-pair lines")
+    p.add_argument("--json", default=None, help="write the per-pair errors of every pass there")
+    p.add_argument("--against", default=None, help="a --json file of another weights file: compare every pass "
+                   "here with its first pass (the same pairs), instead of with this file's first pass")
     args = p.parse_args(argv)
     if args.passes < 2:
         p.error("--passes must be >= 2")
@@ -143,13 +155,26 @@ def main(argv=None) -> int:
                 score(which, ds[i])
         else:
             p.error(f"--sets: unknown set {which!r}")
-    print(f"\nmedian own rotation / translation error (deg), pass k against pass 1 ({args.padding} padding)\n")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"weights": args.weights, "passes": args.passes, "padding": args.padding, "sets": groups}, fh)
+    other = None
+    if args.against:
+        with open(args.against) as fh:
+            other = json.load(fh)["sets"]
+        missing = sorted(set(groups) - set(other))
+        if missing:
+            raise SystemExit(f"--against {args.against}: no pairs of {missing} there")
+    what = f"the first pass of {args.against}" if other else "pass 1"
+    print(f"\nmedian own rotation / translation error (deg), pass k against {what} ({args.padding} padding)\n")
     print("| set | pairs | pass | error | median | lower on | B/A [95%] |")
     print("|---|---|---|---|---|---|---|")
     for name, rows in groups.items():
-        _compare(name, rows, args.passes)
-    if sum(n in SETS for n in groups) > 1:
-        _compare("all real", [r for n, rows in groups.items() if n in SETS for r in rows], args.passes)
+        _compare(name, rows, args.passes, None if other is None else other[name])
+    real = [n for n in groups if n in SETS]
+    if len(real) > 1:
+        _compare("all real", [r for n in real for r in groups[n]], args.passes,
+                 None if other is None else [r for n in real for r in other[n]])
     return 0
 
 

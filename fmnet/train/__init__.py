@@ -16,7 +16,7 @@ from fmnet.train.config import (STAGES, AugmentSection, ConfigError, DataSection
                                 OptimSection, StageConfig, TrainConfig, ValSection, apply_overrides,
                                 config_from_dict, config_to_dict, load_config, parse_size, stage_optim_section)
 from fmnet.train.data import (SizeGroupedBatches, StreamSampler, augment_images, build_dataset, check_data_path, make_loader,
-                              perturb_pose, prepare_batch, step_generator)
+                              derotate_targets, perturb_pose, prepare_batch, step_generator)
 from fmnet.train.distributed import DistInfo, cleanup_distributed, init_distributed
 from fmnet.train.export import average_weights, export_run, load_any_model, sha256_of
 from fmnet.train.logger import TRAIN_COLUMNS, VAL_COLUMNS, CsvLog, TrainLogger
@@ -34,7 +34,7 @@ __all__ = [
     "train", "TrainResult", "check_data", "model_from_config", "resolve_amp",
     # data
     "StreamSampler", "SizeGroupedBatches", "check_data_path", "build_dataset", "make_loader", "step_generator", "prepare_batch", "augment_images",
-    "perturb_pose",
+    "perturb_pose", "derotate_targets",
     # losses
     "stage_loss", "step_metrics", "normalized_depth",
     # schedule

@@ -202,6 +202,12 @@ class OptimSection:
         flow_weight, motion_weight, depth_weight, gradient_weight: loss weights.
         photometric_weight, smoothness_weight: weights of the self-supervised SSIM + L1 photometric and edge-aware
             smoothness terms (``fmnet.train.objective.self_supervised_terms``); 0 = off (the default).
+        derotate_prob: share of the training targets (with a pose) warped by their own rotation, as a second
+            ``predict`` pass sees them after derotating by its first pass (``fmnet.train.derotate_targets``: the
+            pose, flow and flow validity follow the warp); 0 = off (the default; no random draws then, so runs
+            without it keep their streams).
+        derotate_noise_deg: std of the rotation error (degrees, random axis) of the rotation the targets are
+            derotated by, standing for the first pass's error.
     """
 
     batch_size: int = 4
@@ -219,6 +225,8 @@ class OptimSection:
     gradient_weight: float = 1.0
     photometric_weight: float = 0.0
     smoothness_weight: float = 0.0
+    derotate_prob: float = 0.0
+    derotate_noise_deg: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -450,6 +458,8 @@ def _check_values(cfg: TrainConfig) -> None:
          f"optim.photometric_weight / smoothness_weight must be >= 0, got {o.photometric_weight} / "
          f"{o.smoothness_weight}")
     need(o.pose_noise_rot_deg >= 0 and o.pose_noise_trans_deg >= 0, "optim.pose_noise_*_deg must be >= 0")
+    need(0.0 <= o.derotate_prob <= 1.0, f"optim.derotate_prob must be in [0, 1], got {o.derotate_prob}")
+    need(o.derotate_noise_deg >= 0, f"optim.derotate_noise_deg must be >= 0, got {o.derotate_noise_deg}")
     for name in ("every", "image_every", "checkpoint_every", "keep_every"):
         need(getattr(cfg.log, name) >= 0, f"log.{name} must be >= 0, got {getattr(cfg.log, name)}")
     need(cfg.log.every >= 1, f"log.every must be >= 1, got {cfg.log.every}")

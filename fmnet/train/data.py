@@ -15,6 +15,8 @@ from typing import Any, Iterator
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from kornia.geometry.transform import warp_perspective
+
 from fmgeo import axis_angle_to_matrix
 from fmnet.train.config import AugmentSection, ConfigError, OptimSection, StageConfig
 
@@ -28,6 +30,7 @@ __all__ = [
     "prepare_batch",
     "augment_images",
     "perturb_pose",
+    "derotate_targets",
 ]
 
 
@@ -216,6 +219,66 @@ def perturb_pose(T: torch.Tensor, rot_deg: float, trans_deg: float, g: torch.Gen
     return out.reshape(T.shape).to(T.dtype)
 
 
+def derotate_targets(targets: torch.Tensor, K: torch.Tensor, T: torch.Tensor, flow: torch.Tensor,
+                     flow_valid: torch.Tensor, which: torch.Tensor, R_by: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Targets turned back by a rotation, as a second predict pass sees them, with their labels to match.
+
+    The target of a pair with ``X_t = R X_s + t`` is warped by the infinite homography ``M = K R_by^T K^-1`` (the
+    image of a camera at the same place turned by ``R_by^T``; border pixels repeated outside the original view), so
+    the pair's pose becomes ``R' = R_by^T R``, ``t' = R_by^T t`` (the same baseline length); a flow ``f`` becomes
+    ``M(x + f) - x`` (valid where it was and where it lands inside the image, in front of the turned camera). With
+    ``R_by = R`` the pair is a pure translation.
+
+    Args:
+        targets: ``(B, N, 3, H, W)`` images.
+        K: ``(B, 3, 3)`` intrinsics.
+        T: ``(B, N, 4, 4)`` poses ``T_tgt_src``.
+        flow: ``(B, N, 2, H, W)`` source -> target flow.
+        flow_valid: ``(B, N, 1, H, W)`` its validity.
+        which: ``(B, N)`` bool, the targets to warp (the others are returned as they are).
+        R_by: ``(B, N, 3, 3)`` the rotation each target is turned back by.
+
+    Returns:
+        ``(targets, T, flow, flow_valid, content)``, the first four as given with the chosen targets replaced,
+        and ``content (B, N, 1, H, W)`` float: 1 where a target's pixel shows its original view (0 in the repeated
+        border of a warped target).
+    """
+    b, n, _, H, W = targets.shape
+    content = torch.ones(b, n, 1, H, W, dtype=targets.dtype, device=targets.device)
+    if not bool(which.any()):
+        return targets, T, flow, flow_valid, content
+    idx = which.nonzero(as_tuple=True)
+    Kd = K.to(torch.float64)[idx[0]]
+    Rb = R_by.to(torch.float64)[idx]
+    M = Kd @ Rb.transpose(-1, -2) @ torch.linalg.inv(Kd)  # (m, 3, 3) target pixel -> turned camera's pixel
+    tg = targets[idx]
+    warped = warp_perspective(tg.float(), M.float(), (H, W), padding_mode="border").to(targets.dtype)
+    ones = torch.ones(tg.shape[0], 1, H, W, dtype=torch.float32, device=tg.device)
+    inside = warp_perspective(ones, M.float(), (H, W), padding_mode="zeros") > 0.999
+    Tn = T.to(torch.float64)[idx].clone()
+    Tn[:, :3, :3] = Rb.transpose(-1, -2) @ Tn[:, :3, :3]
+    Tn[:, :3, 3] = (Rb.transpose(-1, -2) @ Tn[:, :3, 3:4]).squeeze(-1)
+    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64, device=tg.device),
+                            torch.arange(W, dtype=torch.float64, device=tg.device), indexing="ij")
+    f = flow[idx].to(torch.float64)  # (m, 2, H, W)
+    xt = torch.stack([xs + f[:, 0], ys + f[:, 1], torch.ones_like(f[:, 0])], dim=1)  # (m, 3, H, W)
+    y = torch.einsum("mij,mjhw->mihw", M, xt)
+    front = y[:, 2] > 1e-9
+    z = torch.where(front, y[:, 2], torch.ones_like(y[:, 2]))
+    u, v = y[:, 0] / z, y[:, 1] / z
+    land = front & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    fn = torch.stack([torch.where(land, u - xs, torch.zeros_like(u)), torch.where(land, v - ys, torch.zeros_like(v))],
+                     dim=1)
+    targets, T, flow, flow_valid = targets.clone(), T.clone(), flow.clone(), flow_valid.clone()
+    targets[idx] = warped
+    T[idx] = Tn.to(T.dtype)
+    flow[idx] = fn.to(flow.dtype)
+    flow_valid[idx] = flow_valid[idx] * land[:, None].to(flow_valid.dtype)
+    content[idx] = inside.to(content.dtype)
+    return targets, T, flow, flow_valid, content
+
+
 def prepare_batch(batch: dict[str, Any], stage: StageConfig, optim: OptimSection, aug: AugmentSection,
                   g: torch.Generator, device: torch.device | str = "cpu", train: bool = True) -> dict[str, Any]:
     """Turns a collated dataset batch into the network's inputs and the loss targets of one step.
@@ -237,7 +300,8 @@ def prepare_batch(batch: dict[str, Any], stage: StageConfig, optim: OptimSection
     Returns:
         dict with ``source``, ``targets (B,n,3,H,W)``, ``K``, ``T_gt (B,n,4,4)``, ``T_in`` (noisy known poses or
         None), ``pose_known (B,n)`` or None, ``view_mask (B,n)``, ``depth``, ``flow``, ``flow_valid``,
-        ``has_depth (B,)``, ``has_flow (B,)``, ``has_pose (B,)``.
+        ``has_depth (B,)``, ``has_flow (B,)``, ``has_pose (B,)``, and with ``optim.derotate_prob > 0`` in training
+        ``target_content (B,n,1,H,W)`` (:func:`derotate_targets`; the photometric term's mask).
     """
     src = batch["source"]
     tgts = batch["targets"]
@@ -267,6 +331,13 @@ def prepare_batch(batch: dict[str, Any], stage: StageConfig, optim: OptimSection
         shape = images.shape
         images = augment_images(images.reshape(-1, *shape[2:]), aug, g).reshape(shape)
     out["source"], out["targets"] = images[:, 0], images[:, 1:]
+    if train and optim.derotate_prob > 0:
+        which = (torch.rand(b, n, generator=g) < optim.derotate_prob) & out["has_pose"][:, None] & view_valid
+        R_gt = out["T_gt"][..., :3, :3].to(torch.float64)
+        R_by = R_gt @ _random_rotation(b * n, optim.derotate_noise_deg, g).reshape(b, n, 3, 3)
+        (out["targets"], out["T_gt"], out["flow"], out["flow_valid"],
+         out["target_content"]) = derotate_targets(out["targets"], out["K"], out["T_gt"], out["flow"],
+                                                   out["flow_valid"], which, R_by)
     out["T_in"], out["pose_known"] = None, None
     if train and optim.known_pose_prob > 0:
         known = (torch.rand(b, n, generator=g) < optim.known_pose_prob) & out["has_pose"][:, None] & view_valid

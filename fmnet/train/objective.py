@@ -78,10 +78,18 @@ def self_supervised_terms(out: dict[str, Any], prep: dict[str, Any], stage: str,
     tgt_n = tgts.reshape(b * n, 3, H, W)
     keep = vm.reshape(b * n, 1, 1, 1).to(src)
     photo, smooth = [], []
+    content = prep.get("target_content")  # (B, N, 1, H, W): where a derotated target shows its own view
+    content = None if content is None else content.reshape(b * n, 1, H, W).to(src)
+
+    def seen(inside: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+        if content is None:
+            return inside
+        return inside * (warp_by_flow(content, flow)[0] > 0.999).to(src)
+
     if stage in FLOW_STAGES:
         flow = _full_res_flow(out["flows"][-1], H, W)
         warped, inside = warp_by_flow(tgt_n, flow)
-        photo.append(photometric_loss(warped, src_n, inside * keep))
+        photo.append(photometric_loss(warped, src_n, seen(inside, flow) * keep))
         smooth.append(edge_aware_smoothness_loss(flow / W, src_n, normalize=False))
     if stage in DEPTH_STAGES and "depth" in out:
         depth = out["depth"].float()
@@ -94,6 +102,7 @@ def self_supervised_terms(out: dict[str, Any], prep: dict[str, Any], stage: str,
         K_n = prep["K"].float()[:, None].expand(b, n, 3, 3).reshape(b * n, 3, 3)
         flow, ok = rigid_flow(d_n, K_n, R, t, return_valid=True)
         warped, inside = warp_by_flow(tgt_n, flow)
+        inside = seen(inside, flow)
         pose_ok = prep["has_pose"][:, None].expand(b, n).reshape(b * n, 1, 1, 1).to(src)
         photo.append(photometric_loss(warped, src_n, inside * ok.to(src) * keep * pose_ok))
         smooth.append(edge_aware_smoothness_loss(1.0 / depth.clamp_min(1e-6), src, normalize=True))

@@ -70,6 +70,8 @@ class TestConfigFromDict:
         ({"stages": [{"name": "flow", "steps": 5, "warmup": 9}]}, "warmup"),
         ({"stages": []}, "at least one"),
         ({"optim": {"known_pose_prob": 1.5}}, "known_pose_prob"),
+        ({"optim": {"derotate_prob": -0.1}}, "derotate_prob"),
+        ({"optim": {"derotate_noise_deg": -1.0}}, "derotate_noise_deg"),
         ({"optim": {"amp": "int8"}}, "optim.amp"),
         ({"stages": [{"name": "flow", "pose_noise_trans_deg": 200.0}]}, r"stages\.0\.pose_noise_trans_deg"),
         ({"stages": [{"name": "flow", "pose_noise_rot_deg": float("nan")}]}, r"stages\.0\.pose_noise_rot_deg"),

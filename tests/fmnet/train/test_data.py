@@ -9,8 +9,9 @@ import torch
 from torch.utils.data import default_collate
 
 import fmgeo
+from fmgeo.losses import warp_by_flow
 from fmnet.train import (AugmentSection, OptimSection, SizeGroupedBatches, StageConfig, StreamSampler, augment_images,
-                         build_dataset, make_loader, perturb_pose, prepare_batch, step_generator)
+                         build_dataset, derotate_targets, make_loader, perturb_pose, prepare_batch, step_generator)
 from tests.fmnet.train.standin import PlaneDataset
 
 
@@ -124,6 +125,90 @@ class TestPrepareBatch:
         assert 0 < float(err.max()) < 6, f"rotation noise of std 1 deg gave errors {err}"
         n_in, n_gt = prep["T_in"][..., :3, 3].norm(dim=-1), prep["T_gt"][..., :3, 3].norm(dim=-1)
         assert torch.allclose(n_in, n_gt, atol=1e-5), "the known translation must keep its (metric) length"
+
+
+def _smooth_targets(batch):
+    """The targets replaced by smooth images, so that two bilinear warps of them agree to a few 1e-3."""
+    b, n, _, H, W = batch["targets"].shape
+    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64),
+                            indexing="ij")
+    img = torch.stack([0.5 + 0.4 * torch.sin(xs / 7.0), 0.5 + 0.4 * torch.cos(ys / 9.0),
+                       0.5 + 0.2 * torch.sin((xs + ys) / 11.0)])
+    out = dict(batch)
+    out["targets"] = img.expand(b, n, 3, H, W).clone()
+    return out
+
+
+class TestDerotateTargets:
+    def _derotated(self, noise_deg=0.0, seed=0):
+        batch = _smooth_targets(_batch(3, 2))
+        T = batch["T_tgt_src"].to(torch.float64)
+        g = torch.Generator().manual_seed(seed)
+        b, n = T.shape[:2]
+        noise = fmgeo.axis_angle_to_matrix(torch.randn(b, n, 3, generator=g, dtype=torch.float64)
+                                           * torch.pi / 180 * noise_deg)
+        R_by = T[..., :3, :3] @ noise
+        which = torch.ones(b, n, dtype=torch.bool)
+        return batch, derotate_targets(batch["targets"], batch["K"], T, batch["flow"].to(torch.float64),
+                                       batch["flow_valid"], which, R_by), R_by
+
+    def test_by_the_true_rotation_the_pair_is_a_translation(self):
+        batch, (_, T, _, _, _), _ = self._derotated()
+        err = fmgeo.rotation_error_deg(T[..., :3, :3], torch.eye(3, dtype=T.dtype).expand_as(T[..., :3, :3]))
+        assert float(err.max()) < 1e-9, err
+        assert torch.allclose(T[..., :3, 3].norm(dim=-1), batch["T_tgt_src"][..., :3, 3].norm(dim=-1).double(),
+                              atol=1e-6), "the baseline length must be kept"
+
+    @pytest.mark.parametrize("noise_deg", [0.0, 3.0])
+    def test_flow_is_the_rigid_flow_of_the_new_pose(self, noise_deg):
+        batch, (_, T, flow, valid, _), _ = self._derotated(noise_deg)
+        b, n, _, H, W = flow.shape
+        depth = batch["depth"].to(torch.float64)[:, None].expand(b, n, 1, H, W).reshape(b * n, 1, H, W)
+        K = batch["K"].to(torch.float64)[:, None].expand(b, n, 3, 3).reshape(b * n, 3, 3)
+        Tf = T.reshape(b * n, 4, 4)
+        rigid = fmgeo.rigid_flow(depth, K, Tf[:, :3, :3], Tf[:, :3, 3]).reshape(b, n, 2, H, W)
+        m = valid.expand_as(flow) > 0
+        assert float(m.float().mean()) > 0.5, "most of the flow should stay valid after a few degrees"
+        assert float((flow - rigid)[m].abs().max()) < 1e-3  # px; the given flow is float32
+
+    def test_warped_target_shows_the_same_scene_point(self):
+        batch, (tg, _, flow, valid, content), _ = self._derotated(2.0)
+        b, n, _, H, W = flow.shape
+        old = warp_by_flow(batch["targets"].reshape(b * n, 3, H, W).double(),
+                           batch["flow"].reshape(b * n, 2, H, W).double())[0]
+        new = warp_by_flow(tg.reshape(b * n, 3, H, W).double(), flow.reshape(b * n, 2, H, W))[0]
+        seen = warp_by_flow(content.reshape(b * n, 1, H, W).double(), flow.reshape(b * n, 2, H, W))[0] > 0.999
+        m = (valid.reshape(b * n, 1, H, W) > 0) & seen & (batch["flow_valid"].reshape(b * n, 1, H, W) > 0)
+        m = m.expand_as(old)
+        assert float(m.float().mean()) > 0.3
+        assert float((old - new)[m].abs().median()) < 2e-3 and float((old - new)[m].abs().max()) < 0.05
+
+    def test_content_marks_the_repeated_border(self):
+        _, (_, _, _, _, content), _ = self._derotated(10.0, seed=3)
+        assert 0.3 < float(content.mean()) < 1.0, "a 10-degree turn must leave some border outside the view"
+
+    def test_nothing_chosen_changes_nothing(self):
+        batch = _batch(2, 2)
+        which = torch.zeros(2, 1, dtype=torch.bool)
+        R = torch.eye(3).expand(2, 1, 3, 3)
+        tg, T, flow, valid, content = derotate_targets(batch["targets"], batch["K"], batch["T_tgt_src"],
+                                                       batch["flow"], batch["flow_valid"], which, R)
+        assert tg is batch["targets"] and T is batch["T_tgt_src"] and bool((content == 1).all())
+
+    def test_prepare_batch(self):
+        batch = _batch(2, 3)
+        stage, aug = StageConfig(name="flow"), AugmentSection(enabled=False)
+        off = prepare_batch(batch, stage, OptimSection(known_pose_prob=0.5), aug, step_generator(0, 4))
+        ref = prepare_batch(batch, stage, OptimSection(known_pose_prob=0.5, derotate_prob=0.0, derotate_noise_deg=7.0),
+                            aug, step_generator(0, 4))
+        assert "target_content" not in off and torch.equal(off["T_in"], ref["T_in"]), \
+            "derotate_prob = 0 must draw nothing (the streams of runs without it are kept)"
+        on = prepare_batch(batch, stage, OptimSection(known_pose_prob=0.0, derotate_prob=1.0, derotate_noise_deg=0.0),
+                           aug, step_generator(0, 4))
+        R = on["T_gt"][..., :3, :3]
+        err = fmgeo.rotation_error_deg(R.double(), torch.eye(3, dtype=torch.float64).expand(R.shape))
+        assert float(err.max()) < 1e-4 and on["target_content"].shape == (3, 1, 1, 64, 64)
+        assert not torch.equal(on["targets"], off["targets"])
 
 
 class TestPerturbPose:

@@ -55,6 +55,21 @@ def test_zero_for_a_perfect_warp(prep):
     assert float(worse["photometric"]) > 0.05
 
 
+def test_derotated_border_is_left_out(prep):
+    out = fake_output(prep, noise=0.3)
+    optim = OptimSection(photometric_weight=1.0)
+    full = self_supervised_terms(out, prep, "flow", optim)["photometric"]
+    p = dict(prep)
+    content = torch.ones_like(prep["targets"][:, :, :1])
+    p["target_content"] = content
+    assert float(self_supervised_terms(out, p, "flow", optim)["photometric"].detach()) == pytest.approx(float(full.detach()))
+    content = content.clone()
+    content[..., :, : content.shape[-1] // 2] = 0  # the left half of the target is repeated border
+    p["target_content"] = content
+    half = self_supervised_terms(out, p, "flow", optim)["photometric"]
+    assert bool(torch.isfinite(half)) and float(half.detach()) != pytest.approx(float(full.detach()))
+
+
 def test_config_keys():
     from fmnet.train import ConfigError, config_from_dict
 
