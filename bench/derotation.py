@@ -1,4 +1,4 @@
-"""Predict again on the target derotated by the network's own rotation (a mixed result, not in ``predict``).
+"""Predict again on the target derotated by the network's own rotation (a mixed result; ``predict(derotate=K)``).
 
 The coarse levels of the flow-motion network search a window of a few pixels at 1/32-1/8 of the input, so a pair
 whose flow is mostly rotational (a turning head, a panning camera) can leave that window. Derotating the target by
@@ -39,6 +39,7 @@ from kornia.geometry.transform import warp_perspective
 import fmgeo
 import fmnet
 from fmnet.data.factory import make_dataset
+from fmnet.derotation import derotate_images, derotation_homography
 from fmnet.stats import paired_log_ratio, sign_test_p
 
 REAL = "../shared/data/real"
@@ -54,7 +55,7 @@ def derotated_poses(model: fmnet.FMD, src: torch.Tensor, tgt: torch.Tensor, K: t
     H, W = tgt.shape[-2:]
     Kd = K.double()
     for _ in range(passes - 1):
-        M = Kd @ R_acc.transpose(-1, -2) @ torch.linalg.inv(Kd)  # target pixel -> turned-back camera pixel
+        M = derotation_homography(Kd, R_acc)  # target pixel -> turned-back camera pixel
         if padding == "crop":
             warped = warp_perspective(tgt, M.to(tgt.dtype), (H, W), padding_mode="zeros")
             x0, y0, x1, y1 = _valid_box(M, H, W)
@@ -62,6 +63,8 @@ def derotated_poses(model: fmnet.FMD, src: torch.Tensor, tgt: torch.Tensor, K: t
             Kc[:, 0, 2] -= x0
             Kc[:, 1, 2] -= y0
             r = model.predict(src[..., y0:y1, x0:x1], warped[:, None, :, y0:y1, x0:x1], Kc)
+        elif padding == "border":  # as FMD.predict(derotate=...) does
+            r = model.predict(src, derotate_images(tgt, M)[0][:, None], K)
         else:
             warped = warp_perspective(tgt, M.to(tgt.dtype), (H, W), padding_mode=padding)
             r = model.predict(src, warped[:, None], K)

@@ -152,6 +152,8 @@ class FMDMethod:
             depth, ``ClassicMethod(ClassicConfig(depth=False))``: the ``fmd-classic`` method of the CLI). Its
             ``R, t`` are returned and scored; when it fails, the sample fails.
         motion_prior: ``FMD.predict``'s ``motion_prior`` (None, or ``"forward"``: the ``fmd-forward`` method).
+        derotate: ``FMD.predict``'s ``derotate`` (0, or the number of passes more on the targets turned back by
+            the rotation so far: 2 for the ``fmd-derotate`` method).
 
     Example:
         >>> out = FMDMethod(fmnet.load())(source, targets, K)
@@ -159,13 +161,15 @@ class FMDMethod:
     """
 
     def __init__(self, model: torch.nn.Module, device: str | torch.device = "cpu", gt_pose: bool = False,
-                 pose_method: Method | None = None, motion_prior: str | None = None) -> None:
+                 pose_method: Method | None = None, motion_prior: str | None = None, derotate: int = 0) -> None:
         from fmnet.flow_motion import check_motion_prior
 
         if gt_pose and pose_method is not None:
             raise ValueError("FMDMethod: give either gt_pose=True or a pose_method, not both")
         check_motion_prior(motion_prior, "FMDMethod: motion_prior")
-        self.motion_prior = motion_prior
+        if isinstance(derotate, bool) or not isinstance(derotate, int) or derotate < 0:
+            raise ValueError(f"FMDMethod: derotate must be an int >= 0, got {derotate!r}")
+        self.motion_prior, self.derotate = motion_prior, derotate
         self.model = getattr(model, "module", model)
         self.device = torch.device(device)
         self.uses_gt_pose = bool(gt_pose)
@@ -196,7 +200,8 @@ class FMDMethod:
         self.model.eval()
         try:
             res = self.model.predict(source[None].to(self.device), targets[None].to(self.device),
-                                     K[None].to(self.device), **known, motion_prior=self.motion_prior)
+                                     K[None].to(self.device), **known, motion_prior=self.motion_prior,
+                                     derotate=self.derotate)
         finally:
             self.model.train(was_training)
         R, t = res.R[0].float().cpu(), res.t[0].float().cpu()

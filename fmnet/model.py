@@ -399,7 +399,7 @@ class FMD(nn.Module):
                 view_mask: torch.Tensor | None = None, precision: str | None = None,
                 depth_scale: str = "triangulation",
                 working_size: str | tuple[int, int] | None = "auto",
-                motion_prior: str | None = None) -> FMDResult:
+                motion_prior: str | None = None, derotate: int = 0) -> FMDResult:
         """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
 
         Images with more pixels than :attr:`working_pixels` (default :data:`WORKING_PIXELS`, about 320x256) are
@@ -436,6 +436,14 @@ class FMD(nn.Module):
                 stretch at 512x160: own translation 56.5 -> 4.5 deg (median, 17 pairs), while on 7-Scenes
                 (sideways hand-held motion) it is 16.6 -> 59.2: a prior for forward-moving cameras only
                 (docs/results.md, "A motion prior for forward-moving cameras"). Essential pose solver only.
+            derotate: 0 (default) or the number of further passes, each on the targets turned back by the rotation
+                so far (:mod:`fmnet.derotation`: warped by ``K R^T K^-1``, border pixels repeated), composing
+                ``R = R_so_far R'``, ``t = R_so_far t'``. Each pass costs one more predict. The flows are carried
+                back to the targets; ``depth``, ``valid``, ``parallax_deg`` (which a turn of the target camera
+                does not change), ``overlap`` and the degeneracy outputs are those of the last pass. Measured
+                with the shipped weights (``bench/derotation.py``, 2 passes more): generated held-out scenes
+                52.2 -> 31.2 deg translation (64 scenes), a null on the 44 held-out real pairs (7-Scenes
+                rotation worse, HoloLens and TUM better) (docs/experiments.md).
 
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
@@ -448,8 +456,13 @@ class FMD(nn.Module):
         if depth_scale not in ("triangulation", "network"):
             raise ValueError(f"depth_scale must be 'triangulation' or 'network', got {depth_scale!r}")
         check_motion_prior(motion_prior)
+        if isinstance(derotate, bool) or not isinstance(derotate, int) or derotate < 0:
+            raise ValueError(f"derotate must be an int >= 0 (the number of derotated passes), got {derotate!r}")
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
         _check_predict_inputs(source, targets, T_tgt_src, pose_known)
+        if derotate:
+            return self._predict_derotated(derotate, source, targets, K, T_tgt_src, pose_known, view_mask,
+                                           precision, depth_scale, working_size, motion_prior)
         H, W = source.shape[-2:]
         size = _working_size(working_size, int(W), int(H), self.working_pixels)
         if size != (W, H):
@@ -515,6 +528,44 @@ class FMD(nn.Module):
         return FMDResult(depth=grow(r.depth), R=r.R, t=r.t, flows=flows, T_tgt_src=r.T_tgt_src, valid=valid,
                          parallax_deg=parallax, overlap=r.overlap, translation_observable=r.translation_observable,
                          degeneracy=r.degeneracy, rotation_ratio=r.rotation_ratio)
+
+    def _predict_derotated(self, passes: int, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                           T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
+                           view_mask: torch.Tensor | None, precision: str | None, depth_scale: str,
+                           working_size: str | tuple[int, int] | None, motion_prior: str | None) -> FMDResult:
+        """:meth:`predict` with ``passes`` more passes on the targets derotated by the rotation so far."""
+        import dataclasses
+
+        from fmnet.derotation import derotate_images, derotation_homography, flow_through_homography
+
+        B, N, C, H, W = targets.shape
+        common = dict(pose_known=pose_known, view_mask=view_mask, precision=precision, depth_scale=depth_scale,
+                      working_size=working_size, motion_prior=motion_prior)
+        r = self.predict(source, targets, K, T_tgt_src, **common)
+        R_so_far = r.R.to(torch.float64).reshape(B * N, 3, 3)
+        K_n = K[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3)
+        for _ in range(passes):
+            M = derotation_homography(K_n, R_so_far)  # float64
+            warped, _ = derotate_images(targets.reshape(B * N, C, H, W), M)
+            T_in = None
+            if T_tgt_src is not None:  # known poses seen from the turned camera: R_so_far^T T
+                T_in = T_tgt_src.to(torch.float64).reshape(B * N, 4, 4).clone()
+                T_in[:, :3] = R_so_far.transpose(-1, -2) @ T_in[:, :3]
+                T_in = T_in.reshape(B, N, 4, 4).to(T_tgt_src.dtype)
+            r = self.predict(source, warped.reshape(B, N, C, H, W), K, T_in, **common)
+            R_last = R_so_far
+            R_so_far = R_so_far @ r.R.to(torch.float64).reshape(B * N, 3, 3)
+        t = (R_last @ r.t.to(torch.float64).reshape(B * N, 3, 1)).reshape(B, N, 3)
+        R = R_so_far.reshape(B, N, 3, 3)
+        if T_tgt_src is not None and bool(pose_known.any()):  # the given poses exactly, not through rounding
+            known = pose_known[..., None, None]
+            R = torch.where(known, T_tgt_src[..., :3, :3].to(R.dtype), R)
+            t = torch.where(pose_known[..., None], T_tgt_src[..., :3, 3].to(t.dtype), t)
+        dt = r.R.dtype
+        R, t = R.to(dt), t.to(dt)
+        flows, _ = flow_through_homography(r.flows.reshape(B * N, 2, H, W), torch.linalg.inv(M))
+        T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
+        return dataclasses.replace(r, R=R, t=t, T_tgt_src=T, flows=flows.reshape(B, N, 2, H, W))
 
     def save(self, path: str | os.PathLike, extra: dict | None = None, half: bool = False) -> Path:
         """Write a checkpoint (see :func:`fmnet.checkpoint.save_checkpoint`)."""

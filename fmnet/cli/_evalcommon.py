@@ -75,9 +75,9 @@ MethodFactory = Callable[[Optional[str], str, str], Callable]
 
 
 def _fmd_factory(gt_pose: bool = False, classic_poses: bool = False,
-                 motion_prior: str | None = None) -> MethodFactory:
+                 motion_prior: str | None = None, derotate: int = 0) -> MethodFactory:
     """``FMDMethod`` of the weights; given the true poses (``gt_pose``) or the classic pipeline's, or with a
-    motion prior (``FMD.predict``'s ``motion_prior``)."""
+    motion prior (``FMD.predict``'s ``motion_prior``), or with derotated passes (its ``derotate``)."""
     def factory(weights: str | None, device: str, precision: str) -> Callable:
         from fmnet.evaluate import FMDMethod
         from fmnet.model import load_any_model
@@ -89,7 +89,8 @@ def _fmd_factory(gt_pose: bool = False, classic_poses: bool = False,
             pose_method = ClassicMethod(ClassicConfig(depth=False))
         model = load_any_model(weights, device=device)
         model.default_precision = precision  # FMD.predict's precision (fmnet/precision.py)
-        return FMDMethod(model, device=device, gt_pose=gt_pose, pose_method=pose_method, motion_prior=motion_prior)
+        return FMDMethod(model, device=device, gt_pose=gt_pose, pose_method=pose_method, motion_prior=motion_prior,
+                         derotate=derotate)
 
     return factory
 
@@ -129,6 +130,7 @@ METHOD_FACTORIES: dict[str, MethodFactory] = {
     "fmd-gtpose": _fmd_factory(gt_pose=True),
     "fmd-classic": _fmd_factory(classic_poses=True),
     "fmd-forward": _fmd_factory(motion_prior="forward"),
+    "fmd-derotate": _fmd_factory(derotate=2),
     "classic": _classic,
     "colmap": _colmap,
     "trivial": _trivial,
@@ -153,6 +155,8 @@ def build_methods(names: list[str], weights: str | None, device: str,
     ``fmd-gtpose`` = ``FMDMethod``
     given the ground-truth poses, ``fmd-classic`` = ``FMDMethod`` given the classic pipeline's poses,
     ``fmd-forward`` = ``FMDMethod`` with ``motion_prior="forward"`` (a forward-moving camera: driving),
+    ``fmd-derotate`` = ``FMDMethod`` with ``derotate=2`` (two passes more on the target turned back by the
+    rotation so far),
     ``classic``, ``colmap``, ``trivial`` = ``fmnet.evaluate.TrivialMethod``), an entry point of the
     ``fmd.methods`` group, or ``module:callable`` (``fmnet.evaluate.load_method``: a class is instantiated with no
     arguments, a function is used as it is). Built-in names win over entry points of the same name.

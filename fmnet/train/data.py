@@ -15,9 +15,8 @@ from typing import Any, Iterator
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from kornia.geometry.transform import warp_perspective
-
 from fmgeo import axis_angle_to_matrix
+from fmnet.derotation import derotate_images, derotation_homography, flow_through_homography
 from fmnet.train.config import AugmentSection, ConfigError, OptimSection, StageConfig
 
 __all__ = [
@@ -249,27 +248,18 @@ def derotate_targets(targets: torch.Tensor, K: torch.Tensor, T: torch.Tensor, fl
     if not bool(which.any()):
         return targets, T, flow, flow_valid, content
     idx = which.nonzero(as_tuple=True)
-    Kd = K.to(torch.float64)[idx[0]]
     Rb = R_by.to(torch.float64)[idx]
-    M = Kd @ Rb.transpose(-1, -2) @ torch.linalg.inv(Kd)  # (m, 3, 3) target pixel -> turned camera's pixel
-    tg = targets[idx]
-    warped = warp_perspective(tg.float(), M.float(), (H, W), padding_mode="border").to(targets.dtype)
-    ones = torch.ones(tg.shape[0], 1, H, W, dtype=torch.float32, device=tg.device)
-    inside = warp_perspective(ones, M.float(), (H, W), padding_mode="zeros") > 0.999
+    M = derotation_homography(K[idx[0]], Rb)  # (m, 3, 3) target pixel -> turned camera's pixel
+    warped, inside = derotate_images(targets[idx], M)
     Tn = T.to(torch.float64)[idx].clone()
     Tn[:, :3, :3] = Rb.transpose(-1, -2) @ Tn[:, :3, :3]
     Tn[:, :3, 3] = (Rb.transpose(-1, -2) @ Tn[:, :3, 3:4]).squeeze(-1)
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64, device=tg.device),
-                            torch.arange(W, dtype=torch.float64, device=tg.device), indexing="ij")
-    f = flow[idx].to(torch.float64)  # (m, 2, H, W)
-    xt = torch.stack([xs + f[:, 0], ys + f[:, 1], torch.ones_like(f[:, 0])], dim=1)  # (m, 3, H, W)
-    y = torch.einsum("mij,mjhw->mihw", M, xt)
-    front = y[:, 2] > 1e-9
-    z = torch.where(front, y[:, 2], torch.ones_like(y[:, 2]))
-    u, v = y[:, 0] / z, y[:, 1] / z
-    land = front & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
-    fn = torch.stack([torch.where(land, u - xs, torch.zeros_like(u)), torch.where(land, v - ys, torch.zeros_like(v))],
-                     dim=1)
+    fn, front = flow_through_homography(flow[idx].to(torch.float64), M)
+    xs = torch.arange(W, dtype=torch.float64, device=fn.device).view(1, 1, W)
+    ys = torch.arange(H, dtype=torch.float64, device=fn.device).view(1, H, 1)
+    u, v = xs + fn[:, 0], ys + fn[:, 1]
+    land = front[:, 0] & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    fn = torch.where(land[:, None], fn, torch.zeros_like(fn))
     targets, T, flow, flow_valid = targets.clone(), T.clone(), flow.clone(), flow_valid.clone()
     targets[idx] = warped
     T[idx] = Tn.to(T.dtype)

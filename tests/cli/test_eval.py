@@ -67,6 +67,24 @@ class TestEvalCommand:
         with pytest.raises(ValueError, match="working-size"):
             common.build_methods(["fmd"], None, "cpu", working_size="half")
 
+    def test_derotated_passes(self, tmp_path, monkeypatch):
+        """``fmd-derotate``: ``FMD.predict(derotate=2)``, i.e. three predicts per sample."""
+        from fmnet.model import FMD
+
+        calls = []
+        orig = FMD.predict
+
+        def spy(self, *a, **kw):
+            calls.append(kw.get("derotate", 0))
+            return orig(self, *a, **kw)
+
+        monkeypatch.setattr(FMD, "predict", spy)
+        js = tmp_path / "r.json"
+        rc = main(["eval", "--format", "synthetic", "--option", "seed=2000", "--size", "96x64", "--views", "2",
+                   "--limit", "1", "--method", "fmd-derotate", "--bootstrap", "0", "--json", str(js), "--quiet"])
+        assert rc == 0 and list(json.loads(js.read_text())) == ["fmd-derotate"]
+        assert calls == [2, 0, 0, 0], calls
+
     @pytest.mark.parametrize("args, message", [
         (["--format", "tum"], "--data: the 'tum' format needs a dataset path"),
         (["--format", "tum", "--data", "/no/such"], "dataset not found"),
