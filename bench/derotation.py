@@ -44,6 +44,8 @@ from fmnet.stats import paired_log_ratio, sign_test_p
 
 REAL = "../shared/data/real"
 SETS = {"7scenes": (640, 480), "hololens": (540, 360), "kitti": (1241, 376), "tum_xyz": (640, 480)}
+# held-out real pairs no weights file was chosen on (bench/eval_paired.sh), not in the "all real" lines
+FRESH = {"tum_rpy": (640, 480), "kitti_right": (1241, 376)}
 
 
 def derotated_poses(model: fmnet.FMD, src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, passes: int,
@@ -117,8 +119,9 @@ def main(argv=None) -> int:
     p.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
     p.add_argument("--passes", type=int, default=3)
     p.add_argument("--padding", default="border", choices=("border", "zeros", "reflection", "crop"))
-    p.add_argument("--sets", default="real", help="comma-separated: real (the 44 held-out real pairs), heldout (16 "
-                   "generated scenes), heldout64 (64)")
+    p.add_argument("--sets", default="real", help="comma-separated: real (the 44 held-out real pairs), fresh (the 14 "
+                   "of TUM rpy and KITTI's right camera, never used to choose), heldout (16 generated scenes), "
+                   "heldout64 (64)")
     p.add_argument("--quiet", action="store_true", help="no per-pair lines")
     p.add_argument("--json", default=None, help="write the per-pair errors of every pass there")
     p.add_argument("--against", default=None, help="a --json file of another weights file: compare every pass "
@@ -145,8 +148,8 @@ def main(argv=None) -> int:
                   f"trans {' -> '.join(f'{v:.1f}' for v in row['trans'])}", flush=True)
 
     for which in args.sets.split(","):
-        if which == "real":
-            for name, size in SETS.items():
+        if which in ("real", "fresh"):
+            for name, size in (SETS if which == "real" else FRESH).items():
                 ds = make_dataset("teacher", REAL, num_views=2, size=size, split="val", only=[name],
                                   cache_dir="runs/teacher_cache", progress=False)
                 for i in range(len(ds)):

@@ -4,27 +4,35 @@
 # bench/paired_compare.py.
 #
 # usage: bench/eval_paired.sh WEIGHTS TAG             -> out/paired/TAG/{7scenes,hololens,kitti,tum_xyz,heldout}.jsonl
+#            and the fresh sets {tum_rpy,kitti_right}.jsonl: the held-out frames of the TUM fr1 rpy window (rotations
+#            of 9-13 deg with 1-2 cm moves) and of KITTI's right camera, on which no weights file was chosen
+#            (until 2026-12-25 no comparison looked at them)
 #        HELDOUT_LARGE=1 bench/eval_paired.sh WEIGHTS TAG  also heldout64.jsonl: 64 generated held-out scenes (the
 #            16 and 48 more of the same configuration and seed), where 16 are too few to decide on
 #        ONLY_HELDOUT_LARGE=1 bench/eval_paired.sh WEIGHTS TAG  that one set alone
+#        ONLY_FRESH=1 bench/eval_paired.sh WEIGHTS TAG  the fresh sets alone
 #        python bench/paired_compare.py TAG_A TAG_B
 set -e
 W=$1; TAG=$2; O=out/paired/$TAG; mkdir -p "$O"
 [ -n "$W" ] && [ -n "$TAG" ] || { echo "usage: $0 WEIGHTS TAG" >&2; exit 2; }
 FMD=${FMD:-.venv/bin/fmd}
-if [ -n "$ONLY_HELDOUT_LARGE" ]; then HELDOUT_LARGE=1; else
-for SPEC in 7scenes:640x480 hololens:540x360 kitti:1241x376 tum_xyz:640x480; do
-  SET=${SPEC%%:*}; SIZE=${SPEC##*:}
+teacher() {  # SET SIZE: the held-out pairs of one teacher source, the network's own poses
   OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format teacher \
-    --data ../shared/data/real --option split=\"val\" --option "only=[\"$SET\"]" --option cache_dir=\"runs/teacher_cache\" \
-    --size $SIZE --bootstrap 0 --json $O/${SET}.json --samples $O/${SET}.jsonl
-done
-OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format synthetic \
-  --option preset=\"heldout\" --option seed=2000 --option length=16 --size 320x256 --bootstrap 0 \
-  --json $O/heldout.json --samples $O/heldout.jsonl
-fi
-if [ -n "$HELDOUT_LARGE" ]; then
+    --data ../shared/data/real --option split=\"val\" --option "only=[\"$1\"]" --option cache_dir=\"runs/teacher_cache\" \
+    --size $2 --bootstrap 0 --json $O/$1.json --samples $O/$1.jsonl
+}
+generated() {  # LENGTH NAME: the generated held-out configuration, seed 2000
   OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format synthetic \
-    --option preset=\"heldout\" --option seed=2000 --option length=64 --size 320x256 --bootstrap 0 \
-    --json $O/heldout64.json --samples $O/heldout64.jsonl
+    --option preset=\"heldout\" --option seed=2000 --option length=$1 --size 320x256 --bootstrap 0 \
+    --json $O/$2.json --samples $O/$2.jsonl
+}
+if [ -z "$ONLY_HELDOUT_LARGE$ONLY_FRESH" ]; then
+  teacher 7scenes 640x480; teacher hololens 540x360; teacher kitti 1241x376; teacher tum_xyz 640x480
+  generated 16 heldout
+fi
+if [ -z "$ONLY_HELDOUT_LARGE" ]; then  # the fresh sets (reported apart by bench/paired_compare.py)
+  teacher tum_rpy 640x480; teacher kitti_right 1241x376
+fi
+if [ -n "$HELDOUT_LARGE$ONLY_HELDOUT_LARGE" ] && [ -z "$ONLY_FRESH" ]; then
+  generated 64 heldout64
 fi

@@ -21,8 +21,9 @@ from pathlib import Path
 from fmnet.stats import paired_log_ratio, sign_test_p
 
 SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, summed in the "all" lines
-# the generated held-out configuration, reported apart (where both folders have it; heldout64: 64 scenes)
-EXTRA = ("heldout", "heldout64")
+# reported apart, where both folders have them: the fresh real sets (held-out pairs no weights file was chosen on,
+# bench/eval_paired.sh) and the generated held-out configuration (heldout64: 64 scenes)
+EXTRA = ("tum_rpy", "kitti_right", "heldout", "heldout64")
 KEYS = ("rot_deg", "trans_deg", "l1_rel")
 
 
