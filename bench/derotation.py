@@ -124,14 +124,21 @@ def main(argv=None) -> int:
                    "heldout64 (64)")
     p.add_argument("--quiet", action="store_true", help="no per-pair lines")
     p.add_argument("--json", default=None, help="write the per-pair errors of every pass there")
+    p.add_argument("--load", default=None, help="read the per-pair errors from a --json file instead of running "
+                   "the network (its --passes; --sets is ignored): to compare two files again with --against")
     p.add_argument("--against", default=None, help="a --json file of another weights file: compare every pass "
                    "here with its first pass (the same pairs), instead of with this file's first pass")
     args = p.parse_args(argv)
     if args.passes < 2:
         p.error("--passes must be >= 2")
     logging.basicConfig(level=logging.WARNING)
-    model = fmnet.load(args.weights)
     groups: dict[str, list[dict]] = {}
+    if args.load:
+        with open(args.load) as fh:
+            loaded = json.load(fh)
+        groups, args.passes, args.sets = loaded["sets"], loaded["passes"], ""
+    else:
+        model = fmnet.load(args.weights)
 
     def score(name: str, s: dict) -> None:
         T = s["T_tgt_src"][0].double()
@@ -147,7 +154,7 @@ def main(argv=None) -> int:
             print(f"{name} {len(groups[name]) - 1}: |R1| {angle:.1f} deg, rot {' -> '.join(f'{v:.2f}' for v in row['rot'])}, "
                   f"trans {' -> '.join(f'{v:.1f}' for v in row['trans'])}", flush=True)
 
-    for which in args.sets.split(","):
+    for which in filter(None, args.sets.split(",")):
         if which in ("real", "fresh"):
             for name, size in (SETS if which == "real" else FRESH).items():
                 ds = make_dataset("teacher", REAL, num_views=2, size=size, split="val", only=[name],
