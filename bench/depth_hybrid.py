@@ -39,6 +39,7 @@ from fmnet.stats import sign_test_p
 
 REAL = "../shared/data/real"
 SETS = {"7scenes": (640, 480), "hololens": (540, 360), "tum_xyz": (640, 480)}
+FRESH = {"tum_rpy": (640, 480)}  # held-out pairs no weights file was chosen on; not in the "all real" lines
 HARD = (1.0, 2.0, 4.0, 8.0)
 BLENDS = ((0.5, 2.0), (1.0, 4.0), (2.0, 8.0))
 
@@ -77,7 +78,8 @@ def score(model: fmnet.FMD, s: dict, pose: str, other: fmnet.FMD | None = None) 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
-    p.add_argument("--sets", default="real,heldout", help="comma-separated: real, heldout (16), heldout64")
+    p.add_argument("--sets", default="real,heldout", help="comma-separated: real, fresh (TUM rpy's "
+                   "held-out pairs), heldout (16), heldout64")
     p.add_argument("--pose", default="true", choices=("true", "own"))
     p.add_argument("--compare", default=None, help="another weights file: its network depth on the same samples, "
                    "as the row '--compare network'")
@@ -100,8 +102,8 @@ def main(argv=None) -> int:
                 print(f"{name} {i}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()), flush=True)
 
     for which in args.sets.split(","):
-        if which == "real":
-            for name, size in SETS.items():
+        if which in ("real", "fresh"):
+            for name, size in (SETS if which == "real" else FRESH).items():
                 run(name, make_dataset("teacher", REAL, num_views=2, size=size, split="val", only=[name],
                                        cache_dir="runs/teacher_cache", progress=False))
         elif which in ("heldout", "heldout64"):
