@@ -544,7 +544,10 @@ class FMD(nn.Module):
         r = self.predict(source, targets, K, T_tgt_src, **common)
         R_so_far = r.R.to(torch.float64).reshape(B * N, 3, 3)
         K_n = K[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3)
+        eye = torch.eye(3, dtype=torch.float64, device=R_so_far.device).expand_as(R_so_far)
         for _ in range(passes):
+            finite = torch.isfinite(R_so_far).flatten(1).all(dim=1)[:, None, None]
+            R_so_far = torch.where(finite, R_so_far, eye)  # a failed pose turns nothing back
             M = derotation_homography(K_n, R_so_far)  # float64
             warped, _ = derotate_images(targets.reshape(B * N, C, H, W), M)
             T_in = None
