@@ -110,6 +110,20 @@ def test_predict_keeps_known_poses_exactly(essential):
     assert bool(torch.isfinite(r.R).all()) and bool(torch.isfinite(r.depth).all())
 
 
+def test_predict_batches_and_working_size(essential):
+    S, T, K = _inputs(B=2, N=2, H=96, W=128, seed=9)
+    old = essential.working_pixels
+    essential.working_pixels = 64 * 48  # the passes run shrunk, the warps at the input size
+    try:
+        r = essential.predict(S, T, K, derotate=1)
+    finally:
+        essential.working_pixels = old
+    assert r.R.shape == (2, 2, 3, 3) and r.flows.shape == (2, 2, 2, 96, 128) and r.depth.shape == (2, 1, 96, 128)
+    assert bool(torch.isfinite(r.flows).all()) and bool(torch.isfinite(r.depth).all())
+    eye = torch.eye(3).expand(2, 2, 3, 3)
+    assert torch.allclose(r.R @ r.R.transpose(-1, -2), eye, atol=1e-4)
+
+
 @pytest.mark.parametrize("bad", [-1, 1.5, True, "2"])
 def test_predict_bad_derotate(essential, bad):
     S, T, K = _inputs(N=1)
