@@ -109,6 +109,10 @@ def add_parser(subparsers, name: str = "infer", help: str | None = None) -> argp
                    help="forward: the camera moves along its optical axis (a car's, a walking person's front camera): "
                         "where the network's own pose is used (--poses network, or auto where no geometric source "
                         "passes) its pose solve starts from forward motion (docs/results.md, 'A motion prior')")
+    p.add_argument("--derotate", type=int, default=0, metavar="K",
+                   help="where the network's own pose is used: K more passes on the targets turned back by the "
+                        "rotation so far, for cameras that turn more than they move (each pass one more network "
+                        "run; docs/api.md, 'Rotation-heavy pairs'); default 0 = off")
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages, only warnings and errors")
     p.set_defaults(func=run)
     return p
@@ -119,7 +123,7 @@ def options_from_args(args: argparse.Namespace) -> PipelineOptions:
     return PipelineOptions(intrinsics=args.intrinsics, colmap=args.colmap, weights=args.weights, size=args.size,
                            device=args.device, precision=args.precision, baseline=args.baseline, poses=args.poses,
                            depth=args.depth, source=args.source, glob=args.glob, sequence=args.sequence,
-                           neighbours=args.neighbours, motion_prior=args.motion_prior)
+                           neighbours=args.neighbours, motion_prior=args.motion_prior, derotate=args.derotate)
 
 
 def run(args: argparse.Namespace) -> int:

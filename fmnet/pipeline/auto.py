@@ -341,7 +341,8 @@ def _observability_from(reason: str | None, info: dict, config: Any) -> dict[str
 
 
 def network_pass(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
-                 precision: str | None = None, motion_prior: str | None = None) -> dict[str, torch.Tensor]:
+                 precision: str | None = None, motion_prior: str | None = None,
+                 derotate: int = 0) -> dict[str, torch.Tensor]:
     """The network's own poses and flow of one source (:meth:`fmnet.FMD.predict`, no known pose).
 
     Args:
@@ -354,8 +355,8 @@ def network_pass(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Te
     """
     device = next(model.parameters()).device
     res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device),
-                        precision=precision, working_size=None,
-                        motion_prior=motion_prior)  # the pipeline chose the size
+                        precision=precision, working_size=None, motion_prior=motion_prior,
+                        derotate=derotate)  # the pipeline chose the size
     return {"flows": res.flows[0].float().cpu(), "R": res.R[0].double().cpu(), "t": res.t[0].double().cpu(),
             "K_net": K.detach().double().cpu()}
 
@@ -412,7 +413,7 @@ def relative_scales(poses: torch.Tensor, flows: torch.Tensor, K: torch.Tensor,
 def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: torch.Tensor,
              source_full: torch.Tensor | None = None, targets_full: torch.Tensor | None = None,
              K_full: torch.Tensor | None = None, baseline: float | None = None, precision: str | None = None,
-             config: AutoConfig | None = None, motion_prior: str | None = None
+             config: AutoConfig | None = None, motion_prior: str | None = None, derotate: int = 0
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[TargetPose]]:
     """One source through the default pipeline (``--poses auto``): poses, then flow and depth along them.
 
@@ -431,6 +432,7 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
         precision: the network's precision (:meth:`fmnet.FMD.predict`).
         config: :class:`AutoConfig`.
         motion_prior: :meth:`fmnet.FMD.predict`'s, for the network's own first pass (None or ``"forward"``).
+        derotate: :meth:`fmnet.FMD.predict`'s, for the network's own first pass (0 = off).
 
     Returns:
         ``(depth (1, h, w), flows (N, 2, h, w), T_tgt_src (N, 4, 4) float64, records)`` as
@@ -444,7 +446,7 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
 
     def first() -> dict:
         if "v" not in cache:
-            cache["v"] = network_pass(model, source_net, targets_net, K_net, precision, motion_prior)
+            cache["v"] = network_pass(model, source_net, targets_net, K_net, precision, motion_prior, derotate)
         return cache["v"]
 
     records = auto_poses(source_full, targets_full, K_full, network=first, config=config)

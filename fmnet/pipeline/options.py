@@ -79,6 +79,9 @@ class PipelineOptions:
             ``"auto"`` where no geometric source passes), its coarsest pose level starts from forward motion
             (:meth:`fmnet.FMD.predict`'s ``motion_prior``: for a camera that moves along its optical axis,
             driving). ``--motion-prior``.
+        derotate: where the network's own pose is used, this many more passes on the targets turned back by the
+            rotation so far (:meth:`fmnet.FMD.predict`'s ``derotate``: for cameras that turn more than they move;
+            each pass costs one more network run). 0 (default) = off. ``--derotate``.
 
     Raises:
         ValueError: a non-positive ``baseline``, ``neighbours`` without ``sequence``, a ``size`` side below 32, an
@@ -99,6 +102,7 @@ class PipelineOptions:
     sequence: bool = False
     neighbours: int | None = None
     motion_prior: str | None = None
+    derotate: int = 0
 
     def __post_init__(self) -> None:
         if self.intrinsics is not None and not isinstance(self.intrinsics, (str, os.PathLike)):
@@ -122,6 +126,8 @@ class PipelineOptions:
         from fmnet.flow_motion import check_motion_prior
 
         check_motion_prior(self.motion_prior, "--motion-prior")
+        if isinstance(self.derotate, bool) or not isinstance(self.derotate, int) or self.derotate < 0:
+            raise ValueError(f"--derotate must be an int >= 0 (the number of derotated passes), got {self.derotate!r}")
         if self.precision is not None and self.precision not in PRECISIONS:
             raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 

@@ -23,7 +23,8 @@ log = logging.getLogger("fmnet.pipeline")
 def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                   baseline: float | None = None, T_known: torch.Tensor | None = None,
                   known: torch.Tensor | None = None, precision: str | None = None,
-                  motion_prior: str | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                  motion_prior: str | None = None, derotate: int = 0
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Run ``model.predict`` on one source and put all its outputs on one scale.
 
     The first target's translation has length 1 (``baseline`` with ``baseline`` given) and the depth is in the
@@ -39,6 +40,7 @@ def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.T
         precision: ``"fp32"``, ``"bf16"``, ``"auto"`` or None (the model's ``default_precision``), as
             :meth:`fmnet.FMD.predict` takes it.
         motion_prior: :meth:`fmnet.FMD.predict`'s (None or ``"forward"``), for the targets without a known pose.
+        derotate: :meth:`fmnet.FMD.predict`'s, where some target has no known pose (0 = off).
 
     Returns:
         ``(depth (1, H, W) float32, flows (N, 2, H, W) float32, T_tgt_src (N, 4, 4) float64)`` on the CPU.
@@ -56,8 +58,10 @@ def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.T
         if not bool(torch.isfinite(T_known[known]).all()):
             raise ValueError("known poses contain non-finite values")
         extra = {"T_tgt_src": T_known[None].float().to(device), "pose_known": known[None].to(device)}
+    if T_known is not None and bool(known.all()):
+        derotate = 0  # every pose is given: nothing to turn back
     res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device),
-                        precision=precision, working_size=None, motion_prior=motion_prior,
+                        precision=precision, working_size=None, motion_prior=motion_prior, derotate=derotate,
                         **extra)  # the pipeline chose the size
     depth, flows = res.depth[0].float().cpu(), res.flows[0].float().cpu()
     R, t = res.R[0].double().cpu(), res.t[0].double().cpu()

@@ -177,6 +177,32 @@ class TestInferKnownPoses:
         with pytest.raises(ValueError, match="--motion-prior"):
             PipelineOptions(intrinsics=scene["K_arg"], motion_prior="backward")
 
+    def test_derotate_reaches_the_network(self, scene, tmp_path, monkeypatch):
+        """``--derotate 1`` with ``--poses network``: one ``FMD.predict(derotate=1)``, i.e. two network passes;
+        with every pose given (a pose file) nothing is turned back; a bad value is refused."""
+        from fmnet.model import FMD
+        from fmnet.pipeline import PipelineOptions
+
+        seen = []
+        orig = FMD.predict
+
+        def spy(self, *a, **kw):
+            seen.append(kw.get("derotate", 0))
+            return orig(self, *a, **kw)
+
+        monkeypatch.setattr(FMD, "predict", spy)
+        p = scene["paths"]
+        given = str(self._write(tmp_path / "given.txt", scene["T"][:1]))
+        for name, poses, expected in (("net", "network", [1, 0, 0]), ("file", given, [0])):
+            seen.clear()
+            rc = main(["infer", str(p[0]), str(p[1]), "--intrinsics", scene["K_arg"], "--out",
+                       str(tmp_path / name), "--size", f"{SIZE[0]}x{SIZE[1]}", "--device", "cpu", "--poses", poses,
+                       "--derotate", "1", "--quiet"])
+            assert rc == 0 and seen == expected, (poses, seen)
+            assert (tmp_path / name / "frame00" / "depth.npy").is_file()
+        with pytest.raises(ValueError, match="--derotate"):
+            PipelineOptions(intrinsics=scene["K_arg"], derotate=-1)
+
     def test_pose_file_errors(self, scene, checkpoint, tmp_path, caplog):
         one = self._write(tmp_path / "one.txt", scene["T"][:1])
         with caplog.at_level(logging.ERROR):
