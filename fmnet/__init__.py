@@ -14,6 +14,7 @@ if TYPE_CHECKING:  # the names as type checkers and IDEs see them
     from fmnet.checkpoint import load_into, read_checkpoint, save_checkpoint
     from fmnet.config import PRESETS, DepthConfig, FlowMotionConfig, FMDConfig
     from fmnet.depth import DepthEncoder, DepthNet, depth_inputs_from_flow
+    from fmnet.derotation import derotate_images, derotation_homography, flow_through_homography
     from fmnet.flow_motion import FlowMotionNet, calibrated_correspondences
     from fmnet.fusion import FusionDecoder, mean_pool_views
     from fmnet.model import DEFAULT_WEIGHTS, FMD, FMDResult, load
@@ -30,6 +31,8 @@ _LAZY = {
     "PRESETS": "fmnet.config", "DepthConfig": "fmnet.config", "FlowMotionConfig": "fmnet.config",
     "FMDConfig": "fmnet.config",
     "DepthEncoder": "fmnet.depth", "DepthNet": "fmnet.depth", "depth_inputs_from_flow": "fmnet.depth",
+    "derotation_homography": "fmnet.derotation", "derotate_images": "fmnet.derotation",
+    "flow_through_homography": "fmnet.derotation",
     "FlowMotionNet": "fmnet.flow_motion", "calibrated_correspondences": "fmnet.flow_motion",
     "FusionDecoder": "fmnet.fusion", "mean_pool_views": "fmnet.fusion",
     "DEFAULT_WEIGHTS": "fmnet.model", "FMD": "fmnet.model", "FMDResult": "fmnet.model", "load": "fmnet.model",
@@ -58,6 +61,9 @@ __all__ = [
     "mean_pool_views",
     "depth_inputs_from_flow",
     "calibrated_correspondences",
+    "derotation_homography",
+    "derotate_images",
+    "flow_through_homography",
     "save_checkpoint",
     "read_checkpoint",
     "load_into",
