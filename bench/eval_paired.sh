@@ -11,18 +11,21 @@
 #            16 and 48 more of the same configuration and seed), where 16 are too few to decide on
 #        ONLY_HELDOUT_LARGE=1 bench/eval_paired.sh WEIGHTS TAG  that one set alone
 #        ONLY_FRESH=1 bench/eval_paired.sh WEIGHTS TAG  the fresh sets alone
+#        PRECISION=bf16 bench/eval_paired.sh WEIGHTS TAG  predict's precision (default fp32, the precision of every
+#            stored record before 2026-12-25: pass it so that two tags compare like with like)
 #        python bench/paired_compare.py TAG_A TAG_B
 set -e
 W=$1; TAG=$2; O=out/paired/$TAG; mkdir -p "$O"
 [ -n "$W" ] && [ -n "$TAG" ] || { echo "usage: $0 WEIGHTS TAG" >&2; exit 2; }
 FMD=${FMD:-.venv/bin/fmd}
+PREC=${PRECISION:-fp32}
 teacher() {  # SET SIZE: the held-out pairs of one teacher source, the network's own poses
-  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format teacher \
+  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method fmd --format teacher \
     --data ../shared/data/real --option split=\"val\" --option "only=[\"$1\"]" --option cache_dir=\"runs/teacher_cache\" \
     --size $2 --bootstrap 0 --json $O/$1.json --samples $O/$1.jsonl
 }
 generated() {  # LENGTH NAME: the generated held-out configuration, seed 2000
-  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --method fmd --format synthetic \
+  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method fmd --format synthetic \
     --option preset=\"heldout\" --option seed=2000 --option length=$1 --size 320x256 --bootstrap 0 \
     --json $O/$2.json --samples $O/$2.jsonl
 }

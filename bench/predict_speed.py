@@ -5,7 +5,8 @@ settings (``fmnet.checkpoint.PARAMETER_FREE_FIELDS``), and runs in a worker proc
 ``PYTHONPATH``). The workers take turns, one predict at a time, in a rotated order every round, so a change of load
 on a shared machine hits every variant alike; the table gives the median over the rounds of:
 
-- ``wall ms``: wall-clock time of one ``FMD.predict`` (one source and ``--targets`` targets, fp32);
+- ``wall ms``: wall-clock time of one ``FMD.predict`` (one source and ``--targets`` targets, in the variant's
+  precision);
 - ``cpu ms``: the worker's own CPU time for it (all its threads; with 2 threads on busy cores this includes
   the spinning of a thread waiting for a pre-empted one, so read it beside ``wall``);
 - ``/ ref``: the ratio of each median to the first variant's (the reference);
@@ -17,7 +18,8 @@ by this process and read by every worker, at ``--size``.
 
 Variants: ``CODE[:FIELD=VALUE[,FIELD=VALUE...]]`` with CODE ``new`` (this tree) or the path of another tree (a
 ``git worktree`` of the commit before), FIELD a ``FlowMotionConfig`` field (TOML-typed value, e.g.
-``new:pose_eval_refine="finest"``).
+``new:pose_eval_refine="finest"``), or ``precision`` for ``FMD.default_precision`` (``new:precision="fp32"``; a
+tree's own default otherwise: ``"auto"`` since 2026-12-25, ``"fp32"`` before).
 
 ``--breakdown`` instead prints where one predict's CPU time goes in this tree (forward hooks on the networks'
 modules, wrappers around fmgeo's geometry), the profile this page's figures come from.
@@ -73,6 +75,8 @@ def _worker(args: argparse.Namespace) -> int:
 
     model = fmnet.load()
     over = json.loads(args.overrides)
+    if "precision" in over:  # predict's precision, not a FlowMotionConfig field
+        model.default_precision = over.pop("precision")
     if over:
         config = model.config.replace(flow=dataclasses.replace(model.config.flow, **over))
         tuned = fmnet.FMD(config)

@@ -331,8 +331,10 @@ class FMD(nn.Module):
         self.flow_motion = FlowMotionNet(self.config)
         self.depth_net = DepthNet(self.config, self.flow_motion.feature_channels)
         #: precision of :meth:`predict` when its ``precision`` is None ("fp32", "bf16" or "auto"; see
-        #: fmnet/precision.py); the CLI sets it from ``--precision``.
-        self.default_precision = "fp32"
+        #: fmnet/precision.py); the CLI sets it from ``--precision``. ``"auto"``: bf16 where the hardware runs it
+        #: natively (the same accuracy at 0.72-0.83x the time, docs/performance.md), fp32 elsewhere and for
+        #: float64 models; ``"fp32"`` for results that do not depend on the CPU's instruction set.
+        self.default_precision = "auto"
         #: pixel count :meth:`predict` (``working_size="auto"``) shrinks larger inputs to; None = never
         self.working_pixels: int | None = WORKING_PIXELS
 
@@ -393,6 +395,15 @@ class FMD(nn.Module):
         out["log_depths"] = [ld + log_scale for ld in log_depths]
         return out
 
+    def _resolve_precision(self, precision: str | None, device: torch.device) -> str:
+        """``"fp32"`` or ``"bf16"`` for :meth:`predict`'s ``precision`` (None = :attr:`default_precision`);
+        ``"auto"`` stays fp32 for a model whose parameters are not float32 (a float64 model is run for its
+        precision)."""
+        requested = self.default_precision if precision is None else precision
+        if requested == "auto" and next(self.parameters()).dtype != torch.float32:
+            return "fp32"
+        return resolve_precision(requested, device)
+
     @torch.no_grad()
     def predict(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
@@ -418,8 +429,11 @@ class FMD(nn.Module):
             view_mask: ``(B, N)`` bool (default: all targets valid).
             precision: ``"fp32"``, ``"bf16"`` (the networks under ``torch.autocast`` in bfloat16, the geometry in
                 float32) or ``"auto"`` (bf16 where the CPU has AMX or AVX-512 bf16 or the GPU has bf16, else fp32,
-                logged; see fmnet/precision.py); None = :attr:`default_precision` (``"fp32"`` unless set). The outputs are
-                float32 (float64 for a float64 model) in every precision.
+                logged once; see fmnet/precision.py; a float64 model runs ``"auto"`` in fp32); None =
+                :attr:`default_precision` (``"auto"`` unless set; since 2026-12-25, before ``"fp32"``: on an AMD
+                EPYC with AVX-512-BF16, 2 threads, 227 against 281 ms at 320x256 with the same accuracy on the
+                held-out real and generated pairs, docs/performance.md). Pass ``"fp32"`` for results that do not
+                depend on the CPU. The outputs are float32 (float64 for a float64 model) in every precision.
             depth_scale: ``"triangulation"`` (default): the network's depth is multiplied by
                 :func:`triangulation_scale`, the median ratio of its own flow's triangulation (with the pose to the
                 first valid target) to the depth, so the scale comes from the geometry: metric poses give metric
@@ -472,7 +486,7 @@ class FMD(nn.Module):
         was_training = self.training
         self.eval()
         device = next(self.parameters()).device
-        mode = resolve_precision(self.default_precision if precision is None else precision, device)
+        mode = self._resolve_precision(precision, device)
         try:
             with precision_autocast(mode, device):
                 out = self._forward(padder.pad(source), padder.pad(targets), K, T_tgt_src, pose_known, view_mask,

@@ -13,9 +13,9 @@ saying so in a log line:
 - CUDA: bf16 when ``torch.cuda.is_bf16_supported()`` (Ampere and later), else fp32.
 
 The choice of the defaults is measured in docs/performance.md (bench/precision.py): on an AMX CPU bf16 keeps the
-depth within 0.3% (median |log ratio|) of fp32 and is faster; the Python API defaults to ``fp32`` (bit-for-bit
-reproducible results), ``fmd infer`` and ``fmd demo`` to ``auto``, ``fmd eval`` and ``fmd compare`` to ``fp32``
-(the published tables).
+depth within 0.3% (median |log ratio|) of fp32 and is faster; ``FMD.predict`` (since 2026-12-25; before: ``fp32``),
+``fmd infer``, ``fmd reconstruct`` and ``fmd demo`` default to ``auto``, ``fmd eval`` and ``fmd compare`` to ``fp32``
+(the published tables, bit-for-bit); ``precision="fp32"`` gives results that do not depend on the CPU.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ __all__ = ["PRECISIONS", "cpu_capabilities", "bf16_native", "resolve_precision",
 log = logging.getLogger(__name__)
 
 PRECISIONS = ("fp32", "bf16", "auto")
+
+_LOGGED: set[tuple[str, str, str]] = set()  # the "auto" choices already logged at INFO
 
 
 def _cpu_flags() -> set[str]:
@@ -102,7 +104,7 @@ def bf16_native(device: str | torch.device = "cpu") -> tuple[bool, str]:
 def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str:
     """``"fp32"`` or ``"bf16"`` for ``precision`` in :data:`PRECISIONS` on ``device``.
 
-    ``auto`` gives bf16 where :func:`bf16_native` and fp32 otherwise (logged at INFO). An explicit ``bf16`` is
+    ``auto`` gives bf16 where :func:`bf16_native` and fp32 otherwise (logged at INFO the first time, then at DEBUG). An explicit ``bf16`` is
     honoured everywhere (autocast emulates it where the hardware lacks it), with a warning where that is slow.
 
     Raises:
@@ -119,7 +121,10 @@ def resolve_precision(precision: str, device: str | torch.device = "cpu") -> str
                         "predict on an AVX2-only CPU (docs/performance.md): use 'auto' or 'fp32'", device, why)
         return "bf16"
     choice = "bf16" if ok else "fp32"
-    log.info("precision auto on %s: %s (%s)", torch.device(device).type, choice, why)
+    key = (torch.device(device).type, choice, why)
+    # INFO the first time (FMD.predict resolves "auto" on every call: a sequence would repeat it), then DEBUG
+    log.log(logging.DEBUG if key in _LOGGED else logging.INFO, "precision auto on %s: %s (%s)", *key)
+    _LOGGED.add(key)
     return choice
 
 

@@ -171,11 +171,11 @@ class TestPredict:
         assert res.depth.shape == (2, 1, 40, 70) and res.flows.shape == (2, 2, 2, 40, 70)
 
     def test_matches_forward_on_multiple_of_32(self, model, pair):
-        res = model.predict(pair.source, pair.targets, pair.K, depth_scale="network")
+        res = model.predict(pair.source, pair.targets, pair.K, depth_scale="network", precision="fp32")
         with torch.no_grad():  # the inference forms of the blocks (fmnet.blocks), as predict runs them
             out = model(pair.source, pair.targets, pair.K)
         assert torch.allclose(res.depth, out["depth"]) and torch.allclose(res.R, out["R"])
-        scaled = model.predict(pair.source, pair.targets, pair.K)  # the default: the triangulation's scale
+        scaled = model.predict(pair.source, pair.targets, pair.K, precision="fp32")  # the triangulation's scale
         ratio = scaled.depth / res.depth
         assert torch.allclose(ratio, ratio.flatten()[0].expand_as(ratio), rtol=1e-4)
         up = upsample_flow(out["flows"][-1][0])[None]
@@ -183,8 +183,9 @@ class TestPredict:
 
     def test_restores_training_mode_and_no_grad(self, pair):
         m = FMD(tiny_config()).train()
-        res = m.predict(pair.source, pair.targets, pair.K)
-        assert m.training and not res.depth.requires_grad
+        for precision in ("fp32", "bf16", None):  # None: the default ("auto")
+            res = m.predict(pair.source, pair.targets, pair.K, precision=precision)
+            assert m.training and not res.depth.requires_grad and not res.R.requires_grad, precision
 
 
 class TestWorkingSize:

@@ -84,13 +84,40 @@ def test_predict_precision_argument(pair):
     for name in ("depth", "R", "t", "flows", "T_tgt_src"):
         assert getattr(b, name).dtype == torch.float32, name
     assert float((b.depth.log() - a.depth.log()).abs().median()) < 0.03
-    c = model.predict(pair.source, pair.targets, pair.K)  # default_precision = fp32: bit-identical
-    assert torch.equal(c.depth, a.depth)
+    # default_precision = "auto": what "auto" resolves to on this machine, bit-identical
+    c = model.predict(pair.source, pair.targets, pair.K)
+    assert model.default_precision == "auto"
+    same = a if precision.resolve_precision("auto", "cpu") == "fp32" else b
+    assert torch.equal(c.depth, same.depth) and torch.equal(c.R, same.R)
+    model.default_precision = "fp32"
+    assert torch.equal(model.predict(pair.source, pair.targets, pair.K).depth, a.depth)
     with pytest.raises(ValueError, match="precision must be one of"):
         model.predict(pair.source, pair.targets, pair.K, precision="fp16")
 
 
+def test_auto_keeps_a_float64_model_in_float64(pair, monkeypatch):
+    torch.manual_seed(0)
+    model = FMD(tiny_config()).double().eval()
+    caps = dict(precision.cpu_capabilities())
+    monkeypatch.setattr(precision, "cpu_capabilities", lambda: {**caps, "amx_bf16": True, "mkldnn_bf16": True})
+    assert precision.resolve_precision("auto", "cpu") == "bf16"  # this "CPU" would run bf16 ...
+    src, tgt, K = pair.source.double(), pair.targets.double(), pair.K.double()
+    auto = model.predict(src, tgt, K)  # ... but not for a float64 model
+    fp32 = model.predict(src, tgt, K, precision="fp32")
+    assert auto.depth.dtype == torch.float64 and torch.equal(auto.depth, fp32.depth)
+
+
+def test_auto_is_logged_once_at_info(monkeypatch, caplog):
+    monkeypatch.setattr(precision, "_LOGGED", set())
+    with caplog.at_level(logging.DEBUG, logger="fmnet.precision"):
+        for _ in range(3):
+            precision.resolve_precision("auto", "cpu")
+    levels = [r.levelno for r in caplog.records if "precision auto" in r.getMessage()]
+    assert levels == [logging.INFO, logging.DEBUG, logging.DEBUG]
+
+
 def test_auto_falls_back_without_bf16_instructions(monkeypatch, caplog):
+    monkeypatch.setattr(precision, "_LOGGED", set())
     caps = dict(precision.cpu_capabilities())
     monkeypatch.setattr(precision, "cpu_capabilities",
                         lambda: {**caps, "amx_bf16": False, "avx512_bf16": False, "mkldnn_bf16": True})
