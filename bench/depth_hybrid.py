@@ -88,6 +88,9 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING)
     model = fmnet.load(args.weights)
     other = fmnet.load(args.compare) if args.compare else None
+    for m in (model, other):  # fp32 whatever the CPU, as the figures of docs/experiments.md were made
+        if m is not None:
+            m.default_precision = "fp32"
     groups: dict[str, list[dict]] = {}
 
     def run(name: str, ds) -> None:

@@ -139,6 +139,7 @@ def main(argv=None) -> int:
         groups, args.passes, args.sets = loaded["sets"], loaded["passes"], ""
     else:
         model = fmnet.load(args.weights)
+        model.default_precision = "fp32"  # as the stored records (out/derot) were made, whatever the CPU
 
     def score(name: str, s: dict) -> None:
         T = s["T_tgt_src"][0].double()

@@ -287,7 +287,13 @@ def _check_amp(cfg: TrainConfig, device: torch.device) -> None:
 
 
 def _validate(model: FMD, val_set: Any, device: torch.device) -> dict[str, Any]:
-    res = evaluate({"fmd": FMDMethod(model, device=device)}, val_set, progress=False)
+    # in fp32 whatever the CPU (predict's default is "auto"): the campaign's validation figures stay comparable
+    # across machines and with those recorded before predict's default changed (2026-12-25)
+    kept, model.default_precision = model.default_precision, "fp32"
+    try:
+        res = evaluate({"fmd": FMDMethod(model, device=device)}, val_set, progress=False)
+    finally:
+        model.default_precision = kept
     (entry,) = res["fmd"].values()
     row: dict[str, Any] = {"samples": entry["samples"], "failures": entry["failures"]}
     for k in ("rot_deg", "trans_deg"):

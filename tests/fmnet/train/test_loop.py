@@ -192,3 +192,24 @@ class TestDistributed:
         assert not any(k.startswith("module.") for k in ck["model"]), "DDP checkpoint keys carry 'module.'"
         saved = _flat(ck["model"])
         assert torch.equal(saved, w0), "rank 0 checkpoint differs from the trained weights"
+
+
+def test_validation_runs_in_fp32_whatever_predicts_default(monkeypatch):
+    """The campaign's validation figures stay comparable across CPUs: fp32 during validation, the model's own
+    default (``"auto"``) restored after it, also when the evaluation fails."""
+    from fmnet import FMD
+    from fmnet.train import loop
+    from tests.fmnet._pair import tiny_config
+
+    seen = []
+
+    def fake_evaluate(methods, val_set, progress):
+        seen.append(methods["fmd"].model.default_precision)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(loop, "evaluate", fake_evaluate)
+    model = FMD(tiny_config())
+    assert model.default_precision == "auto"
+    with pytest.raises(RuntimeError, match="stop here"):
+        loop._validate(model, [], torch.device("cpu"))
+    assert seen == ["fp32"] and model.default_precision == "auto"
