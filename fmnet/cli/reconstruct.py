@@ -84,6 +84,9 @@ def add_parser(subparsers: argparse._SubParsersAction, name: str = "reconstruct"
     p.add_argument("--motion-prior", choices=("forward",), default=None,
                    help="forward: a camera moving along its optical axis (driving): the pairs' network passes start "
                         "their pose solve from forward motion (as fmd infer --motion-prior)")
+    p.add_argument("--derotate", type=int, default=0, metavar="K",
+                   help="where a pair's pose is the network's own: K more passes on the target turned back by the "
+                        "rotation so far (as fmd infer --derotate; each pass one more network run); default 0 = off")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
     p.set_defaults(func=run)
 
@@ -101,7 +104,7 @@ def options_from_args(args: argparse.Namespace):
         fusion=FusionConfig(neighbours=args.fuse_neighbours, rel_tol=args.fuse_tol, min_consistent=args.fuse_views),
         fuse_depth=args.fuse_depth,
         sweep=SweepConfig(neighbours=args.sweep_neighbours, num_planes=args.sweep_planes, max_side=args.sweep_size),
-        max_frames=args.max_frames, motion_prior=args.motion_prior)
+        max_frames=args.max_frames, motion_prior=args.motion_prior, derotate=args.derotate)
 
 
 def run(args: argparse.Namespace) -> int:

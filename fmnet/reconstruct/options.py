@@ -131,6 +131,11 @@ class ReconstructOptions:
         motion_prior: ``None`` or ``"forward"`` (a forward-moving camera: driving): the pairs' network passes start
             their coarsest pose solve from forward motion (:attr:`fmnet.PipelineOptions.motion_prior`).
             ``--motion-prior``.
+        derotate: where a pair's pose is the network's own (``poses="network"``, or ``"auto"`` where the classic
+            and joint solves are refused), this many more network passes on the target turned back by the rotation
+            so far (:attr:`fmnet.PipelineOptions.derotate`, :meth:`fmnet.FMD.predict`'s ``derotate``: for cameras
+            that turn more than they move; each pass costs one more network run). 0 (default) = off.
+            ``--derotate``.
     """
 
     intrinsics: str | os.PathLike | tuple | None = None
@@ -153,6 +158,7 @@ class ReconstructOptions:
     keyframe_files: str = "all"
     max_frames: int | None = None
     motion_prior: str | None = None
+    derotate: int = 0
 
     def __post_init__(self) -> None:
         if self.intrinsics is not None and not isinstance(self.intrinsics, (str, os.PathLike)):
@@ -188,6 +194,8 @@ class ReconstructOptions:
         from fmnet.flow_motion import check_motion_prior
 
         check_motion_prior(self.motion_prior, "--motion-prior")
+        if isinstance(self.derotate, bool) or not isinstance(self.derotate, int) or self.derotate < 0:
+            raise ValueError(f"--derotate must be an int >= 0 (the number of derotated passes), got {self.derotate!r}")
 
     def replace(self, **changes: Any) -> ReconstructOptions:
         """A copy with ``changes`` applied (checked like a new one)."""

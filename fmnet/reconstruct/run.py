@@ -143,7 +143,7 @@ class _Run:
         self.pipe_options = PipelineOptions(intrinsics=self.K, weights=options.weights, size=options.size,
                                             device=options.device, precision=options.precision,
                                             poses=self.poses_value, depth=pair_depth(options.fuse_depth),
-                                            motion_prior=options.motion_prior)
+                                            motion_prior=options.motion_prior, derotate=options.derotate)
         self.known = None
         if options.known_poses is not None:
             from fmnet.reconstruct.trajectory_eval import read_ground_truth
