@@ -11,6 +11,8 @@
 #            16 and 48 more of the same configuration and seed), where 16 are too few to decide on
 #        ONLY_HELDOUT_LARGE=1 bench/eval_paired.sh WEIGHTS TAG  that one set alone
 #        ONLY_FRESH=1 bench/eval_paired.sh WEIGHTS TAG  the fresh sets alone
+#        ONLY_HELDOUT_B=1 bench/eval_paired.sh WEIGHTS TAG  heldout64b.jsonl alone: 64 scenes of the generated held-out
+#            configuration with another seed (3000), a second draw kept for final decisions (first used 2026-12-25)
 #        PRECISION=bf16 bench/eval_paired.sh WEIGHTS TAG  predict's precision (default fp32, the precision of every
 #            stored record before 2026-12-25: pass it so that two tags compare like with like)
 #        python bench/paired_compare.py TAG_A TAG_B
@@ -24,11 +26,12 @@ teacher() {  # SET SIZE: the held-out pairs of one teacher source, the network's
     --data ../shared/data/real --option split=\"val\" --option "only=[\"$1\"]" --option cache_dir=\"runs/teacher_cache\" \
     --size $2 --bootstrap 0 --json $O/$1.json --samples $O/$1.jsonl
 }
-generated() {  # LENGTH NAME: the generated held-out configuration, seed 2000
+generated() {  # LENGTH NAME [SEED]: the generated held-out configuration, seed 2000 unless given
   OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method fmd --format synthetic \
-    --option preset=\"heldout\" --option seed=2000 --option length=$1 --size 320x256 --bootstrap 0 \
+    --option preset=\"heldout\" --option seed=${3:-2000} --option length=$1 --size 320x256 --bootstrap 0 \
     --json $O/$2.json --samples $O/$2.jsonl
 }
+if [ -n "$ONLY_HELDOUT_B" ]; then generated 64 heldout64b 3000; exit 0; fi
 if [ -z "$ONLY_HELDOUT_LARGE$ONLY_FRESH" ]; then
   teacher 7scenes 640x480; teacher hololens 540x360; teacher kitti 1241x376; teacher tum_xyz 640x480
   generated 16 heldout
