@@ -57,6 +57,7 @@ def main() -> int:
         t_pt, t_ort = [], []
         if args.repeats > 0:
             sess = onnx_session(path, threads=args.threads)
+            model.default_precision = "fp32"  # like for like with the float32 graph
             model.predict(src, tgt, K), run_onnx(sess, src, tgt, K)  # warm-up
             for _ in range(args.repeats):
                 t0 = time.perf_counter()

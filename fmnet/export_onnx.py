@@ -292,8 +292,9 @@ def compare_with_predict(model: FMD, path: str | os.PathLike, source: torch.Tens
     if "depth_network" not in out:
         raise ValueError(f"{path}: the graph has no 'depth_network' output (exported by an earlier fmd, whose 'depth' "
                          "is predict(depth_scale='network')): export it again")
-    ref = model.predict(source, targets, K, working_size=None)  # the graph runs at its exported size
-    ref_net = model.predict(source, targets, K, depth_scale="network", working_size=None)
+    # fp32: the graph is float32 (predict's default "auto" may run bf16 on this CPU)
+    ref = model.predict(source, targets, K, working_size=None, precision="fp32")  # the graph runs at its exported size
+    ref_net = model.predict(source, targets, K, depth_scale="network", working_size=None, precision="fp32")
     return {"depth_log_ratio_median": _log_ratio_median(out["depth"], ref.depth),
             "depth_network_log_ratio_median": _log_ratio_median(out["depth_network"], ref_net.depth),
             "depth_scale": float((ref.depth.double() / ref_net.depth.double()).median()),

@@ -58,8 +58,8 @@ def test_graph_depth_is_predicts_default_scale(onnx_export, onnx_export_session)
     model, _ = onnx_export
     p = render_pair(H, W, num_targets=N, seed=3)
     out = run_onnx(onnx_export_session, p.source, p.targets, p.K)
-    ref = model.predict(p.source, p.targets, p.K)
-    net = model.predict(p.source, p.targets, p.K, depth_scale="network")
+    ref = model.predict(p.source, p.targets, p.K, precision="fp32")  # the graph is float32
+    net = model.predict(p.source, p.targets, p.K, depth_scale="network", precision="fp32")
     factor = float((ref.depth / net.depth).median())
     graph_factor = float((out["depth"] / out["depth_network"]).median())
     assert abs(factor - 1) > 0.05 and abs(graph_factor / factor - 1) < 1e-3, (factor, graph_factor)
