@@ -456,8 +456,9 @@ class FMD(nn.Module):
                 back to the targets; ``depth``, ``valid``, ``parallax_deg`` (which a turn of the target camera
                 does not change), ``overlap`` and the degeneracy outputs are those of the last pass. Measured
                 with the shipped weights (``bench/derotation.py``, 2 passes more): generated held-out scenes
-                52.2 -> 31.2 deg translation (64 scenes), a null on the 44 held-out real pairs (7-Scenes
-                rotation worse, HoloLens and TUM better) (docs/experiments.md).
+                52.2 -> 31.2 deg translation (64 scenes), but a null on 64 new scenes of the same
+                configuration (40.1 -> 32.5, B/A 0.98) and on the 44 held-out real pairs (7-Scenes rotation worse,
+                HoloLens and TUM better) (docs/experiments.md).
 
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
