@@ -67,18 +67,9 @@ class TestEvalCommand:
         with pytest.raises(ValueError, match="working-size"):
             common.build_methods(["fmd"], None, "cpu", working_size="half")
 
-    def test_derotated_passes(self, tmp_path, monkeypatch):
+    def test_derotated_passes(self, tmp_path, derotate_calls):
         """``fmd-derotate``: ``FMD.predict(derotate=2)``, i.e. three predicts per sample."""
-        from fmnet.model import FMD
-
-        calls = []
-        orig = FMD.predict
-
-        def spy(self, *a, **kw):
-            calls.append(kw.get("derotate", 0))
-            return orig(self, *a, **kw)
-
-        monkeypatch.setattr(FMD, "predict", spy)
+        calls = derotate_calls
         js = tmp_path / "r.json"
         rc = main(["eval", "--format", "synthetic", "--option", "seed=2000", "--size", "96x64", "--views", "2",
                    "--limit", "1", "--method", "fmd-derotate", "--bootstrap", "0", "--json", str(js), "--quiet"])

@@ -177,20 +177,12 @@ class TestInferKnownPoses:
         with pytest.raises(ValueError, match="--motion-prior"):
             PipelineOptions(intrinsics=scene["K_arg"], motion_prior="backward")
 
-    def test_derotate_reaches_the_network(self, scene, tmp_path, monkeypatch):
+    def test_derotate_reaches_the_network(self, scene, tmp_path, derotate_calls):
         """``--derotate 1`` with ``--poses network``: one ``FMD.predict(derotate=1)``, i.e. two network passes;
         with every pose given (a pose file) nothing is turned back; a bad value is refused."""
-        from fmnet.model import FMD
         from fmnet.pipeline import PipelineOptions
 
-        seen = []
-        orig = FMD.predict
-
-        def spy(self, *a, **kw):
-            seen.append(kw.get("derotate", 0))
-            return orig(self, *a, **kw)
-
-        monkeypatch.setattr(FMD, "predict", spy)
+        seen = derotate_calls
         p = scene["paths"]
         given = str(self._write(tmp_path / "given.txt", scene["T"][:1]))
         for name, poses, expected in (("net", "network", [1, 0, 0]), ("file", given, [0])):

@@ -91,21 +91,13 @@ def test_fusion_and_sweep_flags_reach_the_options():
         parser.parse_args(base + ["--fuse-depth", "tsdf"])
 
 
-def test_derotate_reaches_the_network(tmp_path, monkeypatch):
+def test_derotate_reaches_the_network(tmp_path, derotate_calls):
     """``--poses network --derotate 1``: every pair's network pass is ``FMD.predict(derotate=1)``; a bad value
     is refused by the options."""
-    from fmnet.model import FMD
     from fmnet.reconstruct import ReconstructOptions
 
     paths, K, _, _ = render_sequence(tmp_path / "frames", n=3, step=0.15)
-    seen = []
-    orig = FMD.predict
-
-    def spy(self, *a, **kw):
-        seen.append(kw.get("derotate", 0))
-        return orig(self, *a, **kw)
-
-    monkeypatch.setattr(FMD, "predict", spy)
+    seen = derotate_calls
     intr = ",".join(str(K[i, j]) for i, j in ((0, 0), (1, 1), (0, 2), (1, 2)))
     rc = main(["reconstruct", str(tmp_path / "frames"), "--intrinsics", intr, "--out", str(tmp_path / "out"),
                "--size", "160x128", "--min-parallax", "0.02", "--device", "cpu", "--poses", "network",
