@@ -37,7 +37,7 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
                    help="precision of the network: fp32 (default: the published tables), bf16 (autocast, geometry "
                         "in float32) or auto (bf16 where the CPU has AMX or AVX-512 bf16 / the GPU has bf16, "
-                        "else fp32)")
+                        "else fp32: FMD.predict's default)")
     p.add_argument("--working-size", choices=("auto", "none"), default="auto",
                    help="the network methods' FMD.predict working size: auto (default: inputs of more than about "
                         "320x256 pixels are shrunk to that) or none (the network runs at --size)")
