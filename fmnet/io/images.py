@@ -77,6 +77,20 @@ def list_images(folder: str | Path, pattern: str | None = None) -> list[Path]:
     return paths
 
 
+_NOTED: set[tuple[str, str]] = set()  # (what was converted, the folder part of the name): logged once at INFO
+
+
+def _note(kind: str, what: str, message: str) -> None:
+    """Log a conversion at INFO the first time per kind and folder (``what`` up to its last path separator),
+    at DEBUG after that: a folder of grayscale frames says so once, not once per frame."""
+    key = (kind, re.sub(r"[^/\\]*$", "", what))
+    if key in _NOTED:
+        log.debug(message, what)
+        return
+    _NOTED.add(key)
+    log.info(message + " (further such images in that folder: at DEBUG level)", what)
+
+
 def rgb_from_decoded(img: np.ndarray | None, what: str) -> np.ndarray:
     """An OpenCV-decoded image (BGR / BGRA / gray, 8 or 16 bit or float) as RGB float32 ``(H, W, 3)`` in [0, 1].
 
@@ -93,7 +107,7 @@ def rgb_from_decoded(img: np.ndarray | None, what: str) -> np.ndarray:
     if img.dtype == np.uint8:
         out = img.astype(np.float32) / 255.0
     elif img.dtype == np.uint16:
-        log.info("%s: 16-bit image, scaled by 1/65535", what)
+        _note("16-bit", what, "%s: 16-bit image, scaled by 1/65535")
         out = img.astype(np.float32) / 65535.0
     elif img.dtype in (np.float32, np.float64):
         out = img.astype(np.float32)
@@ -105,7 +119,7 @@ def rgb_from_decoded(img: np.ndarray | None, what: str) -> np.ndarray:
     else:
         raise ValueError(f"{what} has unsupported pixel type {img.dtype}")
     if out.ndim == 2:
-        log.info("%s: grayscale image, repeated to 3 channels", what)
+        _note("grayscale", what, "%s: grayscale image, repeated to 3 channels")
         return np.repeat(out[..., None], 3, axis=2)
     channels = out.shape[2]
     if channels == 2:  # grayscale + alpha

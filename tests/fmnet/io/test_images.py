@@ -35,6 +35,21 @@ class TestReadImage:
         assert np.allclose(out[..., 0], out[..., 2]) and np.allclose(out[..., 0] * 255, g, atol=1e-3)
         assert "grayscale" in caplog.text
 
+    def test_grayscale_logged_once_per_folder(self, tmp_path, caplog):
+        g = _rgb()[..., 0]
+        for d in ("a", "b"):
+            (tmp_path / d).mkdir()
+            for i in range(3):
+                cv2.imwrite(str(tmp_path / d / f"{i}.png"), g)
+        with caplog.at_level(logging.DEBUG, logger="fmnet.io.images"):
+            for d in ("a", "b"):
+                for i in range(3):
+                    read_image(tmp_path / d / f"{i}.png")
+        info = [r for r in caplog.records if r.levelno == logging.INFO and "grayscale" in r.message]
+        debug = [r for r in caplog.records if r.levelno == logging.DEBUG and "grayscale" in r.message]
+        assert len(info) == 2 and len(debug) == 4, [r.message for r in caplog.records]
+        assert "0.png" in info[0].message and str(tmp_path / "b") in info[1].message
+
     def test_rgba_alpha_dropped_with_warning(self, tmp_path, caplog):
         img = _rgb()
         bgra = np.concatenate([img[..., ::-1], np.full((12, 16, 1), 7, np.uint8)], axis=2)
