@@ -28,11 +28,15 @@ chromium:
 demo: $(STAMP)
 	$(BIN)/fmd demo --out demo_out
 
-test: $(STAMP) chromium typecheck
+test: $(STAMP) chromium
 	# the suite without the slow group (the ONNX export's tests, the cost-volume memory profile: pyproject's
 	# addopts leaves them out); make test-slow runs those, make test-all everything in one call; CI runs
-	# make test, then make test-slow
-	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15
+	# make test, then make test-slow. The type check (make typecheck: about 13 s of one core in a fresh clone,
+	# no mypy cache) runs beside the suite's two workers instead of before them; either failing fails the target.
+	@out=$$(mktemp); $(BIN)/python -m mypy > $$out 2>&1 & pid=$$!; \
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal --durations=15; rc=$$?; \
+	wait $$pid; mrc=$$?; echo "mypy (make typecheck):"; cat $$out; rm -f $$out; \
+	test $$rc -eq 0 && test $$mrc -eq 0
 
 # the slow group alone: the tests of the one shared ONNX export (tests/fmnet/conftest.py), the CLI's own export,
 # the cost-volume memory profile, the viewer's headless-Chromium screenshot, the kill-and-resume training run, two
