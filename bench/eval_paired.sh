@@ -13,6 +13,8 @@
 #        ONLY_FRESH=1 bench/eval_paired.sh WEIGHTS TAG  the fresh sets alone
 #        ONLY_HELDOUT_B=1 bench/eval_paired.sh WEIGHTS TAG  heldout64b.jsonl alone: 64 scenes of the generated held-out
 #            configuration with another seed (3000), a second draw kept for final decisions (first used 2026-12-25)
+#        ONLY_HELDOUT_C=1 bench/eval_paired.sh WEIGHTS TAG  heldout64c.jsonl alone: a third draw of 64 scenes (seed 4000),
+#            first used 2026-12-25 for run 38's rule
 #        PRECISION=bf16 bench/eval_paired.sh WEIGHTS TAG  predict's precision (default fp32, the precision of every
 #            stored record before 2026-12-25: pass it so that two tags compare like with like)
 #        python bench/paired_compare.py TAG_A TAG_B
@@ -32,6 +34,7 @@ generated() {  # LENGTH NAME [SEED]: the generated held-out configuration, seed 
     --json $O/$2.json --samples $O/$2.jsonl
 }
 if [ -n "$ONLY_HELDOUT_B" ]; then generated 64 heldout64b 3000; exit 0; fi
+if [ -n "$ONLY_HELDOUT_C" ]; then generated 64 heldout64c 4000; exit 0; fi
 if [ -z "$ONLY_HELDOUT_LARGE$ONLY_FRESH" ]; then
   teacher 7scenes 640x480; teacher hololens 540x360; teacher kitti 1241x376; teacher tum_xyz 640x480
   generated 16 heldout
