@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--weights", default=None, help="weights file (default: the shipped weights)")
     p.add_argument("--sets", default="real,heldout", help="comma-separated: real, fresh (TUM rpy's "
-                   "held-out pairs), heldout (16), heldout64")
+                   "held-out pairs), heldout (16), heldout64, heldout64c (64 of seed 4000)")
     p.add_argument("--pose", default="true", choices=("true", "own"))
     p.add_argument("--compare", default=None, help="another weights file: its network depth on the same samples, "
                    "as the row '--compare network'")
@@ -109,9 +109,10 @@ def main(argv=None) -> int:
             for name, size in (SETS if which == "real" else FRESH).items():
                 run(name, make_dataset("teacher", REAL, num_views=2, size=size, split="val", only=[name],
                                        cache_dir="runs/teacher_cache", progress=False))
-        elif which in ("heldout", "heldout64"):
-            run(which, make_dataset("synthetic", None, num_views=2, size=(320, 256), preset="heldout", seed=2000,
-                                    length=64 if which == "heldout64" else 16))
+        elif which in ("heldout", "heldout64", "heldout64c"):  # heldout64c: a third draw (seed 4000)
+            run(which, make_dataset("synthetic", None, num_views=2, size=(320, 256), preset="heldout",
+                                    seed=4000 if which == "heldout64c" else 2000,
+                                    length=16 if which == "heldout" else 64))
         else:
             p.error(f"--sets: unknown set {which!r}")
     print(f"\nL1-rel on all ground-truth pixels ({args.pose} pose), against the network's depth\n")
