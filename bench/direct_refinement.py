@@ -68,6 +68,29 @@ def _gradients(im: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return gx, gy
 
 
+def _level(Is: torch.Tensor, It: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, K: torch.Tensor,
+           s: int) -> tuple[torch.Tensor, ...]:
+    """The images box-filtered by ``s``, depth and validity subsampled, and ``K`` of that level."""
+    Is_l = F.avg_pool2d(Is[None, None], s)[0, 0] if s > 1 else Is
+    It_l = F.avg_pool2d(It[None, None], s)[0, 0] if s > 1 else It
+    h, w = Is_l.shape
+    K_l = K.clone()
+    K_l[:2] /= s
+    K_l[0, 2], K_l[1, 2] = (K[0, 2] + 0.5) / s - 0.5, (K[1, 2] + 0.5) / s - 0.5
+    return Is_l, It_l, depth[::s, ::s][:h, :w], valid[::s, ::s][:h, :w], K_l
+
+
+def _textured(Is_l: torch.Tensor, D_l: torch.Tensor, V_l: torch.Tensor, n: int, border: int) -> torch.Tensor | None:
+    """Flat indices of the ``n`` largest image gradients with a valid depth, ``border`` px from the edges."""
+    gx, gy = _gradients(Is_l)
+    m = V_l & torch.isfinite(D_l) & (D_l > 0)
+    m[:border], m[-border:], m[:, :border], m[:, -border:] = False, False, False, False
+    k = min(n, int(m.sum()))
+    if k < 50:
+        return None
+    return torch.where(m, (gx ** 2 + gy ** 2).sqrt(), torch.full_like(gx, -1.0)).flatten().topk(k).indices
+
+
 def refine_direct(src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor,
                   R: torch.Tensor, t: torch.Tensor, levels: int = 3, iters: int = 8, n_pts: int = 3000,
                   huber: float = 0.02, rot_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
@@ -76,21 +99,11 @@ def refine_direct(src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, depth: 
     depth, K, R, t = depth.double(), K.double(), R.double(), t.double()
     ab = torch.zeros(2, dtype=torch.float64)
     for lev in reversed(range(levels)):
-        s = 2 ** lev
-        Is_l = F.avg_pool2d(Is[None, None], s)[0, 0] if s > 1 else Is
-        It_l = F.avg_pool2d(It[None, None], s)[0, 0] if s > 1 else It
+        Is_l, It_l, D_l, V_l, K_l = _level(Is, It, depth, valid, K, 2 ** lev)
         h, w = Is_l.shape
-        D_l, V_l = depth[::s, ::s][:h, :w], valid[::s, ::s][:h, :w]
-        K_l = K.clone()
-        K_l[:2] /= s
-        K_l[0, 2], K_l[1, 2] = (K[0, 2] + 0.5) / s - 0.5, (K[1, 2] + 0.5) / s - 0.5
-        gx, gy = _gradients(Is_l)
-        m = V_l & torch.isfinite(D_l) & (D_l > 0)
-        m[:2], m[-2:], m[:, :2], m[:, -2:] = False, False, False, False
-        k = min(n_pts, int(m.sum()))
-        if k < 50:
+        idx = _textured(Is_l, D_l, V_l, n_pts, 2)
+        if idx is None:
             continue
-        idx = torch.where(m, (gx ** 2 + gy ** 2).sqrt(), torch.full_like(gx, -1.0)).flatten().topk(k).indices
         v, u = (idx // w).double(), (idx % w).double()
         X = torch.linalg.solve(K_l, torch.stack([u, v, torch.ones_like(u)])) * D_l.flatten()[idx]  # (3, k)
         ref = Is_l.flatten()[idx]
@@ -135,22 +148,12 @@ def refine_ba(src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, depth: torc
     depth, K, R, t = depth.double(), K.double(), R.double(), t.double()
     ab = torch.zeros(2, dtype=torch.float64)
     for lev in reversed(range(levels)):
-        s = 2 ** lev
-        Is_l = F.avg_pool2d(Is[None, None], s)[0, 0] if s > 1 else Is
-        It_l = F.avg_pool2d(It[None, None], s)[0, 0] if s > 1 else It
+        Is_l, It_l, D_l, V_l, K_l = _level(Is, It, depth, valid, K, 2 ** lev)
         h, w = Is_l.shape
-        D_l, V_l = depth[::s, ::s][:h, :w], valid[::s, ::s][:h, :w]
-        K_l = K.clone()
-        K_l[:2] /= s
-        K_l[0, 2], K_l[1, 2] = (K[0, 2] + 0.5) / s - 0.5, (K[1, 2] + 0.5) / s - 0.5
         Kinv = torch.linalg.inv(K_l)
-        gx, gy = _gradients(Is_l)
-        m = V_l & torch.isfinite(D_l) & (D_l > 0)
-        m[:4], m[-4:], m[:, :4], m[:, -4:] = False, False, False, False
-        k = min(n_pts, int(m.sum()))
-        if k < 50:
+        idx = _textured(Is_l, D_l, V_l, n_pts, 4)
+        if idx is None:
             continue
-        idx = torch.where(m, (gx ** 2 + gy ** 2).sqrt(), torch.full_like(gx, -1.0)).flatten().topk(k).indices
         v0, u0 = (idx // w).double(), (idx % w).double()
         rho0 = 1.0 / D_l.flatten()[idx]
         rho = rho0.clone()
