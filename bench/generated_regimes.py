@@ -1,0 +1,95 @@
+"""Where the own translation fails on the generated held-out configuration: by the scene's translational parallax.
+
+For each sample of a paired record (``bench/eval_paired.sh``: ``out/paired/TAG/SET.jsonl``, own-pose errors per
+scene), the script regenerates the scene (the same preset, seed and length) and computes from its ground truth:
+
+- the **translational parallax**: the median over the source's pixels of ``|pi(K (R X + t)) - pi(K R X)|``, the
+  part of the true flow that the translation makes (px), the signal a translation estimate rests on;
+- the **flow magnitude**: the median of the true flow's length (px);
+- the **rotation's flow error**: ``f * (rotation error in rad)``, the flow error the estimated rotation alone
+  makes at the image centre (px, ``f`` the mean focal length).
+
+It prints the scenes in three bins of parallax (< 4 px, 4-20 px, > 20 px) with the median own translation and
+rotation error, the flow end-point error of the record, the rotation's flow error, and how many translation errors
+exceed 90 deg (a random direction: half).
+
+Usage::
+
+    python bench/generated_regimes.py out/paired/orient/heldout64.jsonl --seed 2000 --length 64
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+
+import torch
+
+from fmnet.data.factory import make_dataset
+
+BINS = ((0.0, 4.0), (4.0, 20.0), (20.0, math.inf))
+
+
+def parallax_and_flow(s: dict) -> tuple[float, float]:
+    """Median translational parallax and median true flow length (px) of a sample's source."""
+    T, K, d = s["T_tgt_src"][0].double(), s["K"].double(), s["depth"][0].double()
+    H, W = d.shape
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    x = torch.stack([u, v, torch.ones_like(u)]).reshape(3, -1)
+    ok = d.reshape(-1) > 0
+    ray = torch.linalg.solve(K, x)
+    R, t = T[:3, :3], T[:3, 3]
+
+    def project(P: torch.Tensor) -> torch.Tensor:
+        p = K @ P
+        return p[:2] / p[2:]
+
+    full, rot = project(R @ (ray * d.reshape(1, -1)) + t[:, None]), project(R @ ray)
+    return (full - rot).norm(dim=0)[ok].median().item(), (full - x[:2]).norm(dim=0)[ok].median().item()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("record", help="a paired record of the generated held-out configuration (jsonl)")
+    p.add_argument("--seed", type=int, default=2000)
+    p.add_argument("--length", type=int, default=64)
+    p.add_argument("--preset", default="heldout")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    ds = make_dataset("synthetic", num_views=2, size=(320, 256), preset=args.preset, seed=args.seed,
+                      length=args.length)
+    rows = []
+    with open(args.record) as f:
+        for line in f:
+            r = json.loads(line)
+            if r.get("failed"):
+                continue
+            s = ds[r["index"]]
+            par, flow = parallax_and_flow(s)
+            focal = float(s["K"][0, 0] + s["K"][1, 1]) / 2
+            val = r["values"]
+            rows.append({"trans": val["trans_deg"][0], "rot": val["rot_deg"][0], "epe": val["epe"][0],
+                         "parallax": par, "flow": flow, "rot_px": focal * math.radians(val["rot_deg"][0])})
+    print(f"\n{args.record}: {len(rows)} scenes (preset {args.preset}, seed {args.seed}), medians\n")
+    print("| translational parallax | scenes | translation deg | > 90 deg | rotation deg | rotation's flow error px "
+          "| flow EPE px | true flow px |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for lo, hi in BINS:
+        b = [r for r in rows if lo <= r["parallax"] < hi]
+        if not b:
+            continue
+
+        def med(k: str) -> float:
+            return statistics.median(r[k] for r in b)
+
+        name = f"< {hi:g} px" if lo == 0 else (f"> {lo:g} px" if hi == math.inf else f"{lo:g}-{hi:g} px")
+        print(f"| {name} | {len(b)} | {med('trans'):.1f} | {sum(r['trans'] > 90 for r in b)} | {med('rot'):.2f} | "
+              f"{med('rot_px'):.2f} | {med('epe'):.2f} | {med('flow'):.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
