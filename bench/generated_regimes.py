@@ -11,11 +11,14 @@ scene), the script regenerates the scene (the same preset, seed and length) and 
 
 It prints the scenes in three bins of parallax (< 4 px, 4-20 px, > 20 px) with the median own translation and
 rotation error, the flow end-point error of the record, the rotation's flow error, and how many translation errors
-exceed 90 deg (a random direction: half).
+exceed 90 deg (a random direction: half). With ``--flags`` it also runs ``FMD.predict`` (fp32, the shipped weights or
+``--weights``) on each scene and counts the scenes whose ``translation_observable`` is False (predict says its
+translation is not to be trusted) and their translation errors.
 
 Usage::
 
     python bench/generated_regimes.py out/paired/orient/heldout64.jsonl --seed 2000 --length 64
+    python bench/generated_regimes.py out/paired/orient/heldout64.jsonl --seed 2000 --flags   # about 1 minute more
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import sys
 
 import torch
 
+import fmnet
 from fmnet.data.factory import make_dataset
 
 BINS = ((0.0, 4.0), (4.0, 20.0), (20.0, math.inf))
@@ -57,11 +61,14 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=2000)
     p.add_argument("--length", type=int, default=64)
     p.add_argument("--preset", default="heldout")
+    p.add_argument("--flags", action="store_true", help="also count predict's translation_observable = False")
+    p.add_argument("--weights", default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     ds = make_dataset("synthetic", num_views=2, size=(320, 256), preset=args.preset, seed=args.seed,
                       length=args.length)
     rows = []
+    model = (fmnet.load(args.weights) if args.weights else fmnet.load()) if args.flags else None
     with open(args.record) as f:
         for line in f:
             r = json.loads(line)
@@ -73,6 +80,10 @@ def main(argv=None) -> int:
             val = r["values"]
             rows.append({"trans": val["trans_deg"][0], "rot": val["rot_deg"][0], "epe": val["epe"][0],
                          "parallax": par, "flow": flow, "rot_px": focal * math.radians(val["rot_deg"][0])})
+            if model is not None:
+                with torch.no_grad():
+                    out = model.predict(s["source"][None], s["targets"][None], s["K"][None], precision="fp32")
+                rows[-1]["flagged"] = not bool(out.translation_observable[0, 0])
     print(f"\n{args.record}: {len(rows)} scenes (preset {args.preset}, seed {args.seed}), medians\n")
     print("| translational parallax | scenes | translation deg | > 90 deg | rotation deg | rotation's flow error px "
           "| flow EPE px | true flow px |")
@@ -86,8 +97,14 @@ def main(argv=None) -> int:
             return statistics.median(r[k] for r in b)
 
         name = f"< {hi:g} px" if lo == 0 else (f"> {lo:g} px" if hi == math.inf else f"{lo:g}-{hi:g} px")
+        flags = ""
+        if model is not None:
+            f_err = sorted(round(r["trans"]) for r in b if r["flagged"])
+            kept = [r["trans"] for r in b if not r["flagged"]]
+            flags = (f" {len(f_err)} flagged (translation errors {f_err}); the others' median "
+                     f"{statistics.median(kept) if kept else float('nan'):.1f} |")
         print(f"| {name} | {len(b)} | {med('trans'):.1f} | {sum(r['trans'] > 90 for r in b)} | {med('rot'):.2f} | "
-              f"{med('rot_px'):.2f} | {med('epe'):.2f} | {med('flow'):.1f} |")
+              f"{med('rot_px'):.2f} | {med('epe'):.2f} | {med('flow'):.1f} |{flags}")
     return 0
 
 
