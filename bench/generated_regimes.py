@@ -11,7 +11,7 @@ scene), the script regenerates the scene (the same preset, seed and length) and 
 
 It prints the scenes in three bins of parallax (< 4 px, 4-20 px, > 20 px) with the median own translation and
 rotation error, the flow end-point error of the record, the rotation's flow error, and how many translation errors
-exceed 90 deg (a random direction: half). With ``--flags`` it also runs ``FMD.predict`` (fp32, the shipped weights or
+exceed 90 deg (a random direction: half); then the same medians by the generator's scene kind. With ``--flags`` it also runs ``FMD.predict`` (fp32, the shipped weights or
 ``--weights``) on each scene and counts the scenes whose ``translation_observable`` is False (predict says its
 translation is not to be trusted) and their translation errors.
 
@@ -78,7 +78,8 @@ def main(argv=None) -> int:
             par, flow = parallax_and_flow(s)
             focal = float(s["K"][0, 0] + s["K"][1, 1]) / 2
             val = r["values"]
-            rows.append({"trans": val["trans_deg"][0], "rot": val["rot_deg"][0], "epe": val["epe"][0],
+            kind = ds.generator.frames(ds.scene_seed(r["index"])).kind
+            rows.append({"kind": kind, "trans": val["trans_deg"][0], "rot": val["rot_deg"][0], "epe": val["epe"][0],
                          "parallax": par, "flow": flow, "rot_px": focal * math.radians(val["rot_deg"][0])})
             if model is not None:
                 with torch.no_grad():
@@ -105,6 +106,13 @@ def main(argv=None) -> int:
                      f"{statistics.median(kept) if kept else float('nan'):.1f} |")
         print(f"| {name} | {len(b)} | {med('trans'):.1f} | {sum(r['trans'] > 90 for r in b)} | {med('rot'):.2f} | "
               f"{med('rot_px'):.2f} | {med('epe'):.2f} | {med('flow'):.1f} |{flags}")
+    print("\n| scene kind | scenes | translation deg | rotation deg | flow EPE px | translational parallax px |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for kind in sorted({r["kind"] for r in rows}):
+        b = [r for r in rows if r["kind"] == kind]
+        print(f"| {kind} | {len(b)} | {statistics.median(r['trans'] for r in b):.1f} | "
+              f"{statistics.median(r['rot'] for r in b):.2f} | {statistics.median(r['epe'] for r in b):.2f} | "
+              f"{statistics.median(r['parallax'] for r in b):.1f} |")
     return 0
 
 
