@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     p.add_argument("--sets", default="real", help="comma-separated: real (the 44 held-out real pairs), fresh (the 14 "
                    "of TUM rpy and KITTI's right camera, never used to choose), heldout (16 generated scenes), "
                    "heldout64 (64), heldout64b (64 more of the same configuration, seed 3000: a second draw kept for final "
-                   "decisions, first used 2026-12-25)")
+                   "decisions, first used 2026-12-25), heldout64c (a third draw, seed 4000)")
     p.add_argument("--quiet", action="store_true", help="no per-pair lines")
     p.add_argument("--json", default=None, help="write the per-pair errors of every pass there")
     p.add_argument("--load", default=None, help="read the per-pair errors from a --json file instead of running "
@@ -163,9 +163,10 @@ def main(argv=None) -> int:
                                   cache_dir="runs/teacher_cache", progress=False)
                 for i in range(len(ds)):
                     score(name, ds[i])
-        elif which in ("heldout", "heldout64", "heldout64b"):
+        elif which in ("heldout", "heldout64", "heldout64b", "heldout64c"):
             ds = make_dataset("synthetic", None, num_views=2, size=(320, 256), preset="heldout",
-                              seed=3000 if which == "heldout64b" else 2000, length=16 if which == "heldout" else 64)
+                              seed={"heldout64b": 3000, "heldout64c": 4000}.get(which, 2000),
+                              length=16 if which == "heldout" else 64)
             for i in range(len(ds)):
                 score(which, ds[i])
         else:
