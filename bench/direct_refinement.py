@@ -45,18 +45,6 @@ VARIANTS = {"L3": {}, "L2": {"levels": 2}, "rot": {"rot_only": True}, "h05": {"h
             "ba": {"ba": True}, "ba_p1": {"ba": True, "prior_rel": 1.0}, "ba_p01": {"ba": True, "prior_rel": 0.1}}
 
 
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    z = torch.zeros_like(v[0])
-    return torch.stack([torch.stack([z, -v[2], v[1]]), torch.stack([v[2], z, -v[0]]),
-                        torch.stack([-v[1], v[0], z])])
-
-
-def _exp_so3(w: torch.Tensor) -> torch.Tensor:
-    th = torch.sqrt((w * w).sum() + 1e-24)
-    W = _skew(w)
-    return torch.eye(3, dtype=w.dtype) + torch.sin(th) / th * W + (1 - torch.cos(th)) / (th * th) * (W @ W)
-
-
 def _gray(im: torch.Tensor) -> torch.Tensor:
     return (0.299 * im[0] + 0.587 * im[1] + 0.114 * im[2]).double()
 
@@ -130,7 +118,7 @@ def refine_direct(src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, depth: 
             A = (J * wts[:, None]).T @ J
             A = A + 1e-4 * torch.diag(torch.diagonal(A)) + 1e-9 * torch.eye(8, dtype=torch.float64)
             d = -torch.linalg.solve(A, (J * wts[:, None]).T @ r)
-            E = _exp_so3(d[:3])
+            E = fmgeo.axis_angle_to_matrix(d[:3])
             R, t, ab = E @ R, E @ t + d[3:6], ab + d[6:]
     return R, t / t.norm().clamp_min(1e-12)
 
@@ -194,7 +182,7 @@ def refine_ba(src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, depth: torc
             gs = gp - (Hpd * (gd / Hdd)[:, None]).sum(0)
             dp = -torch.linalg.solve(S, gs)
             dd = -(gd + Hpd @ dp) / Hdd
-            E = _exp_so3(dp[:3])
+            E = fmgeo.axis_angle_to_matrix(dp[:3])
             R, t, ab = E @ R, E @ t + dp[3:6], ab + dp[6:]
             rho = (rho + dd).clamp_min(1e-3 * rho0)
     return R, t / t.norm().clamp_min(1e-12)

@@ -31,6 +31,7 @@ import sys
 
 import torch
 
+import fmgeo
 import fmnet
 from fmnet.data.factory import make_dataset
 
@@ -39,20 +40,12 @@ BINS = ((0.0, 4.0), (4.0, 20.0), (20.0, math.inf))
 
 def parallax_and_flow(s: dict) -> tuple[float, float]:
     """Median translational parallax and median true flow length (px) of a sample's source."""
-    T, K, d = s["T_tgt_src"][0].double(), s["K"].double(), s["depth"][0].double()
-    H, W = d.shape
-    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-    x = torch.stack([u, v, torch.ones_like(u)]).reshape(3, -1)
-    ok = d.reshape(-1) > 0
-    ray = torch.linalg.solve(K, x)
-    R, t = T[:3, :3], T[:3, 3]
-
-    def project(P: torch.Tensor) -> torch.Tensor:
-        p = K @ P
-        return p[:2] / p[2:]
-
-    full, rot = project(R @ (ray * d.reshape(1, -1)) + t[:, None]), project(R @ ray)
-    return (full - rot).norm(dim=0)[ok].median().item(), (full - x[:2]).norm(dim=0)[ok].median().item()
+    T, K, d = s["T_tgt_src"][:1].double(), s["K"][None].double(), s["depth"][None].double()
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    full, ok = fmgeo.rigid_flow(d, K, R, t, return_valid=True)
+    rot, ok_rot = fmgeo.rigid_flow(d, K, R, torch.zeros_like(t), return_valid=True)
+    ok = (ok & ok_rot)[0, 0]
+    return (full - rot)[0].norm(dim=0)[ok].median().item(), full[0].norm(dim=0)[ok].median().item()
 
 
 def main(argv=None) -> int:
