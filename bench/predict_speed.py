@@ -1,9 +1,12 @@
 """Benchmark: ``FMD.predict`` of the shipped network, variants side by side (code trees and pose settings).
 
 Each *variant* is a code tree and optional ``FlowMotionConfig`` overrides of the shipped network's parameter-free
-settings (``fmnet.checkpoint.PARAMETER_FREE_FIELDS``), and runs in a worker process of its own (the tree first on
-``PYTHONPATH``). The workers take turns, one predict at a time, in a rotated order every round, so a change of load
-on a shared machine hits every variant alike; the table gives the median over the rounds of:
+settings (``fmnet.checkpoint.PARAMETER_FREE_FIELDS``), and runs in worker processes of its own (the tree first on
+``PYTHONPATH``; ``--processes P`` of them, default 1). The workers take turns, one predict at a time, in a rotated
+order every round, so a change of load on a shared machine hits every variant alike. On a VM one worker process can
+also run up to 20% slower than another of the same code for its whole life (measured on 2026-12-25: three
+processes of one tree at 246-315 ms), so compare over several (``--processes 4``); the table gives the median over
+the rounds of all of a variant's processes of:
 
 - ``wall ms``: wall-clock time of one ``FMD.predict`` (one source and ``--targets`` targets, in the variant's
   precision);
@@ -213,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", nargs="+", default=["new"], help="CODE[:FIELD=VALUE,...] (first = reference)")
     p.add_argument("--threads", type=int, default=2, help="torch threads per worker (default 2)")
     p.add_argument("--rounds", type=int, default=7, help="interleaved rounds (default 7)")
+    p.add_argument("--processes", type=int, default=1,
+                   help="worker processes per variant (default 1); on a VM one process can run 20%% slower than "
+                        "another of the same code for its whole life, so compare over several")
     p.add_argument("--size", default="320x256", help="WxH (default 320x256)")
     p.add_argument("--targets", type=int, nargs="+", default=[1], help="numbers of targets to time (default 1)")
     p.add_argument("--breakdown", action="store_true",
@@ -223,8 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.worker:
         return _worker(args)
-    if args.rounds < 1 or args.threads < 1 or min(args.targets) < 1:
-        raise SystemExit("--rounds, --threads and --targets must be >= 1")
+    if args.rounds < 1 or args.threads < 1 or args.processes < 1 or min(args.targets) < 1:
+        raise SystemExit("--rounds, --threads, --processes and --targets must be >= 1")
     w, h = (int(v) for v in args.size.lower().split("x"))
     if args.breakdown:
         with tempfile.TemporaryDirectory() as tmp:
@@ -235,57 +241,67 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         inputs = os.path.join(tmp, "inputs.pt")
         _make_inputs(inputs, (w, h), max(args.targets))
-        workers = []
+        workers = []  # args.processes per variant: worker k belongs to variant k // args.processes
         for spec, tree, over in variants:
             env = dict(os.environ, PYTHONPATH=os.pathsep.join([tree, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
             cmd = [sys.executable, str(HERE / "predict_speed.py"), "--worker", "--threads", str(args.threads),
                    "--overrides", json.dumps(over), "--inputs", inputs, "--targets", *map(str, args.targets)]
-            workers.append(subprocess.Popen(cmd, env=env, cwd=tmp, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                            text=True))
+            for _ in range(args.processes):
+                workers.append(subprocess.Popen(cmd, env=env, cwd=tmp, stdin=subprocess.PIPE,
+                                                stdout=subprocess.PIPE, text=True))
 
-        def ask(i: int, line: str) -> dict:
-            workers[i].stdin.write(line + "\n")
-            workers[i].stdin.flush()
-            out = workers[i].stdout.readline()
+        def ask(k: int, line: str) -> dict:
+            workers[k].stdin.write(line + "\n")
+            workers[k].stdin.flush()
+            out = workers[k].stdout.readline()
             if not out:
-                raise SystemExit(f"worker of variant {variants[i][0]!r} ended (see its error above)")
+                raise SystemExit(f"worker of variant {variants[k // args.processes][0]!r} ended (see its error above)")
             return json.loads(out)
 
-        for i, wk in enumerate(workers):
+        for k, wk in enumerate(workers):
             if not json.loads(wk.stdout.readline() or "{}").get("ready"):
-                raise SystemExit(f"worker of variant {variants[i][0]!r} did not start (see its error above)")
-        times = {(i, n): [] for i in range(len(variants)) for n in args.targets}
+                raise SystemExit(f"worker of variant {variants[k // args.processes][0]!r} did not start "
+                                 "(see its error above)")
+        times = {(k, n): [] for k in range(len(workers)) for n in args.targets}
         for r in range(args.rounds):
-            order = list(range(len(variants)))
+            order = list(range(len(workers)))
             order = order[r % len(order):] + order[:r % len(order)]
             for n in args.targets:
-                for i in order:
-                    times[i, n].append(ask(i, f"run {n}"))
+                for k in order:
+                    times[k, n].append(ask(k, f"run {n}"))
         import torch
 
         outs = {}
         for i in range(len(variants)):
             for n in args.targets:
                 path = os.path.join(tmp, f"out_{i}_{n}.pt")
-                ask(i, f"save {n} {path}")
+                ask(i * args.processes, f"save {n} {path}")
                 outs[i, n] = torch.load(path, weights_only=True)
-            ask_quit = workers[i]
-            ask_quit.stdin.write("quit\n")
-            ask_quit.stdin.close()
-            ask_quit.wait()
-    print(f"predict {w}x{h}, {args.threads} thread(s), median of {args.rounds} interleaved rounds")
+        for wk in workers:
+            wk.stdin.write("quit\n")
+            wk.stdin.close()
+            wk.wait()
+    P = args.processes
+    print(f"predict {w}x{h}, {args.threads} thread(s), median of {args.rounds} interleaved rounds"
+          + (f" x {P} worker processes per variant (process medians: lowest-highest)" if P > 1 else ""))
     print("| variant | targets | wall ms | / ref | cpu ms | / ref | rot. diff deg | transl. diff deg | "
-          "depth med abs log ratio |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "depth med abs log ratio |" + (" process wall ms |" if P > 1 else ""))
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" if P > 1 else ""))
+
+    def of(i: int, n: int, key: str) -> list[float]:
+        return [x[key] for k in range(i * P, (i + 1) * P) for x in times[k, n]]
+
     for n in args.targets:
-        ref_w = statistics.median(x["wall"] for x in times[0, n])
-        ref_c = statistics.median(x["cpu"] for x in times[0, n])
+        ref_w = statistics.median(of(0, n, "wall"))
+        ref_c = statistics.median(of(0, n, "cpu"))
         for i, (spec, _, _) in enumerate(variants):
-            wall = statistics.median(x["wall"] for x in times[i, n])
-            cpu = statistics.median(x["cpu"] for x in times[i, n])
+            wall = statistics.median(of(i, n, "wall"))
+            cpu = statistics.median(of(i, n, "cpu"))
             dR, dt, dd = _agreement(outs[0, n], outs[i, n])
+            per = sorted(statistics.median(x["wall"] for x in times[k, n]) for k in range(i * P, (i + 1) * P))
+            spread = f" {1e3 * per[0]:.0f}-{1e3 * per[-1]:.0f} |" if P > 1 else ""
             print(f"| {spec} | {n} | {1e3 * wall:.0f} | {wall / ref_w:.2f} | {1e3 * cpu:.0f} | {cpu / ref_c:.2f} | "
-                  f"{dR:.2g} | {dt:.2g} | {dd:.2g} |")
+                  f"{dR:.2g} | {dt:.2g} | {dd:.2g} |{spread}")
     return 0
 
 

@@ -236,11 +236,19 @@ def _lattice(center: torch.Tensor, d_a: torch.Tensor, d_b: torch.Tensor, offsets
     a_n = _to_grid_layout(d_a) * scale  # (B or 1, H or 1, W or 1, 2)
     b_n = _to_grid_layout(d_b) * scale
     off: list[list[float]] = offsets.tolist()
+    # one sample at a time (the default chunk on CPU): c_n + a a_n is shared by a row of the lattice and b b_n by a
+    # column, so each sample is one addition; the same operations in the same order, hence the same values
+    rows: dict[float, torch.Tensor] = {}
+    cols: dict[float, torch.Tensor] = {}
 
     def grid_of(s: int, k: int) -> torch.Tensor:
         if k == 1:
             a, b = off[s]
-            return (c_n + a * a_n + b * b_n).expand(B, H, W, 2)
+            if a not in rows:
+                rows[a] = c_n + a * a_n
+            if b not in cols:
+                cols[b] = b * b_n
+            return (rows[a] + cols[b]).expand(B, H, W, 2)
         o = offsets[s:s + k].to(c_n.dtype)
         g = (c_n.unsqueeze(1) + o[:, 0].view(1, k, 1, 1, 1) * a_n.unsqueeze(1)
              + o[:, 1].view(1, k, 1, 1, 1) * b_n.unsqueeze(1))

@@ -29,7 +29,7 @@ from fmnet.config import FMDConfig
 from fmnet.depth import DepthNet
 from fmnet.flow_motion import FlowMotionNet, check_motion_prior
 from fmnet.padding import InputPadder, default_size
-from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, rotation_photometric_ratio
+from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, support_from_flow
 from fmnet.precision import autocast as precision_autocast
 from fmnet.precision import resolve_precision
 
@@ -215,8 +215,7 @@ def _target_support(source: torch.Tensor, targets: torch.Tensor, flows: torch.Te
     tgt = targets.float().reshape(B * N, -1, H, W)
     f = flows.float().reshape(B * N, 2, H, W)
     Kn = K.float()[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3)
-    _, overlap = flow_overlap(src, tgt, f)
-    ratio, _ = rotation_photometric_ratio(src, tgt, f, Kn)
+    _, overlap, ratio, _ = support_from_flow(src, tgt, f, Kn)
     deg = fmgeo.degeneracy_from_flow(f.double(), Kn.double(), R.reshape(B * N, 3, 3).double(),
                                      t.reshape(B * N, 3).double())
     rotation = torch.tensor([k == "rotation" for k in deg.kind], device=ratio.device)
@@ -484,8 +483,10 @@ class FMD(nn.Module):
             return self._predict_resized(size, source, targets, K, T_tgt_src, pose_known, view_mask, precision,
                                          depth_scale, motion_prior)
         padder = InputPadder(H, W, _MULTIPLE)
-        was_training = self.training
-        self.eval()
+        # eval mode for the call; the walk over the ~600 modules only when some module is in training mode
+        was_training = [m for m in self.modules() if m.training]
+        if was_training:
+            self.eval()
         device = next(self.parameters()).device
         mode = self._resolve_precision(precision, device)
         try:
@@ -493,7 +494,8 @@ class FMD(nn.Module):
                 out = self._forward(padder.pad(source), padder.pad(targets), K, T_tgt_src, pose_known, view_mask,
                                     "all", motion_prior)
         finally:
-            self.train(was_training)
+            for m in was_training:
+                m.training = True
         if mode != "fp32":  # documented output dtype: the model's (float32), whatever the compute dtype
             dt = next(self.parameters()).dtype
             out = {k: (v.to(dt) if isinstance(v, torch.Tensor) and v.is_floating_point() else

@@ -24,8 +24,8 @@ import torch.nn.functional as F
 
 import fmgeo
 
-__all__ = ["warp_by_flow", "patch_ncc", "flow_overlap", "rotation_photometric_ratio", "MATCH_NCC", "MIN_OVERLAP",
-           "MAX_ROTATION_RATIO"]
+__all__ = ["warp_by_flow", "patch_ncc", "flow_overlap", "rotation_photometric_ratio", "support_from_flow", "MATCH_NCC",
+           "MIN_OVERLAP", "MAX_ROTATION_RATIO"]
 
 MATCH_NCC = 0.6  # a 7x7 patch whose NCC with the warped target reaches this matches
 MIN_OVERLAP = 0.2  # below this share of matched textured pixels the images do not show the same scene
@@ -89,8 +89,14 @@ def _box_mean(x: torch.Tensor, radius: int) -> torch.Tensor:
         S = F.pad(v, (radius + 1, radius, radius + 1, radius)).cumsum(-1).cumsum(-2)
         return S[..., k:, k:] - S[..., :-k, k:] - S[..., k:, :-k] + S[..., :-k, :-k]
 
-    count = box_sum(torch.ones(1, 1, H, W, dtype=torch.float64, device=x.device))
+    count = _box_count(H, radius, x.device)[:, None] * _box_count(W, radius, x.device)[None]  # exact integers
     return (box_sum(x.double()) / count).to(x.dtype)
+
+
+def _box_count(n: int, radius: int, device: torch.device) -> torch.Tensor:
+    """``(n,)`` float64: how many of the ``2 radius + 1`` positions around each index lie in ``[0, n)``."""
+    i = torch.arange(n, dtype=torch.float64, device=device)
+    return (i + radius).clamp(max=n - 1) - (i - radius).clamp(min=0) + 1
 
 
 def patch_ncc(a: torch.Tensor, b: torch.Tensor, radius: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
@@ -129,9 +135,23 @@ def flow_overlap(source: torch.Tensor, target: torch.Tensor, flow: torch.Tensor,
     _check(source, target, flow)
     s = _grey(source)
     warped, inside = warp_by_flow(_grey(target), flow.float())
-    ncc, textured = patch_ncc(s, warped)
+    return _overlap_of_warp(s, warped, inside, min_ncc)
+
+
+def _overlap_of_warp(s: torch.Tensor, warped: torch.Tensor, inside: torch.Tensor,
+                     min_ncc: float = MATCH_NCC) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`flow_overlap` from the grey source ``s`` and the flow's warp of the grey target ``(warped, inside)``.
+
+    One :func:`patch_ncc` gives both the match and the source's texture: its ``va`` (the source patches'
+    variance) is what ``patch_ncc(s, s)`` would threshold."""
+    ma, mb, maa, mbb, mab = _box_mean(torch.cat([s, warped, s * s, warped * warped, s * warped], dim=1),
+                                      3).unbind(1)
+    va, vb = (maa - ma * ma)[:, None], (mbb - mb * mb)[:, None]
+    cov = (mab - ma * mb)[:, None]
+    tex_src = va > _MIN_VAR
+    textured = tex_src & (vb > _MIN_VAR)
+    ncc = torch.where(textured, cov / (va * vb).clamp_min(1e-12).sqrt(), torch.zeros_like(cov)).clamp(-1.0, 1.0)
     matched = inside & textured & (ncc >= min_ncc)
-    _, tex_src = patch_ncc(s, s)
     n_tex = tex_src.flatten(1).float().sum(1)
     frac = matched.flatten(1).float().sum(1) / n_tex.clamp_min(1.0)
     enough = n_tex >= _MIN_TEXTURED * tex_src[0].numel()
@@ -160,32 +180,65 @@ def rotation_photometric_ratio(source: torch.Tensor, target: torch.Tensor, flow:
         got = tuple(K.shape) if isinstance(K, torch.Tensor) else type(K).__name__
         raise ValueError(f"K must be (B, 3, 3) = ({B}, 3, 3), got {got}")
     with torch.no_grad():
-        f = flow.double()
-        Kd = K.double()
-        grid = fmgeo.pixel_grid(H, W, device=f.device, dtype=f.dtype)
-        hom = torch.cat([grid.expand(B, 2, H, W), torch.ones_like(f[:, :1])], 1).flatten(2)  # (B, 3, HW)
-        Kinv = torch.linalg.inv(Kd)
-        x1 = (Kinv @ hom)[:, :2].transpose(1, 2)
-        x2 = (Kinv @ torch.cat([(grid + f).flatten(2), torch.ones_like(f[:, :1]).flatten(2)], 1))[:, :2]
-        x2 = x2.transpose(1, 2)
-        _, inside = warp_by_flow(source[:, :1].float(), f.float())
-        stride = max(1, math.ceil(math.sqrt(H * W / max_points)))
-        sel = torch.zeros(H, W, dtype=torch.bool, device=f.device)
-        sel[::stride, ::stride] = True
-        # only the strided pixels enter the fit (the others would have weight 0: the same rotation, without
-        # sorting every pixel's error in the robust scale)
-        idx = sel.flatten().nonzero()[:, 0]
-        w = inside[:, 0].flatten(1)[:, idx].double()
-        R = fmgeo.rotation_from_correspondences(x1[:, idx], x2[:, idx], w)
-        p = Kd @ R @ Kinv @ hom
-        rot_flow = (p[:, :2] / p[:, 2:].where(p[:, 2:].abs() > 1e-12, torch.full_like(p[:, 2:], 1e-12))
-                    - hom[:, :2]).reshape(B, 2, H, W)
-        s, t = _grey(source), _grey(target)
-        wf, in_f = warp_by_flow(t, f.float())
-        wr, in_r = warp_by_flow(t, rot_flow.float())
-        both = (in_f & in_r).flatten(1).float()
-        ef = ((s - wf).abs().flatten(1) * both).sum(1)
-        er = ((s - wr).abs().flatten(1) * both).sum(1)
-        ok = (both.sum(1) >= 8) & (w.sum(1) >= 8) & (ef > 1e-9)
-        ratio = torch.where(ok, er / ef.clamp_min(1e-12), torch.ones_like(ef))
+        t = _grey(target)
+        wf, in_f = warp_by_flow(t, flow.float())
+        ratio, R = _rotation_ratio_of_warp(_grey(source), t, flow, K, wf, in_f, max_points)
     return ratio, R.to(flow.dtype if flow.is_floating_point() else torch.float32)
+
+
+def _rotation_ratio_of_warp(s: torch.Tensor, t: torch.Tensor, flow: torch.Tensor, K: torch.Tensor, wf: torch.Tensor,
+                            in_f: torch.Tensor, max_points: int = 4096) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`rotation_photometric_ratio` from the grey images ``s``, ``t`` and the flow's warp of ``t``
+    ``(wf, in_f)`` (no graph). Only the strided pixels of the fit are lifted to rays; ``in_f`` is also the fit's
+    in-image mask (where ``x + w`` lies in the target)."""
+    B, _, H, W = flow.shape
+    f = flow.double()
+    Kd = K.double()
+    Kinv = torch.linalg.inv(Kd)
+    stride = max(1, math.ceil(math.sqrt(H * W / max_points)))
+    grid = fmgeo.pixel_grid(H, W, device=f.device, dtype=f.dtype)
+    # only the strided pixels enter the fit (the others would have weight 0: the same rotation, without
+    # sorting every pixel's error in the robust scale)
+    gs, fs = grid[..., ::stride, ::stride].expand(B, 2, -1, -1), f[..., ::stride, ::stride]
+    ones = torch.ones_like(fs[:, :1]).flatten(2)
+    x1 = (Kinv @ torch.cat([gs.flatten(2), ones], 1))[:, :2].transpose(1, 2)
+    x2 = (Kinv @ torch.cat([(gs + fs).flatten(2), ones], 1))[:, :2].transpose(1, 2)
+    w = in_f[:, 0, ::stride, ::stride].flatten(1).double()
+    R = fmgeo.rotation_from_correspondences(x1, x2, w)
+    hom = torch.cat([grid.expand(B, 2, H, W), torch.ones_like(f[:, :1])], 1).flatten(2)  # (B, 3, HW)
+    p = Kd @ R @ Kinv @ hom
+    rot_flow = (p[:, :2] / p[:, 2:].where(p[:, 2:].abs() > 1e-12, torch.full_like(p[:, 2:], 1e-12))
+                - hom[:, :2]).reshape(B, 2, H, W)
+    wr, in_r = warp_by_flow(t, rot_flow.float())
+    both = (in_f & in_r).flatten(1).float()
+    ef = ((s - wf).abs().flatten(1) * both).sum(1)
+    er = ((s - wr).abs().flatten(1) * both).sum(1)
+    ok = (both.sum(1) >= 8) & (w.sum(1) >= 8) & (ef > 1e-9)
+    ratio = torch.where(ok, er / ef.clamp_min(1e-12), torch.ones_like(ef))
+    return ratio, R
+
+
+def support_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Tensor, K: torch.Tensor,
+                      min_ncc: float = MATCH_NCC, max_points: int = 4096
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`flow_overlap` and :func:`rotation_photometric_ratio` of the same pairs in one pass (the flow's warp
+    of the target is made once and shared; the same values as the two calls).
+
+    Args:
+        source, target: ``(B, 3, H, W)`` in [0, 1]; flow: ``(B, 2, H, W)`` source -> target; K: ``(B, 3, 3)``.
+        min_ncc: see :func:`flow_overlap`; max_points: see :func:`rotation_photometric_ratio`.
+
+    Returns:
+        ``(matched (B, 1, H, W) bool, overlap (B,), ratio (B,), R (B, 3, 3))``.
+    """
+    _check(source, target, flow)
+    B = flow.shape[0]
+    if not isinstance(K, torch.Tensor) or tuple(K.shape) != (B, 3, 3):
+        got = tuple(K.shape) if isinstance(K, torch.Tensor) else type(K).__name__
+        raise ValueError(f"K must be (B, 3, 3) = ({B}, 3, 3), got {got}")
+    with torch.no_grad():
+        s, t = _grey(source), _grey(target)
+        wf, in_f = warp_by_flow(t, flow.float())
+        matched, overlap = _overlap_of_warp(s, wf, in_f, min_ncc)
+        ratio, R = _rotation_ratio_of_warp(s, t, flow, K, wf, in_f, max_points)
+    return matched, overlap, ratio, R.to(flow.dtype if flow.is_floating_point() else torch.float32)

@@ -12,7 +12,8 @@ import fmgeo
 import fmnet
 from fmnet.data import make_dataset
 from fmnet.model import DEFAULT_WEIGHTS
-from fmnet.photometric import MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, rotation_photometric_ratio
+from fmnet.photometric import (MATCH_NCC, MAX_ROTATION_RATIO, MIN_OVERLAP, flow_overlap, patch_ncc,
+                               rotation_photometric_ratio, support_from_flow, warp_by_flow)
 from fmnet.pipeline.validity import source_validity
 
 SIZE = (160, 128)
@@ -103,6 +104,49 @@ class TestRotationRatio:
             rotation_photometric_ratio(s["source"][None], s["targets"][:1], s["flow"][0], s["K"][None])
         with pytest.raises(ValueError, match="K must be"):
             rotation_photometric_ratio(s["source"][None], s["targets"][:1], s["flow"][:1], s["K"])
+
+
+def _reference_overlap(source: torch.Tensor, target: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+    """The overlap as first written: two patch_ncc calls, the source's texture from patch_ncc(s, s)."""
+    s = source.mean(1, keepdim=True)
+    warped, inside = warp_by_flow(target.mean(1, keepdim=True), flow)
+    ncc, textured = patch_ncc(s, warped)
+    matched = inside & textured & (ncc >= MATCH_NCC)
+    _, tex = patch_ncc(s, s)
+    n = tex.flatten(1).float().sum(1)
+    frac = (matched.flatten(1).float().sum(1) / n.clamp_min(1.0)).clamp(max=1.0)
+    return torch.where(n >= 0.01 * tex[0].numel(), frac, torch.zeros_like(frac))
+
+
+class TestSupportFromFlow:
+    """The one-pass check FMD.predict uses gives what the two separate checks give, pair by pair, and the overlap
+    what its first two-pass form gave."""
+
+    def test_same_values_as_the_two_checks(self, scenes):
+        a, b = scenes
+        tgt, _ = _turn(a["source"], a["K"], 6.0)
+        torch.manual_seed(1)
+        noisy = a["flow"][:1] + 1.5 * torch.randn_like(a["flow"][:1])
+        # the same scene with its flow, a pure rotation with a noisy flow, unrelated images, a flow off the image
+        src = torch.stack([a["source"], a["source"], a["source"], b["source"]])
+        tg = torch.cat([a["targets"][:1], tgt[None], b["targets"][:1], b["targets"][:1]])
+        fl = torch.cat([a["flow"][:1], noisy, a["flow"][:1], torch.full_like(a["flow"][:1], 500.0)])
+        K = torch.stack([a["K"], a["K"], a["K"], b["K"]])
+        matched, overlap, ratio, R = support_from_flow(src, tg, fl, K)
+        m2, o2 = flow_overlap(src, tg, fl)
+        r2, R2 = rotation_photometric_ratio(src, tg, fl, K)
+        assert torch.equal(matched, m2) and torch.equal(overlap, o2)
+        assert torch.equal(ratio, r2) and torch.allclose(R, R2, atol=1e-12, rtol=0)
+        assert torch.equal(overlap, _reference_overlap(src, tg, fl))
+        assert overlap[0] > MIN_OVERLAP > overlap[2] and ratio[1] < MAX_ROTATION_RATIO < ratio[0]
+        assert ratio[3] == 1.0 and overlap[3] == 0.0  # nothing lands in the target: undecided, no overlap
+
+    def test_bad_shapes_are_refused(self, scenes):
+        s = scenes[0]
+        with pytest.raises(ValueError, match="K must be"):
+            support_from_flow(s["source"][None], s["targets"][:1], s["flow"][:1], s["K"])
+        with pytest.raises(ValueError, match="must share B, H and W"):
+            support_from_flow(s["source"][None], s["targets"][:1, :, :-2], s["flow"][:1], s["K"][None])
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
