@@ -23,6 +23,7 @@ from .pose import (axis_angle_to_matrix, invert_pose, matrix_to_axis_angle, matr
 from .rotation_only import rotation_from_correspondences, rotation_transfer_error
 from .degeneracy import (DEGENERACY_MAX_RATIO, TwoViewDegeneracy, degeneracy_from_flow, homography_from_correspondences,
                          homography_transfer_error, two_view_degeneracy)
+from .pose_uncertainty import PoseUncertainty, pose_covariance, pose_uncertainty_from_flow
 from .triangulation import rigid_flow, triangulate_depth, triangulation_layer
 from .kornia_interop import (camera_from_fmgeo, intrinsics_from_camera, pose_from_camera, pose_from_se3,
                              relative_pose_from_cameras, se3_from_pose)
@@ -88,6 +89,9 @@ __all__ = [
     "rotation_transfer_error",
     # degenerate two-view geometry (essential vs homography vs rotation)
     "TwoViewDegeneracy",
+    "PoseUncertainty",
+    "pose_covariance",
+    "pose_uncertainty_from_flow",
     "two_view_degeneracy",
     "degeneracy_from_flow",
     "homography_from_correspondences",

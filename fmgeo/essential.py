@@ -180,26 +180,13 @@ def _refine_cf(h1: torch.Tensor, h2: torch.Tensor, R: torch.Tensor, t: torch.Ten
         with torch.no_grad():
             R, t = _refine_cf(h1, h2, R, t, w, steps - 1, s2)
         R, t, steps = R.detach(), t.detach(), 1
-    B = h1.shape[0]
     eye3 = torch.eye(3, dtype=R.dtype, device=R.device)
     eye5 = torch.eye(5, dtype=R.dtype, device=R.device)
     basis = torch.cat([eye3[None], _skew(eye3)], dim=0)  # I and the generators [e_k]_x, (4, 3, 3)
     # x2^T E x1 is linear in E: one (B, 9, N) outer product serves E and its five derivatives at every step.
     phi = (h2[:, :, None] * h1[:, None, :]).flatten(1, 2)
     for _ in range(steps):
-        b1, b2 = _tangent_basis(t)
-        # E = [t]_x R and its derivatives along the 5 dof: [t]_x [e_k]_x R (left rotation increments) and
-        # [b_k]_x R (the unit translation moved in its tangent plane); (B, 6, 3, 3)
-        Es = torch.cat([_skew(t)[:, None] @ basis, _skew(torch.stack([b1, b2], dim=1))], dim=1) @ R[:, None]
-        nk = Es.flatten(2) @ phi  # (B, 6, N): x2^T E_k x1
-        u = (Es[:, :, :2, :].reshape(B, 12, 3) @ h1).unflatten(1, (6, 2))  # (E_k x1)_xy, (B, 6, 2, N)
-        v = (Es[:, :, :, :2].transpose(-2, -1).reshape(B, 12, 3) @ h2).unflatten(1, (6, 2))  # (E_k^T x2)_xy
-        n = nk[:, 0]
-        D = ((u[:, 0] ** 2).sum(1) + (v[:, 0] ** 2).sum(1)).clamp_min(1e-18)  # (B, N)
-        sD = D.sqrt()
-        r = n / sD
-        dD = 2 * ((u[:, :1] * u[:, 1:]).sum(2) + (v[:, :1] * v[:, 1:]).sum(2))  # (B, 5, N)
-        J = nk[:, 1:] / sD[:, None] - (n / (2 * D * sD))[:, None] * dD  # (B, 5, N)
+        r, J, b1, b2 = _sampson_jacobian(phi, h1, h2, R, t, basis)
         with torch.no_grad():
             scale = torch.maximum(_weighted_median(r * r, w), s2.expand_as(r[:, :1]))
             rob = 1.0 / (1.0 + r * r / scale)
@@ -215,6 +202,28 @@ def _refine_cf(h1: torch.Tensor, h2: torch.Tensor, R: torch.Tensor, t: torch.Ten
         t = t + d[:, 3:4] * b1 + d[:, 4:5] * b2
         t = t / vector_norm(t, -1, keepdim=True).clamp_min(_EPS)
     return R, t
+
+
+def _sampson_jacobian(phi: torch.Tensor, h1: torch.Tensor, h2: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                      basis: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Signed Sampson residuals ``r (B, N)`` of ``E = [t]_x R`` and their Jacobian ``J (B, 5, N)`` along the 5 dof
+    (left rotation increments, then the unit translation moved along ``b1, b2``, its tangent basis, also returned).
+    ``phi (B, 9, N)``: the outer products ``x2 x1^T``; ``basis``: ``I`` and the generators ``[e_k]_x``, ``(4, 3, 3)``."""
+    B = h1.shape[0]
+    b1, b2 = _tangent_basis(t)
+    # E = [t]_x R and its derivatives along the 5 dof: [t]_x [e_k]_x R (left rotation increments) and
+    # [b_k]_x R (the unit translation moved in its tangent plane); (B, 6, 3, 3)
+    Es = torch.cat([_skew(t)[:, None] @ basis, _skew(torch.stack([b1, b2], dim=1))], dim=1) @ R[:, None]
+    nk = Es.flatten(2) @ phi  # (B, 6, N): x2^T E_k x1
+    u = (Es[:, :, :2, :].reshape(B, 12, 3) @ h1).unflatten(1, (6, 2))  # (E_k x1)_xy, (B, 6, 2, N)
+    v = (Es[:, :, :, :2].transpose(-2, -1).reshape(B, 12, 3) @ h2).unflatten(1, (6, 2))  # (E_k^T x2)_xy
+    n = nk[:, 0]
+    D = ((u[:, 0] ** 2).sum(1) + (v[:, 0] ** 2).sum(1)).clamp_min(1e-18)  # (B, N)
+    sD = D.sqrt()
+    r = n / sD
+    dD = 2 * ((u[:, :1] * u[:, 1:]).sum(2) + (v[:, :1] * v[:, 1:]).sum(2))  # (B, 5, N)
+    J = nk[:, 1:] / sD[:, None] - (n / (2 * D * sD))[:, None] * dD  # (B, 5, N)
+    return r, J, b1, b2
 
 
 def _exp_so3(w: torch.Tensor) -> torch.Tensor:

@@ -48,6 +48,10 @@ _MULTIPLE = 32
 #: search range, the poses fail (7-Scenes 66.7 deg, KITTI 54.7 deg translation), while at about this pixel count
 #: they are 13.6 and 7.7 deg; small motions lose nothing measurable.
 WORKING_PIXELS = 320 * 256
+#: factor on :func:`fmgeo.pose_uncertainty_from_flow`'s rotation sigma for the network's dense flow, whose pixel errors
+#: are correlated (the function assumes independent ones): the shipped weights on 64 generated scenes of the training
+#: configuration (``python bench/pose_uncertainty.py --calibrate``, 2026-12-25)
+ROTATION_SIGMA_FACTOR = 61.13
 
 
 @dataclass
@@ -88,6 +92,15 @@ class FMDResult:
             under 0.1 1.0 deg against 42.0 (0.81); not on the generated held-out scenes (0.25)
             (``bench/rotation_ratio_reliability.py``). Not a selector (docs/experiments.md,
             "Choosing the forward prior by the flow's rotation ratio").
+        rotation_sigma_deg: ``(B, N)`` the rotation error to expect, degrees (at most 180; 0 for known poses): the
+            first-order RMS rotation uncertainty of the pose given the final flow
+            (:func:`fmgeo.pose_uncertainty_from_flow` at the working size) times :data:`ROTATION_SIGMA_FACTOR` for
+            the correlation of a dense flow's errors. A ranking of the targets more than a calibrated interval:
+            with the shipped weights its rank correlation with the rotation error is 0.49-0.71 on each held-out
+            set (7-Scenes, HoloLens, KITTI, TUM rpy, KITTI right camera, generated), and the median error / sigma
+            0.53 on the real pairs and 1.19 on the generated ones, 0.89 being exact (``bench/pose_uncertainty.py``).
+            The same computation's translation sigma does not predict the translation error (rank correlation
+            -0.27 to 0.09 within each set) and is not given (docs/experiments.md, "How wrong is the own pose?").
     """
 
     depth: torch.Tensor
@@ -101,6 +114,7 @@ class FMDResult:
     translation_observable: torch.Tensor | None = None
     degeneracy: list | None = None
     rotation_ratio: torch.Tensor | None = None
+    rotation_sigma_deg: torch.Tensor | None = None
 
 
 def _triangulate_targets(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
@@ -226,6 +240,19 @@ def _target_support(source: torch.Tensor, targets: torch.Tensor, flows: torch.Te
     return (overlap.reshape(B, N).to(flows.device), observable.reshape(B, N).to(flows.device), kinds,
             deg.rotation_ratio.reshape(B, N).to(device=flows.device, dtype=flows.dtype))
 
+
+def _rotation_sigma(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                    pose_known: torch.Tensor | None) -> torch.Tensor:
+    """``rotation_sigma_deg (B, N)`` (see :class:`FMDResult`)."""
+    B, N = flows.shape[:2]
+    H, W = flows.shape[-2:]
+    unc = fmgeo.pose_uncertainty_from_flow(flows.reshape(B * N, 2, H, W).double(),
+                                           K.double()[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3),
+                                           R.reshape(B * N, 3, 3).double(), t.reshape(B * N, 3).double())
+    sigma = (unc.rotation_sigma_deg * ROTATION_SIGMA_FACTOR).clamp(max=180.0).reshape(B, N)
+    if pose_known is not None:
+        sigma = sigma.masked_fill(pose_known.to(sigma.device), 0.0)
+    return sigma.to(device=flows.device, dtype=flows.dtype)
 
 def _check_bool(x: object, name: str, B: int, N: int) -> torch.Tensor:
     if not isinstance(x, torch.Tensor) or x.dtype != torch.bool or tuple(x.shape) != (B, N):
@@ -507,6 +534,7 @@ class FMD(nn.Module):
         flows = padder.unpad(flow)
         tri = _triangulate_targets(flows, K, R, t, MIN_PARALLAX_DEG)  # one triangulation for both uses
         overlap, observable, kinds, rot_ratio = _target_support(source, targets, flows, K, R, t, pose_known)
+        rot_sigma = _rotation_sigma(flows, K, R, t, pose_known)
         usable = (overlap >= MIN_OVERLAP) & observable
         valid, parallax = parallax_validity(flows, K, R, t, usable if view_mask is None else view_mask & usable,
                                             triangulated=tri)
@@ -515,7 +543,7 @@ class FMD(nn.Module):
             depth = depth * triangulation_scale(depth, flows, K, R, t, view_mask, triangulated=tri)[:, None, None, None]
         return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax,
                          overlap=overlap, translation_observable=observable, degeneracy=kinds,
-                         rotation_ratio=rot_ratio)
+                         rotation_ratio=rot_ratio, rotation_sigma_deg=rot_sigma)
 
     def _predict_resized(self, size: tuple[int, int], source: torch.Tensor, targets: torch.Tensor,
                          K: torch.Tensor, T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
@@ -544,7 +572,8 @@ class FMD(nn.Module):
         parallax = grow(r.parallax_deg) if r.parallax_deg is not None else None
         return FMDResult(depth=grow(r.depth), R=r.R, t=r.t, flows=flows, T_tgt_src=r.T_tgt_src, valid=valid,
                          parallax_deg=parallax, overlap=r.overlap, translation_observable=r.translation_observable,
-                         degeneracy=r.degeneracy, rotation_ratio=r.rotation_ratio)
+                         degeneracy=r.degeneracy, rotation_ratio=r.rotation_ratio,
+                         rotation_sigma_deg=r.rotation_sigma_deg)
 
     def _predict_derotated(self, passes: int, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                            T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,

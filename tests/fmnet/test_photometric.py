@@ -166,6 +166,17 @@ class TestPredictSaysWhen:
         assert res.rotation_ratio.shape == (1, 1) and res.rotation_ratio.dtype == torch.float32
         assert turn_ratio > 0.5 > float(moved.rotation_ratio[0, 0]), (turn_ratio, moved.rotation_ratio)
 
+    def test_rotation_sigma_is_given_for_estimated_poses_only(self, model, scene320):
+        s = scene320
+        T = s["T_tgt_src"][None].float()
+        res = model.predict(s["source"][None], s["targets"][None], s["K"][None], T_tgt_src=T,
+                            pose_known=torch.tensor([[True, False]]))
+        sig = res.rotation_sigma_deg
+        assert sig.shape == (1, 2) and sig.dtype == torch.float32
+        assert float(sig[0, 0]) == 0.0 and 0.0 < float(sig[0, 1]) < 180.0
+        small = model.predict(s["source"][None], s["targets"][None, 1:], s["K"][None], working_size=(160, 128))
+        assert small.rotation_sigma_deg.shape == (1, 1) and 0.0 < float(small.rotation_sigma_deg[0, 0]) < 180.0
+
     def test_translating_pair_stays_valid(self, model, scene320):
         s = scene320
         res = model.predict(s["source"][None], s["targets"][None, 1:], s["K"][None])
