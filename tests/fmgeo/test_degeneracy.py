@@ -119,3 +119,5 @@ def test_api_fmgeo_examples_print_what_the_doc_says(tmp_path):
     assert abs(float(fmgeo.rotation_error_deg(ns["R_w"], ns["R"])) - 11.357) < 0.01
     assert abs(float(fmgeo.flow_epe(ns["noisy"], ns["flow"])) - 1.258) < 1e-3
     assert abs(float(ns["d"][0, 0, 64, 80]) - 4.0002) < 1e-3
+    assert abs(float(ns["u"].rotation_sigma_deg) - 0.0567) < 1e-4
+    assert abs(float(ns["u"].translation_sigma_deg) - 0.1443) < 1e-4
