@@ -254,16 +254,27 @@ def degeneracy_from_flow(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t
     Returns:
         :class:`TwoViewDegeneracy`.
     """
-    B, H, W = check_flow_and_intrinsics(flow, K)
-    if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != (B, 1, H, W)):
-        got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
-        raise ValueError(f"weights must be (B, 1, H, W) = ({B}, 1, {H}, {W}), got {got}")
+    B, H, W = check_flow_weights(flow, K, weights)
     if not threshold_px > 0:
         raise ValueError(f"threshold_px must be > 0, got {threshold_px}")
     stride = max(1, int((H * W / max_points) ** 0.5 + 0.999)) if max_points > 0 else 1
     with torch.no_grad():
-        f = flow.detach().double()
         Kd = K.detach().double()
+        x1, x2, w = strided_correspondences(flow, Kd, weights, stride)
+        focal = (0.5 * (Kd[:, 0, 0] + Kd[:, 1, 1])).abs().clamp_min(_EPS)
+        if x1.shape[1] < 8:
+            raise ValueError(f"need at least 8 pixels, got {x1.shape[1]} ({H}x{W}, stride {stride})")
+        return two_view_degeneracy(x1, x2, R, t, w, threshold_px / focal, max_ratio)
+
+
+def strided_correspondences(flow: torch.Tensor, K: torch.Tensor, weights: Optional[torch.Tensor],
+                            stride: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Calibrated float64 correspondences ``x1, x2 (B, N, 2)`` and weights ``(B, N)`` of every ``stride``-th pixel
+    of a flow (0 where ``x + w`` leaves the image, times ``weights (B, 1, H, W)`` when given); no graph. For the
+    checks of a dense flow (:func:`degeneracy_from_flow`, :func:`fmgeo.pose_uncertainty_from_flow`)."""
+    B, _, H, W = flow.shape
+    with torch.no_grad():
+        f = flow.detach().double()
         grid = pixel_grid(H, W, device=f.device, dtype=f.dtype).expand(B, 2, H, W)
         tgt = grid + f
         inside = (tgt[:, 0] >= 0) & (tgt[:, 0] <= W - 1) & (tgt[:, 1] >= 0) & (tgt[:, 1] <= H - 1)
@@ -271,11 +282,18 @@ def degeneracy_from_flow(flow: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t
         if weights is not None:
             w = w * weights[:, 0].detach().double().clamp_min(0)
         grid, tgt, w = grid[..., ::stride, ::stride], tgt[..., ::stride, ::stride], w[..., ::stride, ::stride]
-        Kinv = torch.linalg.inv(Kd)
+        Kinv = torch.linalg.inv(K.detach().double())
         ones = torch.ones_like(grid[:, :1]).flatten(2)
         x1 = (Kinv @ torch.cat([grid.flatten(2), ones], 1))[:, :2].transpose(1, 2)
         x2 = (Kinv @ torch.cat([tgt.flatten(2), ones], 1))[:, :2].transpose(1, 2)
-        focal = (0.5 * (Kd[:, 0, 0] + Kd[:, 1, 1])).abs().clamp_min(_EPS)
-        if x1.shape[1] < 8:
-            raise ValueError(f"need at least 8 pixels, got {x1.shape[1]} ({H}x{W}, stride {stride})")
-        return two_view_degeneracy(x1, x2, R, t, w.flatten(1), threshold_px / focal, max_ratio)
+    return x1, x2, w.flatten(1)
+
+
+def check_flow_weights(flow: object, K: object, weights: object) -> tuple[int, int, int]:
+    """``(B, H, W)`` of a flow ``(B, 2, H, W)`` with its intrinsics and optional ``(B, 1, H, W)`` weights (or
+    ``ValueError``)."""
+    B, H, W = check_flow_and_intrinsics(flow, K)
+    if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != (B, 1, H, W)):
+        got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
+        raise ValueError(f"weights must be (B, 1, H, W) = ({B}, 1, {H}, {W}), got {got}")
+    return B, H, W

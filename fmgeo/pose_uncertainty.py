@@ -24,9 +24,9 @@ from typing import NamedTuple, Optional
 
 import torch
 
-from ._checks import check_correspondences, check_flow_and_intrinsics
+from ._checks import check_correspondences
 from ._ops import vector_norm
-from .camera import pixel_grid
+from .degeneracy import check_flow_weights, strided_correspondences
 from .essential import _points_cf, _robust_s2, _sampson_jacobian, _skew, _weighted_median
 
 __all__ = ["PoseUncertainty", "pose_covariance", "pose_uncertainty_from_flow"]
@@ -135,30 +135,16 @@ def pose_uncertainty_from_flow(flow: torch.Tensor, K: torch.Tensor, R: torch.Ten
     Returns:
         :class:`PoseUncertainty`, treating the pixels' errors as independent (see the module's note on dense flow).
     """
-    B, H, W = check_flow_and_intrinsics(flow, K)
-    if weights is not None and (not isinstance(weights, torch.Tensor) or tuple(weights.shape) != (B, 1, H, W)):
-        got = tuple(weights.shape) if isinstance(weights, torch.Tensor) else type(weights).__name__
-        raise ValueError(f"weights must be (B, 1, H, W) = ({B}, 1, {H}, {W}), got {got}")
+    B, H, W = check_flow_weights(flow, K, weights)
     if not sigma_px > 0:
         raise ValueError(f"sigma_px must be > 0, got {sigma_px}")
     stride = max(1, math.ceil(math.sqrt(H * W / max_points))) if max_points > 0 else 1
+    if ((H + stride - 1) // stride) * ((W + stride - 1) // stride) < 8:
+        raise ValueError(f"need at least 8 pixels, got fewer ({H}x{W}, stride {stride})")
     with torch.no_grad():
-        f = flow.detach().double()
         Kd = K.detach().double()
-        grid = pixel_grid(H, W, device=f.device, dtype=f.dtype).expand(B, 2, H, W)
-        tgt = grid + f
-        inside = (tgt[:, 0] >= 0) & (tgt[:, 0] <= W - 1) & (tgt[:, 1] >= 0) & (tgt[:, 1] <= H - 1)
-        w = inside.double()
-        if weights is not None:
-            w = w * weights[:, 0].detach().double().clamp_min(0)
-        grid, tgt, w = grid[..., ::stride, ::stride], tgt[..., ::stride, ::stride], w[..., ::stride, ::stride]
-        if grid.shape[-1] * grid.shape[-2] < 8:
-            raise ValueError(f"need at least 8 pixels, got {grid.shape[-1] * grid.shape[-2]} ({H}x{W}, stride {stride})")
-        Kinv = torch.linalg.inv(Kd)
-        ones = torch.ones_like(grid[:, :1]).flatten(2)
-        x1 = (Kinv @ torch.cat([grid.flatten(2), ones], 1))[:, :2].transpose(1, 2)
-        x2 = (Kinv @ torch.cat([tgt.flatten(2), ones], 1))[:, :2].transpose(1, 2)
+        x1, x2, w = strided_correspondences(flow, Kd, weights, stride)
         sigma = sigma_px / (0.5 * (Kd[:, 0, 0] + Kd[:, 1, 1])).abs().clamp_min(1e-12)
-        unc = pose_covariance(x1, x2, R.double(), t.double(), w.flatten(1), sigma)
+        unc = pose_covariance(x1, x2, R.double(), t.double(), w, sigma)
     dt = flow.dtype if flow.is_floating_point() else torch.float32
     return PoseUncertainty(unc.covariance, unc.rotation_sigma_deg.to(dt), unc.translation_sigma_deg.to(dt))
