@@ -241,9 +241,19 @@ def _target_support(source: torch.Tensor, targets: torch.Tensor, flows: torch.Te
             deg.rotation_ratio.reshape(B, N).to(device=flows.device, dtype=flows.dtype))
 
 
-def _rotation_sigma(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
-                    pose_known: torch.Tensor | None) -> torch.Tensor:
-    """``rotation_sigma_deg (B, N)`` (see :class:`FMDResult`)."""
+def rotation_sigma_deg(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
+                       pose_known: torch.Tensor | None = None) -> torch.Tensor:
+    """:attr:`FMDResult.rotation_sigma_deg` of the network's flows and poses: the rotation error to expect.
+
+    Args:
+        flows: ``(B, N, 2, H, W)`` the network's source -> target flows at the size it ran (its working size).
+        K: ``(B, 3, 3)`` intrinsics of that size.
+        R: ``(B, N, 3, 3)``, ``t``: ``(B, N, 3)`` (any non-zero length) the poses solved from those flows.
+        pose_known: optional ``(B, N)`` bool: targets whose pose was given (0 there).
+
+    Returns:
+        ``(B, N)`` degrees, at most 180, in the dtype of ``flows``.
+    """
     B, N = flows.shape[:2]
     H, W = flows.shape[-2:]
     unc = fmgeo.pose_uncertainty_from_flow(flows.reshape(B * N, 2, H, W).double(),
@@ -534,7 +544,7 @@ class FMD(nn.Module):
         flows = padder.unpad(flow)
         tri = _triangulate_targets(flows, K, R, t, MIN_PARALLAX_DEG)  # one triangulation for both uses
         overlap, observable, kinds, rot_ratio = _target_support(source, targets, flows, K, R, t, pose_known)
-        rot_sigma = _rotation_sigma(flows, K, R, t, pose_known)
+        rot_sigma = rotation_sigma_deg(flows, K, R, t, pose_known)
         usable = (overlap >= MIN_OVERLAP) & observable
         valid, parallax = parallax_validity(flows, K, R, t, usable if view_mask is None else view_mask & usable,
                                             triangulated=tri)

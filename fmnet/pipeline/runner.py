@@ -22,6 +22,7 @@ import torch
 
 from fmgeo import rotation_error_deg, scale_intrinsics
 from fmnet.io import tensor_from_image, upsample_prediction, write_prediction
+from fmnet.model import rotation_sigma_deg
 from fmnet.pipeline.auto import auto_job, sweep_fused_depth, sweep_validity
 from fmnet.pipeline.camera import camera_from_spec, check_camera
 from fmnet.pipeline.jobs import FrameCache, Job, folder_names, make_jobs
@@ -199,8 +200,12 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
     depth_full, flows_full, valid_full = upsample_prediction(depth, flows, valid, (W, H))
     R = T[:, :3, :3]
     angles = rotation_error_deg(R, torch.eye(3, dtype=R.dtype).expand_as(R))
-    for entry, a, M, rec in zip(info["per_target"], angles, T, pose_records):
+    network = [rec.get("pose_source") == "network" for rec in pose_records]
+    sigmas = rotation_sigma_deg(flows[None], K_net[None], R[None], T[None, :, :3, 3])[0] if any(network) else None
+    for i, (entry, a, M, rec) in enumerate(zip(info["per_target"], angles, T, pose_records)):
         entry.update(rotation_deg=float(a), translation=M[:3, 3].tolist(), **rec)
+        if sigmas is not None and network[i]:  # the network's pose: the rotation error to expect (FMDResult)
+            entry["rotation_sigma_deg"] = float(sigmas[i])
         if rec.get("observable") is False and entry.get("translation_observable") is not False:
             warnings.append(f"{src.name} -> {entry.get('name', '?')}: translation unobservable (no pose source "
                             f"could solve it: {'; '.join(rec.get('rejected', {}).values())}); the network's pose "

@@ -195,6 +195,23 @@ class TestInferKnownPoses:
         with pytest.raises(ValueError, match="--derotate"):
             PipelineOptions(intrinsics=scene["K_arg"], derotate=-1)
 
+    def test_rotation_sigma_only_for_the_networks_poses(self, scene, tmp_path):
+        """summary.json gives the network's ``rotation_sigma_deg`` for the targets whose pose is the network's,
+        and none where the pose came from a file."""
+        import json
+
+        p = scene["paths"]
+        given = str(self._write(tmp_path / "given.txt", scene["T"][:1]))
+        for name, poses in (("net", "network"), ("file", given)):
+            rc = main(["infer", str(p[0]), str(p[1]), "--intrinsics", scene["K_arg"], "--out", str(tmp_path / name),
+                       "--size", f"{SIZE[0]}x{SIZE[1]}", "--device", "cpu", "--poses", poses, "--quiet"])
+            assert rc == 0
+            entry = json.loads((tmp_path / name / "frame00" / "summary.json").read_text())["per_target"][0]
+            if poses == "network":
+                assert entry["pose_source"] == "network" and 0.0 < entry["rotation_sigma_deg"] < 180.0, entry
+            else:
+                assert "rotation_sigma_deg" not in entry, entry
+
     def test_pose_file_errors(self, scene, checkpoint, tmp_path, caplog):
         one = self._write(tmp_path / "one.txt", scene["T"][:1])
         with caplog.at_level(logging.ERROR):
