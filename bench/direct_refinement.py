@@ -79,15 +79,20 @@ def _textured(Is_l: torch.Tensor, D_l: torch.Tensor, V_l: torch.Tensor, n: int, 
     return torch.where(m, (gx ** 2 + gy ** 2).sqrt(), torch.full_like(gx, -1.0)).flatten().topk(k).indices
 
 
+def _coarse_to_fine(src: torch.Tensor, tgt: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor, K: torch.Tensor,
+                    levels: int):
+    """The pyramid levels of a pair, coarsest first: ``(I_src, I_tgt, depth, valid, K)`` of each (float64)."""
+    Is, It = _gray(src), _gray(tgt)
+    depth, K = depth.double(), K.double()
+    for lev in reversed(range(levels)):
+        yield _level(Is, It, depth, valid, K, 2 ** lev)
+
 def refine_direct(src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor,
                   R: torch.Tensor, t: torch.Tensor, levels: int = 3, iters: int = 8, n_pts: int = 3000,
                   huber: float = 0.02, rot_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Refined ``(R (3, 3), t (3,))`` of one pair: images ``(3, H, W)``, ``K (3, 3)``, ``depth``/``valid (H, W)``."""
-    Is, It = _gray(src), _gray(tgt)
-    depth, K, R, t = depth.double(), K.double(), R.double(), t.double()
-    ab = torch.zeros(2, dtype=torch.float64)
-    for lev in reversed(range(levels)):
-        Is_l, It_l, D_l, V_l, K_l = _level(Is, It, depth, valid, K, 2 ** lev)
+    R, t, ab = R.double(), t.double(), torch.zeros(2, dtype=torch.float64)
+    for Is_l, It_l, D_l, V_l, K_l in _coarse_to_fine(src, tgt, depth, valid, K, levels):
         h, w = Is_l.shape
         idx = _textured(Is_l, D_l, V_l, n_pts, 2)
         if idx is None:
@@ -132,11 +137,8 @@ def refine_ba(src: torch.Tensor, tgt: torch.Tensor, K: torch.Tensor, depth: torc
     """Two-view photometric bundle adjustment: the pose, the brightness and one inverse depth per point (an 8-pixel
     patch, DSO's pattern), the network's depth a prior of relative std ``prior_rel``; Gauss-Newton with the points
     eliminated by the Schur complement."""
-    Is, It = _gray(src), _gray(tgt)
-    depth, K, R, t = depth.double(), K.double(), R.double(), t.double()
-    ab = torch.zeros(2, dtype=torch.float64)
-    for lev in reversed(range(levels)):
-        Is_l, It_l, D_l, V_l, K_l = _level(Is, It, depth, valid, K, 2 ** lev)
+    R, t, ab = R.double(), t.double(), torch.zeros(2, dtype=torch.float64)
+    for Is_l, It_l, D_l, V_l, K_l in _coarse_to_fine(src, tgt, depth, valid, K, levels):
         h, w = Is_l.shape
         Kinv = torch.linalg.inv(K_l)
         idx = _textured(Is_l, D_l, V_l, n_pts, 4)
