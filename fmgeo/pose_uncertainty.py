@@ -76,6 +76,12 @@ def pose_covariance(x1: torch.Tensor, x2: torch.Tensor, R: torch.Tensor, t: torc
         raise ValueError("t must be non-zero (a direction of translation)")
     with torch.no_grad(), torch.autocast(device_type=x1.device.type, enabled=False):
         h1, h2, w = _points_cf(x1.detach(), x2.detach(), None if weights is None else weights.detach())
+        # non-finite points (a flow that left the float range) count for nothing, and must not turn sums into NaN
+        bad = ~(torch.isfinite(h1).all(1) & torch.isfinite(h2).all(1) & torch.isfinite(w))
+        if bool(bad.any()):
+            h1, h2 = h1.masked_fill(bad[:, None], 0.0), h2.masked_fill(bad[:, None], 0.0)
+            h1[:, 2], h2[:, 2] = 1.0, 1.0
+            w = w.masked_fill(bad, 0.0)
         Rd = R.detach().double()
         td = t.detach().double()
         td = td / vector_norm(td, -1, keepdim=True)

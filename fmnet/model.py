@@ -256,13 +256,20 @@ def rotation_sigma_deg(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t:
     """
     B, N = flows.shape[:2]
     H, W = flows.shape[-2:]
+    Rn, tn = R.reshape(B * N, 3, 3).double(), t.reshape(B * N, 3).double()
+    # a failed pose (non-finite, or t = 0) has no uncertainty to compute: 180, and a stand-in pose for the call
+    failed = ~(torch.isfinite(Rn).flatten(1).all(1) & torch.isfinite(tn).all(1) & (tn.norm(dim=1) > 1e-12))
+    if bool(failed.any()):
+        Rn = torch.where(failed[:, None, None], torch.eye(3, dtype=Rn.dtype, device=Rn.device).expand_as(Rn), Rn)
+        tn = torch.where(failed[:, None], tn.new_tensor([1.0, 0.0, 0.0]).expand_as(tn), tn)
     unc = fmgeo.pose_uncertainty_from_flow(flows.reshape(B * N, 2, H, W).double(),
-                                           K.double()[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3),
-                                           R.reshape(B * N, 3, 3).double(), t.reshape(B * N, 3).double())
-    sigma = (unc.rotation_sigma_deg * ROTATION_SIGMA_FACTOR).clamp(max=180.0).reshape(B, N)
+                                           K.double()[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3), Rn, tn)
+    sigma = (unc.rotation_sigma_deg * ROTATION_SIGMA_FACTOR).clamp(max=180.0)
+    sigma = sigma.masked_fill(failed.to(sigma.device), 180.0).reshape(B, N)
     if pose_known is not None:
         sigma = sigma.masked_fill(pose_known.to(sigma.device), 0.0)
     return sigma.to(device=flows.device, dtype=flows.dtype)
+
 
 def _check_bool(x: object, name: str, B: int, N: int) -> torch.Tensor:
     if not isinstance(x, torch.Tensor) or x.dtype != torch.bool or tuple(x.shape) != (B, N):

@@ -111,6 +111,16 @@ def test_from_flow_matches_the_correspondences():
     assert 0 < float(uf.translation_sigma_deg) < 10 and math.isfinite(float(uf.rotation_sigma_deg))
 
 
+def test_non_finite_points_count_for_nothing():
+    x1, x2, R, t = _scene(1, 60, (1.0, 0.1, 0.05), 0.5)
+    ref = fmgeo.pose_covariance(x1[:, :50], x2[:, :50], R, t)
+    x2b = x2.clone()
+    x2b[:, 50:] = float("nan")
+    x2b[:, 55:, 0] = float("inf")
+    u = fmgeo.pose_covariance(x1, x2b, R, t)
+    assert torch.allclose(u.covariance, ref.covariance, rtol=1e-9, atol=0)
+
+
 def test_bad_inputs_are_refused():
     x1, x2, R, t = _scene(2, 20, (1.0, 0.1, 0.05), 0.5)
     with pytest.raises(ValueError, match="R must be"):

@@ -176,6 +176,11 @@ class TestPredictSaysWhen:
         assert float(sig[0, 0]) == 0.0 and 0.0 < float(sig[0, 1]) < 180.0
         small = model.predict(s["source"][None], s["targets"][None, 1:], s["K"][None], working_size=(160, 128))
         assert small.rotation_sigma_deg.shape == (1, 1) and 0.0 < float(small.rotation_sigma_deg[0, 0]) < 180.0
+        # a failed pose (non-finite) gets 180, not an error
+        R = res.R.clone()
+        R[0, 1] = float("nan")
+        failed = fmnet.model.rotation_sigma_deg(res.flows, s["K"][None], R, res.t)
+        assert failed[0, 1].item() == 180.0 and 0.0 < failed[0, 0].item() < 180.0
 
     def test_translating_pair_stays_valid(self, model, scene320):
         s = scene320
