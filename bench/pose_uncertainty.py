@@ -94,6 +94,56 @@ def _rows(model: fmnet.FMD, which: str) -> list[dict]:
     return out
 
 
+def _classic(args: argparse.Namespace) -> int:
+    """The classic pose's errors against the first-order sigmas of its inliers, per set."""
+    from baselines.classic.errors import ClassicFailure
+    from baselines.classic.pose import estimate_two_view
+
+    groups: dict[str, list[dict]] = {}
+    for which in filter(None, args.sets.split(",")):
+        if which not in ("real", "fresh"):
+            continue  # the generated sets: the classic pipeline's own errors there are not the question
+        for name, size in (SETS if which == "real" else FRESH).items():
+            ds = make_dataset("teacher", REAL, num_views=2, size=size, split="val", only=[name],
+                              cache_dir="runs/teacher_cache", progress=False)
+            for i in range(len(ds)):
+                s = ds[i]
+                T = s["T_tgt_src"][0].double()
+                K = s["K"].double()
+                try:
+                    geo = estimate_two_view(s["source"], s["targets"][0], K)
+                except ClassicFailure:
+                    continue
+                Kinv = torch.linalg.inv(K)
+                def cal(p: torch.Tensor) -> torch.Tensor:  # noqa: E306
+                    return (torch.cat([p.double(), torch.ones_like(p[:, :1]).double()], 1) @ Kinv.T)[None, :, :2]
+                f = float(0.5 * (K[0, 0] + K[1, 1]))
+                u = fmgeo.pose_covariance(cal(geo.pts_src), cal(geo.pts_tgt), geo.R[None].double(),
+                                          geo.t[None].double(), sigma=1.0 / f)
+                groups.setdefault(name, []).append({
+                    "rot": float(fmgeo.rotation_error_deg(geo.R[None].double(), T[None, :3, :3])),
+                    "trans": float(fmgeo.translation_error_deg(geo.t[None].double(), T[None, :3, 3])),
+                    "rot_sigma": float(u.rotation_sigma_deg[0]), "trans_sigma": float(u.translation_sigma_deg[0]),
+                    "inliers": int(geo.pts_src.shape[0])})
+    print("classic pose (SIFT, MAGSAC + LO, pycolmap refinement, BA), fmgeo.pose_covariance of its inliers, no "
+          "factor\n")
+    print("| set | pairs solved | median rot err / sigma (0.89) | rot within 2 sigma | rank corr. rot | median trans err "
+          "/ sigma (0.83) | trans within 2 sigma | rank corr. trans |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    rows_all = [r for rows in groups.values() for r in rows]
+    for name, rows in list(groups.items()) + [("all", rows_all)]:
+        rs = [r["rot"] / max(r["rot_sigma"], 1e-12) for r in rows]
+        ts = [r["trans"] / max(r["trans_sigma"], 1e-12) for r in rows]
+        print(f"| {name} | {len(rows)} | {statistics.median(rs):.2f} | {sum(v <= 2 for v in rs) / len(rs):.2f} | "
+              f"{_spearman([r['rot_sigma'] for r in rows], [r['rot'] for r in rows]):.2f} | "
+              f"{statistics.median(ts):.2f} | {sum(v <= 2 for v in ts) / len(ts):.2f} | "
+              f"{_spearman([r['trans_sigma'] for r in rows], [r['trans'] for r in rows]):.2f} |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(groups, fh)
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--weights", default=None)
@@ -103,8 +153,13 @@ def main(argv=None) -> int:
                    help="factors on the raw sigmas (default: what --calibrate measured for the shipped weights on "
                         "2026-12-25)")
     p.add_argument("--json", default=None, help="write the per-pair rows there")
+    p.add_argument("--classic", action="store_true",
+                   help="instead: the classic pipeline's pose (baselines.classic.estimate_two_view) and "
+                        "fmgeo.pose_covariance of its inlier matches (independent errors: no factor)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    if args.classic:
+        return _classic(args)
     model = fmnet.load(args.weights)
     model.default_precision = "fp32"
     if args.calibrate:
