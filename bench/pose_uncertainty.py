@@ -53,6 +53,23 @@ def _spearman(a: list[float], b: list[float]) -> float:
     return num / den if den > 0 else float("nan")
 
 
+def _within(ratios: list[float], k: float) -> float:
+    """Share of the pairs whose error is at most ``k`` sigma."""
+    return sum(v <= k for v in ratios) / len(ratios)
+
+
+def _ratios(rows: list[dict], rot_f: float = 1.0, trans_f: float = 1.0) -> tuple[list[float], list[float]]:
+    """Each pair's rotation and translation error over its sigma (times the factors; the translation's at most 180)."""
+    rs = [r["rot"] / max(rot_f * r["rot_sigma"], 1e-12) for r in rows]
+    ts = [r["trans"] / max(min(180.0, trans_f * r["trans_sigma"]), 1e-12) for r in rows]
+    return rs, ts
+
+
+def _rho(rows: list[dict], a: str, b: str) -> float:
+    """Rank correlation of two columns of the rows."""
+    return _spearman([r[a] for r in rows], [r[b] for r in rows])
+
+
 def score(model: fmnet.FMD, s: dict) -> dict:
     """Errors, raw sigmas and rotation ratio of one pair (the first target). The inputs are shrunk to predict's
     working size here as ``FMD.predict`` does it (antialiased bilinear, K scaled), so the flow the uncertainty is
@@ -132,12 +149,10 @@ def _classic(args: argparse.Namespace) -> int:
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     rows_all = [r for rows in groups.values() for r in rows]
     for name, rows in list(groups.items()) + [("all", rows_all)]:
-        rs = [r["rot"] / max(r["rot_sigma"], 1e-12) for r in rows]
-        ts = [r["trans"] / max(r["trans_sigma"], 1e-12) for r in rows]
-        print(f"| {name} | {len(rows)} | {statistics.median(rs):.2f} | {sum(v <= 2 for v in rs) / len(rs):.2f} | "
-              f"{_spearman([r['rot_sigma'] for r in rows], [r['rot'] for r in rows]):.2f} | "
-              f"{statistics.median(ts):.2f} | {sum(v <= 2 for v in ts) / len(ts):.2f} | "
-              f"{_spearman([r['trans_sigma'] for r in rows], [r['trans'] for r in rows]):.2f} |")
+        rs, ts = _ratios(rows)
+        print(f"| {name} | {len(rows)} | {statistics.median(rs):.2f} | {_within(rs, 2):.2f} | "
+              f"{_rho(rows, 'rot_sigma', 'rot'):.2f} | {statistics.median(ts):.2f} | {_within(ts, 2):.2f} | "
+              f"{_rho(rows, 'trans_sigma', 'trans'):.2f} |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(groups, fh)
@@ -190,13 +205,11 @@ def main(argv=None) -> int:
         if len(rows) > 2:
             by_set[f"  {name}"] = rows
     for name, rows in by_set.items():
-        rs = [r["rot"] / (rot_f * r["rot_sigma"]) for r in rows]
-        ts = [r["trans"] / min(180.0, trans_f * r["trans_sigma"]) for r in rows]
-        w1 = lambda x, k: sum(v <= k for v in x) / len(x)  # noqa: E731
-        rho = lambda a, b: _spearman([r[a] for r in rows], [r[b] for r in rows])  # noqa: E731
-        print(f"| {name} | {len(rows)} | {statistics.median(rs):.2f} | {w1(rs, 1):.2f} / {w1(rs, 2):.2f} | "
-              f"{rho('rot_sigma', 'rot'):.2f} | {statistics.median(ts):.2f} | {w1(ts, 1):.2f} / {w1(ts, 2):.2f} | "
-              f"{rho('trans_sigma', 'trans'):.2f} | {rho('rotation_ratio', 'trans'):.2f} | {rho('angle', 'rot'):.2f} |")
+        rs, ts = _ratios(rows, rot_f, trans_f)
+        print(f"| {name} | {len(rows)} | {statistics.median(rs):.2f} | {_within(rs, 1):.2f} / {_within(rs, 2):.2f} | "
+              f"{_rho(rows, 'rot_sigma', 'rot'):.2f} | {statistics.median(ts):.2f} | "
+              f"{_within(ts, 1):.2f} / {_within(ts, 2):.2f} | {_rho(rows, 'trans_sigma', 'trans'):.2f} | "
+              f"{_rho(rows, 'rotation_ratio', 'trans'):.2f} | {_rho(rows, 'angle', 'rot'):.2f} |")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(groups, fh)
