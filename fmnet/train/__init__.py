@@ -24,6 +24,7 @@ from fmnet.train.loop import TrainResult, check_data, model_from_config, resolve
 from fmnet.train.objective import normalized_depth, stage_loss, step_metrics
 from fmnet.train.schedule import lr_factor, scheduler_from_stage
 from fmnet.train.visualize import colorize_flow, colorize_scalar, training_panel, write_png
+from fmnet.train.widen import sample_index_map, widen_search_state
 
 __all__ = [
     # config
@@ -35,6 +36,8 @@ __all__ = [
     # data
     "StreamSampler", "SizeGroupedBatches", "check_data_path", "build_dataset", "make_loader", "step_generator", "prepare_batch", "augment_images",
     "perturb_pose", "derotate_targets",
+    # warm starts
+    "widen_search_state", "sample_index_map",
     # losses
     "stage_loss", "step_metrics", "normalized_depth",
     # schedule

@@ -102,6 +102,10 @@ class ModelSection:
             search around it unprojected (``fmnet.config.FlowMotionConfig.project_flow``).
         pose_passes: passes over the epipolar levels (``fmnet.config.FlowMotionConfig.pose_passes``; no
             parameters, trained through). 1 = the paper.
+        h_max, v_max: the epipolar search half ranges along / across the lines at levels 5..1
+            (``fmnet.config.FlowMotionConfig``); empty = the preset's. With ``init`` from weights with narrower
+            ranges, the weights are widened so that the network computes what it did before
+            (:func:`fmnet.train.widen.widen_search_state`: the new cost samples' weights start at zero).
     """
 
     preset: str = "small"
@@ -114,6 +118,8 @@ class ModelSection:
     pose_refine_steps: int = 0
     project_flow: bool = True
     pose_passes: int = 1
+    h_max: tuple = ()
+    v_max: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -414,6 +420,11 @@ def _check_values(cfg: TrainConfig) -> None:
          "model.pose_refine_steps needs model.pose_solver = 'essential'")
     need(isinstance(cfg.model.pose_passes, int) and not isinstance(cfg.model.pose_passes, bool)
          and 1 <= cfg.model.pose_passes <= 8, f"model.pose_passes must be an int in 1..8, got {cfg.model.pose_passes!r}")
+    for name in ("h_max", "v_max"):
+        rng = getattr(cfg.model, name)
+        need(rng == () or (len(rng) == 5 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                                                 for v in rng)),
+             f"model.{name}: expected 5 ints >= 0 (levels 5..1) or nothing, got {list(rng)!r}")
     need(cfg.model.pose_solver in ("regression", "essential"),
          f"model.pose_solver: expected 'regression' or 'essential', got {cfg.model.pose_solver!r}")
     need(cfg.model.depth_anchor in ("none", "triangulation"),

@@ -46,6 +46,7 @@ from fmnet.train.logger import VAL_COLUMNS, CsvLog, TrainLogger
 from fmnet.train.objective import stage_loss, step_metrics
 from fmnet.train.schedule import scheduler_from_stage
 from fmnet.train.visualize import training_panel, write_png
+from fmnet.train.widen import widen_search_state
 
 __all__ = ["TrainResult", "model_from_config", "check_data", "resolve_amp", "train"]
 
@@ -82,7 +83,9 @@ def model_from_config(cfg: TrainConfig) -> FMD:
                         flow=dataclasses.replace(base.flow, pose_solver=cfg.model.pose_solver,
                                                  pose_refine_steps=cfg.model.pose_refine_steps,
                                                  project_flow=cfg.model.project_flow,
-                                                 pose_passes=cfg.model.pose_passes),
+                                                 pose_passes=cfg.model.pose_passes,
+                                                 h_max=tuple(cfg.model.h_max) or base.flow.h_max,
+                                                 v_max=tuple(cfg.model.v_max) or base.flow.v_max),
                         depth=dataclasses.replace(base.depth, anchor=cfg.model.depth_anchor))
     model = FMD(base)
     if cfg.model.init:
@@ -103,8 +106,19 @@ def model_from_config(cfg: TrainConfig) -> FMD:
         elif isinstance(ckpt, dict) and ckpt.get("kind") == "fmd-train":
             model.load_state_dict(state, strict=True)
         else:  # the run's settings without parameters (e.g. project_flow) may differ from the init's
-            load_into(model, ckpt, ignore_fields=PARAMETER_FREE_FIELDS)
+            load_into(model, _widened(ckpt, model.config), ignore_fields=PARAMETER_FREE_FIELDS)
     return model
+
+
+def _widened(ckpt: dict, config: FMDConfig) -> dict:
+    """``ckpt`` with its weights widened to ``config``'s epipolar search ranges where those are wider
+    (``model.h_max`` / ``model.v_max``; :func:`fmnet.train.widen.widen_search_state`), else ``ckpt`` itself."""
+    old = FMDConfig.from_dict(ckpt["config"])
+    if (old.flow.h_max, old.flow.v_max) == (config.flow.h_max, config.flow.v_max):
+        return ckpt
+    # the init's own settings, with only the ranges changed: load_into then checks everything else as before
+    wide = old.replace(flow=dataclasses.replace(old.flow, h_max=config.flow.h_max, v_max=config.flow.v_max))
+    return {**ckpt, "state_dict": widen_search_state(ckpt["state_dict"], old, wide), "config": wide.to_dict()}
 
 
 def warm_start(model: nn.Module, state: dict[str, torch.Tensor]) -> dict[str, list[str]]:
