@@ -214,6 +214,7 @@ _LOADER_CLASSES = {
     "gta": "fmnet.data.gta:GTASfMDataset", "demon": "fmnet.data.demon:DeMoNDataset", "tum": "fmnet.data.tum:TUMDataset",
     "7scenes": "fmnet.data.sevenscenes:SevenScenesDataset", "scannet": "fmnet.data.scannet:ScanNetDataset",
     "kitti": "fmnet.data.kitti:KITTIOdometryDataset", "colmap": "fmnet.data.colmap:ColmapDataset",
+    "nerf": "fmnet.data.nerf:NerfDataset",
 }
 _FIXED_OPTIONS = ("self", "path", "num_views", "size")  # given by --data, --views, --size
 

@@ -25,6 +25,7 @@ from fmnet.data.readers import check_pose_matrix, decode_rgb, read_depth_png, re
 from fmnet.data.sample import SAMPLE_KEYS, check_depth, check_rotation, check_sample, make_sample, sample_from_views
 from fmnet.data.scannet import ScanNetDataset
 from fmnet.data.kitti import KITTIOdometryDataset, read_kitti_calib, read_kitti_poses
+from fmnet.data.nerf import NERF_TO_OPENCV, NerfDataset, cam2world_from_nerf, frames_from_nerf
 from fmnet.data.scene import Scene, points_inside, sample_scene
 from fmnet.data.sevenscenes import SEVEN_SCENES_K, SevenScenesDataset
 from fmnet.data.synthetic import SyntheticDataset
@@ -48,7 +49,7 @@ __all__ = [
     "Frame", "PosedFramesDataset", "GTASfMDataset", "write_gta_file", "read_gta_frame_count", "DeMoNDataset",
     "read_lz4half_depth", "write_demon_view", "camera_from_demon", "TUMDataset", "TUM_K", "pose_from_tum",
     "read_tum_list", "associate", "SevenScenesDataset", "SEVEN_SCENES_K", "ScanNetDataset", "KITTIOdometryDataset", "read_kitti_calib", "read_kitti_poses", "ColmapDataset",
-    "frames_from_colmap",
+    "frames_from_colmap", "NerfDataset", "frames_from_nerf", "cam2world_from_nerf", "NERF_TO_OPENCV",
     # grouping, transforms, readers
     "groups_by_gap", "groups_by_baseline", "resize_crop", "resize_depth", "PhotometricAugmentation",
     "read_rgb", "decode_rgb", "read_depth_png", "read_matrix", "check_pose_matrix",

@@ -9,7 +9,7 @@ from torch.utils.data import Dataset
 
 __all__ = ["DATASET_FORMATS", "make_dataset"]
 
-DATASET_FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "kitti", "colmap", "synthetic", "teacher")
+DATASET_FORMATS = ("gta", "demon", "tum", "7scenes", "scannet", "kitti", "colmap", "nerf", "synthetic", "teacher")
 
 
 def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views: int = 2,
@@ -18,7 +18,8 @@ def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views
 
     Args:
         format: one of ``gta``, ``demon``, ``tum``, ``7scenes``, ``scannet``, ``kitti`` (odometry), ``colmap``,
-            ``synthetic``, ``teacher`` (real sequences labelled by the classic pipeline, ``fmnet.data.teacher``).
+            ``nerf`` (NeRF / instant-ngp ``transforms.json``), ``synthetic``, ``teacher`` (real sequences labelled
+            by the classic pipeline, ``fmnet.data.teacher``).
         path: dataset root (file or folder; unused for ``synthetic``).
         num_views: views per sample, the source included: ``N = num_views - 1`` targets (2 = one pair).
         size: network input size ``(W, H)``; images are resized/cropped to it with K adjusted.
@@ -51,6 +52,8 @@ def make_dataset(format: str, path: Optional[Union[str, Path]] = None, num_views
         from fmnet.data.scannet import ScanNetDataset as cls
     elif format == "kitti":
         from fmnet.data.kitti import KITTIOdometryDataset as cls
+    elif format == "nerf":
+        from fmnet.data.nerf import NerfDataset as cls
     else:
         from fmnet.data.colmap import ColmapDataset as cls
     return cls(path, num_views=num_views, size=size, **kw)
