@@ -22,8 +22,8 @@ from fmnet.stats import paired_log_ratio, sign_test_p
 
 SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, summed in the "all" lines
 # reported apart, where both folders have them: the fresh real sets (held-out pairs no weights file was chosen on,
-# bench/eval_paired.sh) and the generated held-out configuration (heldout64: 64 scenes; heldout64b: 64 of seed 3000; heldout64c: 64 of seed 4000)
-EXTRA = ("tum_rpy", "kitti_right", "heldout", "heldout64", "heldout64b", "heldout64c")
+# bench/eval_paired.sh; fox: the NeRF fox capture) and the generated held-out configuration (heldout64: 64 scenes; heldout64b: 64 of seed 3000; heldout64c: 64 of seed 4000)
+EXTRA = ("tum_rpy", "kitti_right", "fox", "heldout", "heldout64", "heldout64b", "heldout64c")
 KEYS = ("rot_deg", "trans_deg", "l1_rel")
 
 
