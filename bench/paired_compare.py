@@ -2,7 +2,8 @@
 
 Per set and over all real pairs: on how many pairs B's error is lower than A's (rotation, translation, own-pose
 L1-rel), the two-sided sign test over the pairs where they differ, and the medians; the generated held-out
-configuration on a line of its own (not in the "all" lines). Over all real pairs and on the generated lines also
+configuration on a line of its own (not in the "all" lines); the fresh real sets (``FRESH``) also pooled on
+"fresh" lines. Over all real pairs and on the generated lines also
 the geometric mean of B's error over A's, pair by pair, with its bootstrap 95% interval, and the Wilcoxon
 signed-rank p of the log ratios (``fmnet.stats.paired_log_ratio``: it weighs how much lower, not only which way).
 
@@ -24,6 +25,7 @@ SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, s
 # reported apart, where both folders have them: the fresh real sets (held-out pairs no weights file was chosen on,
 # bench/eval_paired.sh; fox: the NeRF fox capture) and the generated held-out configuration (heldout64: 64 scenes; heldout64b: 64 of seed 3000; heldout64c: 64 of seed 4000)
 EXTRA = ("tum_rpy", "kitti_right", "fox", "heldout", "heldout64", "heldout64b", "heldout64c")
+FRESH = ("tum_rpy", "kitti_right", "fox")  # real pairs no shipped file was chosen on, also pooled on "fresh" lines
 KEYS = ("rot_deg", "trans_deg", "l1_rel")
 
 
@@ -54,6 +56,7 @@ def main(argv=None) -> int:
     a_tag, b_tag = args
     tot = {k: [0, 0] for k in KEYS}
     every = {k: ([], []) for k in KEYS}
+    fresh = {k: ([], []) for k in KEYS}  # the fresh real sets pooled (FRESH)
     for name in SETS + EXTRA:
         if name in EXTRA and not all(Path(f"out/paired/{t}/{name}.jsonl").is_file() for t in (a_tag, b_tag)):
             continue
@@ -66,6 +69,9 @@ def main(argv=None) -> int:
                 continue
             lower = sum(y < x for x, y in pairs)
             n = sum(y != x for x, y in pairs)
+            if name in FRESH:
+                fresh[k][0].extend(x for x, _ in pairs)
+                fresh[k][1].extend(y for _, y in pairs)
             if name in EXTRA:
                 line += (f" | {k} {b_tag} lower {lower}/{n} (p = {sign_test_p(lower, n):.2g}) median "
                          f"{statistics.median(x for x, _ in pairs):.3g} -> {statistics.median(y for _, y in pairs):.3g}"
@@ -83,6 +89,13 @@ def main(argv=None) -> int:
             print(f"all {k}: {b_tag} lower on {lower}/{n}, sign test p = {sign_test_p(lower, n):.3g}, median "
                   f"{statistics.median(every[k][0]):.3g} -> {statistics.median(every[k][1]):.3g}"
                   + _ratio(every[k][0], every[k][1]))
+    for k, (xs, ys) in fresh.items():
+        if xs:
+            lower = sum(y < x for x, y in zip(xs, ys))
+            n = sum(y != x for x, y in zip(xs, ys))
+            print(f"fresh {k} ({', '.join(FRESH)} pooled, where present): {b_tag} lower on {lower}/{n}, sign test "
+                  f"p = {sign_test_p(lower, n):.3g}, median {statistics.median(xs):.3g} -> {statistics.median(ys):.3g}"
+                  + _ratio(xs, ys))
     return 0
 
 
