@@ -104,6 +104,8 @@ def model_from_config(cfg: TrainConfig) -> FMD:
             if model.config.depth.anchor != "none" and old_anchor == "none":
                 model.depth_net.decoder.reset_outputs()  # residual outputs start at 0 (= the anchor)
         elif isinstance(ckpt, dict) and ckpt.get("kind") == "fmd-train":
+            if saved_cfg:  # a training checkpoint of narrower search ranges is widened as a weights file is
+                state = _widened({"state_dict": state, "config": saved_cfg}, model.config)["state_dict"]
             model.load_state_dict(state, strict=True)
         else:  # the run's settings without parameters (e.g. project_flow) may differ from the init's
             load_into(model, _widened(ckpt, model.config), ignore_fields=PARAMETER_FREE_FIELDS)

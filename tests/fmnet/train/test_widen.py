@@ -123,3 +123,20 @@ class TestTrainConfig:
     def test_bad_ranges(self, bad):
         with pytest.raises(ConfigError, match="model.v_max"):
             config_from_dict({"model": {"v_max": bad}})
+
+
+def test_v_max_from_a_training_checkpoint(tmp_path):
+    """``model.init`` naming a training checkpoint (``kind = "fmd-train"``) of the narrower network widens it too."""
+    from fmnet.train.checkpoint import atomic_torch_save
+
+    base = {"pose_solver": "essential", "depth_anchor": "triangulation", "pose_refine_steps": 2}
+    torch.manual_seed(1)
+    narrow = model_from_config(config_from_dict({"model": base}))
+    path = tmp_path / "last.pt"
+    atomic_torch_save({"kind": "fmd-train", "model": narrow.state_dict(), "model_config": narrow.config.to_dict()},
+                      path)
+    wide = model_from_config(config_from_dict({"model": {**base, "init": str(path), "v_max": [4, 4, 4, 3, 2]}}))
+    pair = render_pair(64, 64, seed=4)
+    with torch.no_grad():
+        a, b = narrow.eval()(pair.source, pair.targets, pair.K), wide.eval()(pair.source, pair.targets, pair.K)
+    torch.testing.assert_close(b["flows"][-1], a["flows"][-1], rtol=1e-4, atol=1e-4)
