@@ -20,19 +20,27 @@
 #            first used 2026-12-25 for run 38's rule
 #        PRECISION=bf16 bench/eval_paired.sh WEIGHTS TAG  predict's precision (default fp32, the precision of every
 #            stored record before 2026-12-25: pass it so that two tags compare like with like)
+#        POSE_REFINE=tracks bench/eval_paired.sh WEIGHTS TAG  FMD.predict's pose_refine (default none: the network's
+#            own pose, what every stored record before 2026-12-25's sixth session holds and what training decisions
+#            compare; tracks is predict's default since then)
+#        METHOD=mymod:MyMethod bench/eval_paired.sh WEIGHTS TAG  another method of fmd eval (default fmd; a
+#            module:Class of bench/ is found through PYTHONPATH=bench, and reads the weights from FMD_WEIGHTS)
 #        python bench/paired_compare.py TAG_A TAG_B
 set -e
 W=$1; TAG=$2; O=out/paired/$TAG; mkdir -p "$O"
 [ -n "$W" ] && [ -n "$TAG" ] || { echo "usage: $0 WEIGHTS TAG" >&2; exit 2; }
 FMD=${FMD:-.venv/bin/fmd}
 PREC=${PRECISION:-fp32}
+METHOD=${METHOD:-fmd}
+REFINE=${POSE_REFINE:-none}
+export PYTHONPATH=bench${PYTHONPATH:+:$PYTHONPATH} FMD_WEIGHTS=$W
 teacher() {  # SET SIZE: the held-out pairs of one teacher source, the network's own poses
-  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method fmd --format teacher \
+  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method $METHOD --pose-refine $REFINE --format teacher \
     --data ../shared/data/real --option split=\"val\" --option "only=[\"$1\"]" --option cache_dir=\"runs/teacher_cache\" \
     --size $2 --bootstrap 0 --json $O/$1.json --samples $O/$1.jsonl
 }
 generated() {  # LENGTH NAME [SEED]: the generated held-out configuration, seed 2000 unless given
-  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method fmd --format synthetic \
+  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method $METHOD --pose-refine $REFINE --format synthetic \
     --option preset=\"heldout\" --option seed=${3:-2000} --option length=$1 --size 320x256 --bootstrap 0 \
     --json $O/$2.json --samples $O/$2.jsonl
 }
@@ -43,7 +51,7 @@ if [ -z "$ONLY_HELDOUT_LARGE$ONLY_FRESH" ]; then
   generated 16 heldout
 fi
 nerf() {  # the fox capture at its own size (predict shrinks it to its working size), gap 1 in file order
-  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method fmd --format nerf \
+  OMP_NUM_THREADS=1 nice -n 5 $FMD eval --weights $W --views 2 --quiet --precision $PREC --method $METHOD --pose-refine $REFINE --format nerf \
     --data ../shared/data/real/nerf_fox_instant_ngp --size 1080x1920 --bootstrap 0 --json $O/fox.json --samples $O/fox.jsonl
 }
 if [ -n "$ONLY_FOX" ]; then nerf; exit 0; fi

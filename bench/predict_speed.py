@@ -22,7 +22,8 @@ by this process and read by every worker, at ``--size``.
 Variants: ``CODE[:FIELD=VALUE[,FIELD=VALUE...]]`` with CODE ``new`` (this tree) or the path of another tree (a
 ``git worktree`` of the commit before), FIELD a ``FlowMotionConfig`` field (TOML-typed value, e.g.
 ``new:pose_eval_refine="finest"``), or ``precision`` for ``FMD.default_precision`` (``new:precision="fp32"``; a
-tree's own default otherwise: ``"auto"`` since 2026-12-25, ``"fp32"`` before).
+tree's own default otherwise: ``"auto"`` since 2026-12-25, ``"fp32"`` before), or ``pose_refine`` for
+``FMD.default_pose_refine`` (``new:pose_refine="none"``).
 
 ``--breakdown`` instead prints where one predict's CPU time goes in this tree (forward hooks on the networks'
 modules, wrappers around fmgeo's geometry), the profile this page's figures come from.
@@ -80,6 +81,8 @@ def _worker(args: argparse.Namespace) -> int:
     over = json.loads(args.overrides)
     if "precision" in over:  # predict's precision, not a FlowMotionConfig field
         model.default_precision = over.pop("precision")
+    if "pose_refine" in over:  # predict's pose_refine (a tree's own default otherwise)
+        model.default_pose_refine = over.pop("pose_refine")
     if over:
         config = model.config.replace(flow=dataclasses.replace(model.config.flow, **over))
         tuned = fmnet.FMD(config)
@@ -166,6 +169,7 @@ def _breakdown(args: argparse.Namespace, inputs_path: str) -> None:
             wrap(fmgeo, n, label)
     for n in ("_triangulate_targets", "parallax_validity", "triangulation_scale"):
         wrap(fmnet.model, n, "predict: validity and depth scale (triangulation)")
+    wrap(fmnet.model, "_refine_with_tracks", "predict: pose_refine=\"tracks\" (corners, Lucas-Kanade, pose solve)")
     wrap(fmnet.depth, "triangulation_anchor_inputs", "depth: triangulation anchor")
     fm, dn = model.flow_motion, model.depth_net
     hook(fm.pyramid, "feature pyramids")

@@ -48,6 +48,10 @@ _MULTIPLE = 32
 #: search range, the poses fail (7-Scenes 66.7 deg, KITTI 54.7 deg translation), while at about this pixel count
 #: they are 13.6 and 7.7 deg; small motions lose nothing measurable.
 WORKING_PIXELS = 320 * 256
+#: :meth:`FMD.predict`'s ``pose_refine`` values
+POSE_REFINES = ("none", "tracks")
+#: fewest corner tracks that must agree on a pose for ``pose_refine="tracks"`` to replace the network's
+MIN_TRACK_INLIERS = 30
 #: factor on :func:`fmgeo.pose_uncertainty_from_flow`'s rotation sigma for the network's dense flow, whose pixel errors
 #: are correlated (the function assumes independent ones): the shipped weights on 64 generated scenes of the training
 #: configuration (``python bench/pose_uncertainty.py --calibrate``, 2026-12-25)
@@ -101,6 +105,9 @@ class FMDResult:
             0.53 on the real pairs and 1.19 on the generated ones, 0.89 being exact (``bench/pose_uncertainty.py``).
             The same computation's translation sigma does not predict the translation error (rank correlation
             -0.27 to 0.09 within each set) and is not given (docs/experiments.md, "How wrong is the own pose?").
+        track_inliers: ``(B, N)`` int64 with ``pose_refine="tracks"``: the corner tracks the refined pose explains
+            (within 1 px); 0 where the network's own pose was kept (a known pose, a masked target, too few tracks
+            or inliers). None without the refinement.
     """
 
     depth: torch.Tensor
@@ -115,6 +122,7 @@ class FMDResult:
     degeneracy: list | None = None
     rotation_ratio: torch.Tensor | None = None
     rotation_sigma_deg: torch.Tensor | None = None
+    track_inliers: torch.Tensor | None = None
 
 
 def _triangulate_targets(flows: torch.Tensor, K: torch.Tensor, R: torch.Tensor, t: torch.Tensor,
@@ -380,6 +388,10 @@ class FMD(nn.Module):
         self.default_precision = "auto"
         #: pixel count :meth:`predict` (``working_size="auto"``) shrinks larger inputs to; None = never
         self.working_pixels: int | None = WORKING_PIXELS
+        #: :meth:`predict`'s ``pose_refine`` when it is None: ``"tracks"`` (since 2026-12-25: the pose solved on
+        #: corner tracks at the input's resolution; on the 44 held-out real pairs 0.33x the rotation and 0.45x the
+        #: translation error of the network's own pose, docs/results.md) or ``"none"``
+        self.default_pose_refine = "tracks"
 
     def forward(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                 T_tgt_src: torch.Tensor | None = None, pose_known: torch.Tensor | None = None,
@@ -453,7 +465,8 @@ class FMD(nn.Module):
                 view_mask: torch.Tensor | None = None, precision: str | None = None,
                 depth_scale: str = "triangulation",
                 working_size: str | tuple[int, int] | None = "auto",
-                motion_prior: str | None = None, derotate: int = 0) -> FMDResult:
+                motion_prior: str | None = None, derotate: int = 0,
+                pose_refine: str | None = None) -> FMDResult:
         """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
 
         Images with more pixels than :attr:`working_pixels` (default :data:`WORKING_PIXELS`, about 320x256) are
@@ -503,6 +516,15 @@ class FMD(nn.Module):
                 configuration (40.1 -> 32.5, B/A 0.98) and on the 44 held-out real pairs (7-Scenes rotation worse,
                 HoloLens and TUM better) (docs/experiments.md).
 
+            pose_refine: ``"none"`` (the network's pose) or ``"tracks"``: corners of the source tracked into each
+                target by pyramidal Lucas-Kanade at the input's own resolution, started from the network's flow
+                (:func:`fmnet.tracks.tracks_from_flow`), and the pose solved on the tracks
+                (:func:`fmnet.tracks.pose_from_tracks`: RANSAC 8-point hypotheses and the network's pose as
+                candidates, the best refined on the Sampson error); the network's pose is kept where fewer than
+                :data:`MIN_TRACK_INLIERS` tracks, or under half of them, agree (``track_inliers`` says which). The
+                validity, triangulation scale and support outputs then use the refined pose; the depth network's
+                output and the flows stay the network's. None = :attr:`default_pose_refine`.
+
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
             determines the depth (see :class:`FMDResult`).
@@ -513,6 +535,9 @@ class FMD(nn.Module):
         """
         if depth_scale not in ("triangulation", "network"):
             raise ValueError(f"depth_scale must be 'triangulation' or 'network', got {depth_scale!r}")
+        refine = self.default_pose_refine if pose_refine is None else pose_refine
+        if refine not in POSE_REFINES:
+            raise ValueError(f"pose_refine must be one of {POSE_REFINES} or None, got {refine!r}")
         check_motion_prior(motion_prior)
         if isinstance(derotate, bool) or not isinstance(derotate, int) or derotate < 0:
             raise ValueError(f"derotate must be an int >= 0 (the number of derotated passes), got {derotate!r}")
@@ -520,12 +545,22 @@ class FMD(nn.Module):
         _check_predict_inputs(source, targets, T_tgt_src, pose_known)
         if derotate:
             return self._predict_derotated(derotate, source, targets, K, T_tgt_src, pose_known, view_mask,
-                                           precision, depth_scale, working_size, motion_prior)
+                                           precision, depth_scale, working_size, motion_prior, refine)
         H, W = source.shape[-2:]
         size = _working_size(working_size, int(W), int(H), self.working_pixels)
         if size != (W, H):
             return self._predict_resized(size, source, targets, K, T_tgt_src, pose_known, view_mask, precision,
-                                         depth_scale, motion_prior)
+                                         depth_scale, motion_prior, refine)
+        return self._predict_native(source, targets, K, T_tgt_src, pose_known, view_mask, precision, depth_scale,
+                                    motion_prior, refine, None)
+
+    def _predict_native(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
+                        T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor, view_mask: torch.Tensor | None,
+                        precision: str | None, depth_scale: str, motion_prior: str | None, refine: str,
+                        full: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None) -> FMDResult:
+        """:meth:`predict` with the networks at the input's size; ``full``: the images and ``K`` the inputs were
+        shrunk from (the tracks of ``pose_refine="tracks"`` run on them)."""
+        H, W = source.shape[-2:]
         padder = InputPadder(H, W, _MULTIPLE)
         # eval mode for the call; the walk over the ~600 modules only when some module is in training mode
         was_training = [m for m in self.modules() if m.training]
@@ -547,8 +582,12 @@ class FMD(nn.Module):
         B, N = targets.shape[:2]
         flow = upsample_flow(out["flows"][-1].flatten(0, 1)).reshape(B, N, 2, *padder.padded_size)
         R, t = out["R"], out["t"]
-        T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
         flows = padder.unpad(flow)
+        track_inliers = None
+        if refine == "tracks":
+            R, t, track_inliers = _refine_with_tracks(*(full or (source, targets, K)), flows, R, t, pose_known,
+                                                      view_mask)
+        T = fmgeo.pose_from_rt(R.reshape(-1, 3, 3), t.reshape(-1, 3)).reshape(B, N, 4, 4)
         tri = _triangulate_targets(flows, K, R, t, MIN_PARALLAX_DEG)  # one triangulation for both uses
         overlap, observable, kinds, rot_ratio = _target_support(source, targets, flows, K, R, t, pose_known)
         rot_sigma = rotation_sigma_deg(flows, K, R, t, pose_known)
@@ -560,12 +599,12 @@ class FMD(nn.Module):
             depth = depth * triangulation_scale(depth, flows, K, R, t, view_mask, triangulated=tri)[:, None, None, None]
         return FMDResult(depth=depth, R=R, t=t, flows=flows, T_tgt_src=T, valid=valid, parallax_deg=parallax,
                          overlap=overlap, translation_observable=observable, degeneracy=kinds,
-                         rotation_ratio=rot_ratio, rotation_sigma_deg=rot_sigma)
+                         rotation_ratio=rot_ratio, rotation_sigma_deg=rot_sigma, track_inliers=track_inliers)
 
     def _predict_resized(self, size: tuple[int, int], source: torch.Tensor, targets: torch.Tensor,
                          K: torch.Tensor, T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
                          view_mask: torch.Tensor | None, precision: str | None, depth_scale: str,
-                         motion_prior: str | None = None) -> FMDResult:
+                         motion_prior: str | None = None, refine: str = "none") -> FMDResult:
         """:meth:`predict` with the networks at ``size = (w, h)``, the outputs at the input size."""
         import torch.nn.functional as F
 
@@ -580,9 +619,9 @@ class FMD(nn.Module):
         def grow(x: torch.Tensor) -> torch.Tensor:
             return F.interpolate(x, size=(int(H), int(W)), mode="bilinear", align_corners=False)
 
-        r = self.predict(shrink(source), shrink(targets.flatten(0, 1)).unflatten(0, (B, N)),
-                         fmgeo.scale_intrinsics(K, sx, sy), T_tgt_src, pose_known, view_mask, precision,
-                         depth_scale, working_size=None, motion_prior=motion_prior)
+        r = self._predict_native(shrink(source), shrink(targets.flatten(0, 1)).unflatten(0, (B, N)),
+                                 fmgeo.scale_intrinsics(K, sx, sy), T_tgt_src, pose_known, view_mask, precision,
+                                 depth_scale, motion_prior, refine, (source, targets, K))
         vec = torch.tensor([1.0 / sx, 1.0 / sy], dtype=r.flows.dtype, device=r.flows.device).view(1, 2, 1, 1)
         flows = (grow(r.flows.flatten(0, 1)) * vec).unflatten(0, (B, N))
         valid = grow(r.valid.to(r.depth.dtype)) > 0.5 if r.valid is not None else None
@@ -590,12 +629,13 @@ class FMD(nn.Module):
         return FMDResult(depth=grow(r.depth), R=r.R, t=r.t, flows=flows, T_tgt_src=r.T_tgt_src, valid=valid,
                          parallax_deg=parallax, overlap=r.overlap, translation_observable=r.translation_observable,
                          degeneracy=r.degeneracy, rotation_ratio=r.rotation_ratio,
-                         rotation_sigma_deg=r.rotation_sigma_deg)
+                         rotation_sigma_deg=r.rotation_sigma_deg, track_inliers=r.track_inliers)
 
     def _predict_derotated(self, passes: int, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                            T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
                            view_mask: torch.Tensor | None, precision: str | None, depth_scale: str,
-                           working_size: str | tuple[int, int] | None, motion_prior: str | None) -> FMDResult:
+                           working_size: str | tuple[int, int] | None, motion_prior: str | None,
+                           refine: str = "none") -> FMDResult:
         """:meth:`predict` with ``passes`` more passes on the targets derotated by the rotation so far."""
         import dataclasses
 
@@ -603,7 +643,7 @@ class FMD(nn.Module):
 
         B, N, C, H, W = targets.shape
         common = dict(pose_known=pose_known, view_mask=view_mask, precision=precision, depth_scale=depth_scale,
-                      working_size=working_size, motion_prior=motion_prior)
+                      working_size=working_size, motion_prior=motion_prior, pose_refine=refine)
         r = self.predict(source, targets, K, T_tgt_src, **common)
         R_so_far = r.R.to(torch.float64).reshape(B * N, 3, 3)
         K_n = K[:, None].expand(B, N, 3, 3).reshape(B * N, 3, 3)
@@ -652,6 +692,36 @@ class FMD(nn.Module):
     def num_parameters(self) -> int:
         """Number of trainable parameters."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+
+def _refine_with_tracks(source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor, flows: torch.Tensor,
+                        R: torch.Tensor, t: torch.Tensor, pose_known: torch.Tensor | None,
+                        view_mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``pose_refine="tracks"``: each predicted target's pose solved on corner tracks of the images ``source
+    (B, 3, H, W)``, ``targets (B, N, 3, H, W)`` (intrinsics ``K``) started from ``flows (B, N, 2, h, w)``.
+
+    Returns ``R (B, N, 3, 3)``, ``t (B, N, 3)`` (the network's where the tracks do not decide) and the inlier
+    counts ``(B, N)``."""
+    from fmnet.tracks import pose_from_tracks, tracks_from_flow
+
+    B, N = flows.shape[:2]
+    R, t = R.clone(), t.clone()
+    counts = torch.zeros(B, N, dtype=torch.int64, device=R.device)
+    for b in range(B):
+        for n in range(N):
+            if (pose_known is not None and bool(pose_known[b, n])) or (
+                    view_mask is not None and not bool(view_mask[b, n])):
+                continue
+            tr = tracks_from_flow(source[b], targets[b, n], flows[b, n].detach())
+            if len(tr.src) < MIN_TRACK_INLIERS:
+                continue
+            tp = pose_from_tracks(tr.src, tr.tgt, K[b], init=(R[b, n].detach(), t[b, n].detach()))
+            if tp.inliers < max(MIN_TRACK_INLIERS, 0.5 * len(tr.src)) or not bool(
+                    torch.isfinite(tp.R).all() and torch.isfinite(tp.t).all()):
+                continue
+            R[b, n], t[b, n] = tp.R.to(R.dtype), tp.t.to(t.dtype)
+            counts[b, n] = tp.inliers
+    return R, t, counts
 
 
 def _working_size(working_size: str | tuple[int, int] | None, W: int, H: int,

@@ -41,6 +41,10 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--working-size", choices=("auto", "none"), default="auto",
                    help="the network methods' FMD.predict working size: auto (default: inputs of more than about "
                         "320x256 pixels are shrunk to that) or none (the network runs at --size)")
+    p.add_argument("--pose-refine", choices=("tracks", "none"), default=None,
+                   help="the network methods' FMD.predict pose_refine: tracks (the default: the pose solved on "
+                        "corner tracks at the images' own size, started from the network's flow) or none (the "
+                        "network's own pose)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, warnings only")
 
 
@@ -147,7 +151,8 @@ def _known_methods() -> str:
 
 
 def build_methods(names: list[str], weights: str | None, device: str,
-                  precision: str = "fp32", working_size: str = "auto") -> dict[str, Callable]:
+                  precision: str = "fp32", working_size: str = "auto",
+                  pose_refine: str | None = None) -> dict[str, Callable]:
     """Method callables by name, in order.
 
     A name is a built-in method (:data:`METHOD_FACTORIES`: ``fmd`` = ``FMDMethod`` (the network's own poses),
@@ -163,7 +168,8 @@ def build_methods(names: list[str], weights: str | None, device: str,
 
     ``working_size``: ``"auto"`` (``FMD.predict``'s default: inputs of more than ``FMD.working_pixels`` pixels
     are shrunk) or ``"none"`` (the built-in network methods run at the evaluation size: their model's
-    ``working_pixels`` is set to None).
+    ``working_pixels`` is set to None). ``pose_refine``: None (the model's ``default_pose_refine``, ``"tracks"``)
+    or ``FMD.predict``'s ``pose_refine`` for the built-in network methods.
 
     Raises:
         ValueError: an unknown name, a spec that cannot be loaded, or a method that cannot be called as
@@ -172,8 +178,12 @@ def build_methods(names: list[str], weights: str | None, device: str,
     from fmnet.evaluate import check_method_signature, load_method
     from fmnet.model import FMD
 
+    from fmnet.model import POSE_REFINES
+
     if working_size not in ("auto", "none"):
         raise ValueError(f"--working-size must be auto or none, got {working_size!r}")
+    if pose_refine is not None and pose_refine not in POSE_REFINES:
+        raise ValueError(f"--pose-refine must be one of {', '.join(POSE_REFINES)}, got {pose_refine!r}")
     methods: dict[str, Callable] = {}
     for name in names:
         if name in METHOD_FACTORIES:
@@ -181,6 +191,8 @@ def build_methods(names: list[str], weights: str | None, device: str,
             model = getattr(methods[name], "model", None)
             if working_size == "none" and isinstance(model, FMD):
                 model.working_pixels = None
+            if pose_refine is not None and isinstance(model, FMD):
+                model.default_pose_refine = pose_refine
             continue
         try:
             methods[name] = load_method(name)
@@ -298,7 +310,7 @@ def run_evaluation(args: argparse.Namespace, method_names: list[str], views: lis
     options = parse_options(args.option)
     check_dataset_options(args.format, options)  # before the model loads
     methods = build_methods(method_names, args.weights, args.device, getattr(args, "precision", "fp32"),
-                            getattr(args, "working_size", "auto"))
+                            getattr(args, "working_size", "auto"), getattr(args, "pose_refine", None))
     parts = []
     for v in views:
         dataset = _make_dataset(args.format, args.data, v, size, options)

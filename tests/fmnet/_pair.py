@@ -47,16 +47,16 @@ def _ray_cast(origin: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
     return torch.minimum(lam_plane, lam_box)
 
 
-def _texture(X: torch.Tensor, seed: int) -> torch.Tensor:
-    """Smooth colour texture of 3-D points ``X (3, P)`` -> ``(3, P)`` in [0, 1]."""
+def _texture(X: torch.Tensor, seed: int, freq: float = 1.0) -> torch.Tensor:
+    """Smooth colour texture of 3-D points ``X (3, P)`` -> ``(3, P)`` in [0, 1] (``freq``: its frequencies' factor)."""
     g = torch.Generator().manual_seed(seed)
-    freqs = 1.5 + 5.0 * torch.rand(3, 6, 3, generator=g, dtype=X.dtype)
+    freqs = freq * (1.5 + 5.0 * torch.rand(3, 6, 3, generator=g, dtype=X.dtype))
     phases = 6.283 * torch.rand(3, 6, 1, generator=g, dtype=X.dtype)
     val = torch.sin(torch.einsum("cki,ip->ckp", freqs, X) + phases).mean(1)
     return torch.sigmoid(2.5 * val)
 
 
-def _render(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, H: int, W: int, seed: int):
+def _render(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, H: int, W: int, seed: int, freq: float = 1.0):
     """Image ``(3, H, W)`` and z-depth ``(1, H, W)`` of the camera ``X_cam = R X_src + t``."""
     pix = fmgeo.pixel_grid(H, W, dtype=K.dtype).reshape(2, -1)
     hom = torch.cat([pix, torch.ones_like(pix[:1])], 0)
@@ -65,25 +65,26 @@ def _render(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, H: int, W: int, s
     origin = -R.T @ t
     lam = _ray_cast(origin, dirs)
     X = origin[:, None] + lam * dirs
-    img = _texture(X, seed).reshape(3, H, W)
+    img = _texture(X, seed, freq).reshape(3, H, W)
     return img, lam.reshape(1, H, W)
 
 
 def render_pair(H: int = 64, W: int = 64, num_targets: int = 1, seed: int = 0,
-                dtype: torch.dtype = torch.float32) -> Pair:
-    """Renders a source and ``num_targets`` targets with GT depth, poses and flow (see the module docstring)."""
+                dtype: torch.dtype = torch.float32, texture_freq: float = 1.0) -> Pair:
+    """Renders a source and ``num_targets`` targets with GT depth, poses and flow (see the module docstring);
+    ``texture_freq`` multiplies the texture's frequencies (more corners)."""
     g = torch.Generator().manual_seed(seed + 1)
     f = 0.9 * W
     K = torch.tensor([[f, 0.0, (W - 1) / 2], [0.0, f, (H - 1) / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
     src_img, src_depth = _render(K, torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64), H, W,
-                                 seed)
+                                 seed, texture_freq)
     targets, poses, flows, valids = [], [], [], []
     for _ in range(num_targets):
         r = (torch.rand(3, generator=g, dtype=torch.float64) - 0.5) * 0.12
         t = torch.tensor([0.45, 0.08, 0.1], dtype=torch.float64) + 0.15 * torch.randn(3, generator=g,
                                                                                       dtype=torch.float64)
         R = fmgeo.axis_angle_to_matrix(r)
-        img, depth_t = _render(K, R, t, H, W, seed)
+        img, depth_t = _render(K, R, t, H, W, seed, texture_freq)
         flow, valid = fmgeo.rigid_flow(src_depth[None], K[None], R[None], t[None], return_valid=True)
         # Depth test: the point must be the surface the target sees (not occluded) and inside the image.
         pts = fmgeo.pixel_grid(H, W, dtype=torch.float64) + flow
