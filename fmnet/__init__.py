@@ -21,6 +21,7 @@ if TYPE_CHECKING:  # the names as type checkers and IDEs see them
     from fmnet.padding import InputPadder
     from fmnet.pose_head import PoseHead
     from fmnet.pyramid import FeaturePyramid
+    from fmnet.tracks import corners_from_image, pose_from_tracks, tracks_from_flow
     from fmnet.pipeline import (PipelineOptions, SourceResult, iter_pipeline, load_model, make_jobs, predict_views,
                                 run_pipeline)
 
@@ -39,6 +40,7 @@ _LAZY = {
     "InputPadder": "fmnet.padding",
     "PoseHead": "fmnet.pose_head",
     "FeaturePyramid": "fmnet.pyramid",
+    "corners_from_image": "fmnet.tracks", "pose_from_tracks": "fmnet.tracks", "tracks_from_flow": "fmnet.tracks",
     "ReconstructOptions": "fmnet.reconstruct",
 }
 
@@ -64,6 +66,9 @@ __all__ = [
     "derotation_homography",
     "derotate_images",
     "flow_through_homography",
+    "corners_from_image",
+    "tracks_from_flow",
+    "pose_from_tracks",
     "save_checkpoint",
     "read_checkpoint",
     "load_into",

@@ -168,7 +168,8 @@ def _flow_at(flow: torch.Tensor, pts: torch.Tensor, H: int, W: int) -> torch.Ten
 
 @dataclass
 class Tracks:
-    """Corner tracks of one image pair: ``src (M, 2)`` and ``tgt (M, 2)`` pixels, ``fb_px (M,)`` round-trip error."""
+    """Corner tracks of one image pair: ``src (M, 2)`` and ``tgt (M, 2)`` pixels, ``fb_px (M,)`` round-trip error,
+    and the number of ``corners`` tracked (before the checks)."""
 
     src: torch.Tensor
     tgt: torch.Tensor
@@ -225,13 +226,15 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
         sp, tp = _pyramid(gs, levels), _pyramid(gt, levels)
         sg = [torch.cat(_gradients(x), 1) for x in sp]
         tg = [torch.cat(_gradients(x), 1) for x in tp]
+        corners = len(p0)
         p1, ok = _lk(sp, tp, sg, p0, guess, win, iterations, 0.01, min_eig, max_dev_px)
+        inside = (p1[:, 0] >= 0) & (p1[:, 0] <= W - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= H - 1)
+        keep = ok & inside & ((p1 - guess).norm(dim=1) < max_dev_px) & torch.isfinite(p1).all(dim=1)
+        p0, p1 = p0[keep], p1[keep]  # the backward tracks of the forward ones that held (each point on its own)
         back, okb = _lk(tp, sp, tg, p1, p0.clone(), win, iterations, 0.01, min_eig, max_dev_px)
         fb = (back - p0).norm(dim=1)
-        inside = (p1[:, 0] >= 0) & (p1[:, 0] <= W - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= H - 1)
-        keep = ok & okb & inside & (fb < fb_px) & ((p1 - guess).norm(dim=1) < max_dev_px)
-        keep &= torch.isfinite(p1).all(dim=1)
-        return Tracks(p0[keep], p1[keep], fb[keep], len(p0))
+        keep = okb & (fb < fb_px)
+        return Tracks(p0[keep], p1[keep], fb[keep], corners)
 
 
 @dataclass

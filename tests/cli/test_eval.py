@@ -67,6 +67,33 @@ class TestEvalCommand:
         with pytest.raises(ValueError, match="working-size"):
             common.build_methods(["fmd"], None, "cpu", working_size="half")
 
+    @pytest.mark.parametrize("flag,expect", [(None, "tracks"), ("none", "none"), ("tracks", "tracks")])
+    def test_pose_refine_reaches_the_models(self, tmp_path, monkeypatch, flag, expect):
+        """``--pose-refine`` sets the network methods' ``default_pose_refine``; without it predict's default."""
+        from fmnet.model import FMD
+
+        seen = set()
+        orig = FMD.predict
+
+        def spy(self, *a, **kw):
+            seen.add(self.default_pose_refine if kw.get("pose_refine") is None else kw["pose_refine"])
+            return orig(self, *a, **kw)
+
+        monkeypatch.setattr(FMD, "predict", spy)
+        js = tmp_path / "r.json"
+        args = ["eval", "--format", "synthetic", "--option", "seed=2000", "--size", "96x64", "--views", "2",
+                "--limit", "1", "--method", "fmd", "--bootstrap", "0", "--json", str(js), "--quiet"]
+        rc = main(args + (["--pose-refine", flag] if flag else []))
+        assert rc == 0 and seen == {expect}
+
+    def test_pose_refine_errors(self):
+        import fmnet.cli._evalcommon as common
+
+        with pytest.raises(ValueError, match="pose-refine"):
+            common.build_methods(["fmd"], None, "cpu", pose_refine="klt")
+        with pytest.raises(SystemExit):
+            main(["eval", "--format", "synthetic", "--pose-refine", "klt"])
+
     def test_derotated_passes(self, tmp_path, derotate_calls):
         """``fmd-derotate``: ``FMD.predict(derotate=2)``, i.e. three predicts per sample."""
         calls = derotate_calls
