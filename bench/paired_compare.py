@@ -27,17 +27,20 @@ SETS = ("7scenes", "hololens", "kitti", "tum_xyz")  # the real held-out pairs, s
 EXTRA = ("tum_rpy", "kitti_right", "fox", "heldout", "heldout64", "heldout64b", "heldout64c")
 FRESH = ("tum_rpy", "kitti_right", "fox")  # real pairs no shipped file was chosen on, also pooled on "fresh" lines
 KEYS = ("rot_deg", "trans_deg", "l1_rel")
-# the methods whose records are read: the network (fmd eval --method fmd) and the bench methods scored the same way
-METHODS = ("fmd", "classic", "fmd-auto", "fmd-classic")
 
 
 def _load(tag: str, name: str) -> dict:
-    out = {}
+    """The per-pair values of one set of a tag (one method's records: bench/eval_paired.sh writes one per file)."""
+    out, methods = {}, set()
     with open(f"out/paired/{tag}/{name}.jsonl") as fh:
         for line in fh:
             r = json.loads(line)
-            if r["method"] in METHODS and not r["failed"]:
+            methods.add(r["method"])
+            if not r["failed"]:
                 out[r["sample"]] = r["values"]
+    if len(methods) > 1:
+        raise SystemExit(f"out/paired/{tag}/{name}.jsonl holds records of several methods ({sorted(methods)}): "
+                         "one method per file")
     return out
 
 

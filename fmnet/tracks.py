@@ -9,6 +9,7 @@ Plain torch (``grid_sample``), no OpenCV: :meth:`fmnet.FMD.predict` uses it (``p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -17,6 +18,8 @@ import torch.nn.functional as F
 __all__ = ["TrackPose", "Tracks", "corners_from_image", "grey_from_rgb", "pose_from_tracks", "tracks_from_flow"]
 
 _LUMA = (0.299, 0.587, 0.114)
+#: images of more pixels than this have their corners found on the first pyramid level at most this large
+CORNER_PIXELS = 1 << 20
 
 
 def grey_from_rgb(image: torch.Tensor) -> torch.Tensor:
@@ -24,8 +27,7 @@ def grey_from_rgb(image: torch.Tensor) -> torch.Tensor:
     x = image if image.dtype == torch.float64 else image.float()
     if x.shape[1] == 1:
         return x
-    w = torch.tensor(_LUMA, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
-    return (x * w).sum(1, keepdim=True)
+    return x[:, 0:1] * _LUMA[0] + x[:, 1:2] * _LUMA[1] + x[:, 2:3] * _LUMA[2]
 
 
 def _box(x: torch.Tensor, size: int) -> torch.Tensor:
@@ -178,11 +180,13 @@ class Tracks:
 
 
 def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Tensor, max_corners: int = 1000,
-                     win: int = 15, levels: int = 1, iterations: int = 20, fb_px: float = 0.5,
-                     max_dev_px: float = 8.0, min_eig: float = 1.6e-6) -> Tracks:
+                     win: int = 15, levels: int | None = None, iterations: int = 20, fb_px: float = 0.5,
+                     max_dev_px: float | None = None, min_eig: float = 1.6e-6) -> Tracks:
     """Corners of ``source`` tracked into ``target`` by pyramidal Lucas-Kanade, started at ``corner + flow``.
 
-    Kept: tracks whose backward track (from the tracked point, started at the corner) returns within ``fb_px``,
+    Corners are found at the images' size, or for images of more than :data:`CORNER_PIXELS` pixels on the first
+    pyramid level at most that large (the tracks still run at the images' own size). Kept: tracks whose backward
+    track (from the tracked point, started at the corner) returns within ``fb_px``,
     that stay within ``max_dev_px`` of the flow's guess and inside the target, and whose window has texture
     (smaller eigenvalue of the window's gradient matrix per pixel above ``min_eig``: OpenCV's test, whose default
     1e-4 is 1.6e-6 in these units, gradients of images in [0, 1]).
@@ -195,10 +199,12 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
             images' pixels).
         max_corners: most corners tracked.
         win: window side in pixels (odd).
-        levels: pyramid levels above the images' own (the flow's error must be within about ``win * 2**levels / 2``).
+        levels: pyramid levels above the images' own (the flow's error must be within about ``win * 2**levels / 2``);
+            None: ``max(1, round(log2(r)))`` with ``r`` the images' size over the flow's (a flow from a smaller
+            size has its pixel errors multiplied by ``r``).
         iterations: most Gauss-Newton steps per level (a track stops when its step is under 0.01 px).
         fb_px: largest forward-backward error kept.
-        max_dev_px: largest distance from ``corner + flow`` kept.
+        max_dev_px: largest distance from ``corner + flow`` kept; None: ``8 max(1, r / 2)`` pixels.
         min_eig: least texture of a window.
 
     Returns:
@@ -214,16 +220,26 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
         raise ValueError(f"flow must be (2, h, w), got {tuple(flow.shape)}")
     if win < 3 or win % 2 == 0:
         raise ValueError(f"win must be odd and >= 3, got {win}")
+    H, W = source.shape[-2:]
+    r = max(1.0, H / flow.shape[-2], W / flow.shape[-1])
+    levels = max(1, round(math.log2(r))) if levels is None else int(levels)
+    max_dev_px = 8.0 * max(1.0, r / 2.0) if max_dev_px is None else float(max_dev_px)
+    if levels < 0:
+        raise ValueError(f"levels must be >= 0, got {levels}")
+    corner_level = max(0, math.ceil(0.5 * math.log2(H * W / CORNER_PIXELS))) if H * W > CORNER_PIXELS else 0
     with torch.no_grad():
         gs, gt = grey_from_rgb(source[None]), grey_from_rgb(target[None])
         dt = gs.dtype
-        H, W = gs.shape[-2:]
-        p0, _ = corners_from_image(gs[0], max_corners=max_corners, border=win // 2 + 1)
+        sp_all = _pyramid(gs, max(levels, corner_level))
+        f = 2 ** corner_level
+        p0, _ = corners_from_image(sp_all[corner_level][0], max_corners=max_corners,
+                                   border=-(-(win // 2 + 1) // f))
+        p0 = p0 * f
         if len(p0) == 0:
             e = torch.zeros(0, 2, dtype=dt, device=gs.device)
             return Tracks(e, e.clone(), torch.zeros(0, dtype=dt, device=gs.device), 0)
         guess = p0 + _flow_at(flow.to(dt), p0, H, W)
-        sp, tp = _pyramid(gs, levels), _pyramid(gt, levels)
+        sp, tp = sp_all[:levels + 1], _pyramid(gt, levels)
         sg = [torch.cat(_gradients(x), 1) for x in sp]
         tg = [torch.cat(_gradients(x), 1) for x in tp]
         corners = len(p0)

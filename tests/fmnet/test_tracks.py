@@ -90,6 +90,21 @@ class TestTracksFromFlow:
         err = (tr.tgt - tr.src - torch.tensor([dx, dy])).norm(dim=1)
         assert len(tr.src) > 30 and float(err.median()) < 0.05
 
+    def test_large_image_from_a_coarse_flow(self):
+        # > CORNER_PIXELS: corners on the first pyramid level; a flow at a quarter of the size: two pyramid levels
+        # and a wider reach, so its 8 px (full-size) error is still tracked
+        src = _texture(1024, 1152, seed=4)
+        dx, dy = 13.2, -6.4
+        tgt = _shift(src, dx, dy)
+        coarse = torch.zeros(2, 256, 288)
+        coarse[0], coarse[1] = (dx + 6.0) / 4, (dy - 5.0) / 4
+        tr = tracks_from_flow(src, tgt, coarse)
+        err = (tr.tgt - tr.src - torch.tensor([dx, dy])).norm(dim=1)
+        assert len(tr.src) > 100 and float(err.median()) < 0.05
+        assert bool((tr.src.round() == tr.src).all())  # corner positions: pixels of the full-size image
+        one = tracks_from_flow(src, tgt, coarse, levels=0, max_dev_px=4.0)  # no pyramid, a tight reach: lost
+        assert len(one.src) < len(tr.src) / 4
+
     def test_far_guess_is_dropped_not_trusted(self):
         src = _texture(96, 128)
         tgt = _shift(src, 2.0, 0.0)
