@@ -51,6 +51,24 @@ def _gradients(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return gx, gy
 
 
+def _running_max(x: torch.Tensor, r: int, dim: int) -> torch.Tensor:
+    """The maximum over ``[i - r, i + r]`` along ``dim`` (-1 or -2; at the edges the window's part inside), by
+    doubling spans: ``log2(2 r + 1)`` elementwise maxima instead of a pooling window per pixel."""
+    n = x.shape[dim]
+    m = F.pad(x, [r, r] if dim == -1 else [0, 0, r, r], value=float("-inf"))
+    span, k = 1, 2 * r + 1
+    while span < k:  # m[i] = max over [i, i + span)
+        step = min(span, k - span)
+        m = torch.maximum(m.narrow(dim, 0, m.shape[dim] - step), m.narrow(dim, step, m.shape[dim] - step))
+        span += step
+    return m.narrow(dim, 0, n)
+
+
+def _window_max(x: torch.Tensor, r: int) -> torch.Tensor:
+    """The maximum over each ``(2 r + 1)`` square of ``x (..., H, W)`` (the square's part inside the image)."""
+    return _running_max(_running_max(x, r, -1), r, -2)
+
+
 def corners_from_image(grey: torch.Tensor, max_corners: int = 1000, min_distance: int = 3, block_size: int = 7,
                        quality: float = 0.005, border: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
     """Shi-Tomasi corners (the smaller eigenvalue of the structure tensor), strongest first.
@@ -71,10 +89,7 @@ def corners_from_image(grey: torch.Tensor, max_corners: int = 1000, min_distance
     a, b, c = _box(gx * gx, block_size), _box(gx * gy, block_size), _box(gy * gy, block_size)
     lam = 0.5 * (a + c) - torch.sqrt((0.5 * (a - c)) ** 2 + b * b)  # the smaller eigenvalue
     H, W = lam.shape[-2:]
-    k = 2 * min_distance + 1  # a square's maximum is the maximum along rows of the maxima along columns
-    peak = F.max_pool2d(F.max_pool2d(lam, (1, k), stride=1, padding=(0, min_distance)), (k, 1), stride=1,
-                        padding=(min_distance, 0))
-    keep = lam == peak
+    keep = lam == _window_max(lam, min_distance)
     mask = torch.zeros_like(keep)
     if H > 2 * border and W > 2 * border:
         mask[..., border:H - border, border:W - border] = True
@@ -132,7 +147,7 @@ def _lk(src_pyr: list[torch.Tensor], tgt_pyr: list[torch.Tensor], grads: list[to
         good = (lam / offsets.shape[0] > min_eig) & (det > 0)
         ok &= good if lev == 0 else torch.ones_like(good)
         det = torch.where(good, det, torch.ones_like(det))
-        # the step is G^-1 sum(grad (T - I)): the rows of G^-1 [gx; gy] once per level, one batched product a step
+        # the step is G^-1 sum(grad (T - I)): the rows of G^-1 [gx; gy] once per level, one product a step
         A = torch.stack([c[:, None] * gx - b[:, None] * gy, a[:, None] * gy - b[:, None] * gx], 1) / det[:, None, None]
         A = A * good[:, None, None]
         guess, reach = d0 * 2.0 ** (levels - lev), max_dev * s  # the guess and the reach at this level
@@ -144,7 +159,7 @@ def _lk(src_pyr: list[torch.Tensor], tgt_pyr: list[torch.Tensor], grads: list[to
         for _ in range(iterations):  # all points every step (cheaper than indexing the active ones)
             grid = (base + (d * scale)[:, None, :])[None]
             err = T - F.grid_sample(img, grid, mode="bilinear", padding_mode="border", align_corners=True)[0, 0]
-            step = torch.bmm(A, err[:, :, None])[:, :, 0] * active
+            step = (A * err[:, None, :]).sum(-1) * active  # (M, 2); faster than bmm for these shapes on CPUs
             d = d + step
             active = active * (step.abs().amax(dim=1, keepdim=True) > eps)
             if not bool(active.any()):
@@ -179,8 +194,8 @@ class Tracks:
     corners: int
 
 
-def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Tensor, max_corners: int = 1000,
-                     win: int = 15, levels: int | None = None, iterations: int = 20, fb_px: float = 0.5,
+def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Tensor, max_corners: int = 500,
+                     win: int = 15, levels: int | None = None, iterations: int = 10, fb_px: float = 0.5,
                      max_dev_px: float | None = None, min_eig: float = 1.6e-6) -> Tracks:
     """Corners of ``source`` tracked into ``target`` by pyramidal Lucas-Kanade, started at ``corner + flow``.
 
@@ -309,7 +324,7 @@ def pose_from_tracks(src_px: torch.Tensor, tgt_px: torch.Tensor, K: torch.Tensor
         f = float(0.5 * (K[0, 0] + K[1, 1]))
         thr2 = (threshold_px / f) ** 2
         g = torch.Generator(device="cpu").manual_seed(int(seed))
-        idx = torch.rand(hypotheses, M, generator=g).argsort(dim=1)[:, :8].to(x1.device)
+        idx = (-torch.rand(hypotheses, M, generator=g)).topk(8, dim=1).indices.to(x1.device)  # argsort's first 8
         s1, s2 = x1[0][idx], x2[0][idx]  # (H, 8, 2)
         E = fmgeo.essential_from_correspondences(s1, s2, iterations=1)
         Es = [E]

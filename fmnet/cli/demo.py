@@ -79,8 +79,8 @@ def _print_table(rows: list[dict], header_line: str) -> None:
         cells = [str(r[k]) if spec is None else _fmt(r.get(k), spec) for k, spec in zip(keys, specs)]
         line = "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
         print(line + (f"  ({r['note']})" if r.get("note") else ""))
-    print("fmd: the network's own poses (fmd infer --poses network); fmd-auto: the default pipeline (fmd infer: per "
-          "target the best pose source, named in the note);")
+    print("fmd: the network (fmd infer --poses network: FMD.predict, its pose from corner tracks on its flow); "
+          "fmd-auto: the default pipeline (fmd infer: per target the best pose source, named in the note);")
     print("fmd+classic-pose: the network given the classic pipeline's poses (fmd infer --poses classic).")
     print("rot / trans err: angle to the ground-truth rotation / translation direction; flow EPE: end-point error;")
     print("all means over the targets. Depth: DeMoN's metrics after least-squares scaling. Lower is better; "

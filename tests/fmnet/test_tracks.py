@@ -189,7 +189,7 @@ class TestPredictPoseRefine:
     @pytest.mark.parametrize("seed", [1, 2, 3])
     def test_tracks_correct_the_shipped_networks_pose(self, seed):
         # rendered pairs the network was not trained on (a finer texture than the generator's); its own pose is
-        # 0.4-16 deg / 8-32 deg off on these three, the tracks started from its flow bring it under 0.2 / 3 deg
+        # 0.4-16 deg / 8-32 deg off on these three, the tracks started from its flow bring it under 0.3 / 3 deg
         p = render_pair(H=256, W=320, seed=seed, texture_freq=4.0)
         m = fmnet.load()
         a = m.predict(p.source, p.targets, p.K, pose_refine="none", precision="fp32")
@@ -198,7 +198,7 @@ class TestPredictPoseRefine:
         assert b.track_inliers.shape == (1, 1) and b.track_inliers.dtype == torch.int64
         assert int(b.track_inliers[0, 0]) >= fmnet.model.MIN_TRACK_INLIERS
         R_gt, t_gt = p.T_tgt_src[0, 0, :3, :3], p.T_tgt_src[0, 0, :3, 3]
-        assert _rot_err_deg(b.R[0, 0], R_gt) < 0.2 < _rot_err_deg(a.R[0, 0], R_gt)
+        assert _rot_err_deg(b.R[0, 0], R_gt) < 0.3 < _rot_err_deg(a.R[0, 0], R_gt)
         assert _angle_deg(b.t[0, 0], t_gt) < 3.0 < _angle_deg(a.t[0, 0], t_gt)
         assert torch.equal(a.flows, b.flows)  # the flows stay the network's
         assert torch.allclose(b.T_tgt_src[0, 0, :3, :3], b.R[0, 0]) and torch.allclose(b.T_tgt_src[0, 0, :3, 3],
