@@ -214,6 +214,26 @@ class TestPredictPoseRefine:
         assert int(b.track_inliers[0, 0]) == 0
         assert torch.equal(a.R, b.R) and torch.equal(a.t, b.t)
 
+    def test_degenerate_targets_stay_flagged(self):
+        # an identical target (the tracks agree on zero motion), a pure rotation, unrelated noise: the tracked pose
+        # must not turn them into confident depth
+        import fmgeo
+        from ._pair import _render
+
+        p = render_pair(H=256, W=320, seed=2, texture_freq=4.0)
+        m = fmnet.load()
+        R = fmgeo.axis_angle_to_matrix(torch.tensor([[0.0, 0.05, 0.02]], dtype=torch.float64))[0]
+        turned, _ = _render(p.K[0].double(), R, torch.zeros(3, dtype=torch.float64), 256, 320, 2, 4.0)
+        for name, tg in (("identical", p.source[:, None]), ("rotation", turned[None, None].float()),
+                         ("noise", torch.rand(p.targets.shape, generator=torch.Generator().manual_seed(0)))):
+            r = m.predict(p.source, tg, p.K, pose_refine="tracks")
+            assert not bool(r.valid.any()), name
+            assert bool(torch.isfinite(r.depth).all() and torch.isfinite(r.T_tgt_src).all()), name
+            if name == "noise":
+                assert int(r.track_inliers[0, 0]) == 0  # nothing agrees: the network's pose is kept
+            else:
+                assert not bool(r.translation_observable[0, 0]), name
+
     def test_known_poses_and_masked_targets_are_untouched(self):
         p = render_pair(H=64, W=96, num_targets=2, seed=1)
         m = self._model()
