@@ -347,6 +347,23 @@ def _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, multiple
     return pose_known, view_mask
 
 
+def _check_track_images(images: object, B: int, N: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Validates :meth:`FMD.predict`'s ``track_images`` for ``B`` sources of ``N`` targets."""
+    if not isinstance(images, (tuple, list)) or len(images) != 3:
+        raise ValueError(f"track_images must be a (source, targets, K) tuple, got {type(images).__name__}"
+                         + (f" of {len(images)}" if isinstance(images, (tuple, list)) else ""))
+    src, tgt, K = images
+    try:
+        _check_inputs(src, tgt, K, None, None, None, None)
+        _check_predict_inputs(src, tgt, None, None)
+    except ValueError as exc:
+        raise ValueError(f"track_images: {exc}") from None
+    if tuple(tgt.shape[:2]) != (B, N):
+        raise ValueError(f"track_images: targets must be (B, N, ...) = ({B}, {N}, ...) like the inputs, got "
+                         f"{tuple(tgt.shape[:2])}")
+    return src, tgt, K
+
+
 def _check_predict_inputs(source, targets, T_tgt_src, pose_known) -> None:
     """Checks of :meth:`FMD.predict` beyond :func:`_check_inputs` (training batches may be augmented past [0, 1])."""
     for name, x in (("source", source), ("targets", targets)):
@@ -466,7 +483,8 @@ class FMD(nn.Module):
                 depth_scale: str = "triangulation",
                 working_size: str | tuple[int, int] | None = "auto",
                 motion_prior: str | None = None, derotate: int = 0,
-                pose_refine: str | None = None) -> FMDResult:
+                pose_refine: str | None = None,
+                track_images: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> FMDResult:
         """Inference on images of any size (replicate-padded at the right/bottom to a multiple of 32).
 
         Images with more pixels than :attr:`working_pixels` (default :data:`WORKING_PIXELS`, about 320x256) are
@@ -524,6 +542,10 @@ class FMD(nn.Module):
                 :data:`MIN_TRACK_INLIERS` tracks, or under half of them, agree (``track_inliers`` says which). The
                 validity, triangulation scale and support outputs then use the refined pose; the depth network's
                 output and the flows stay the network's. None = :attr:`default_pose_refine`.
+            track_images: ``(source (B, 3, H', W'), targets (B, N, 3, H', W'), K (B, 3, 3))``: the same views at
+                another resolution (typically the originals the inputs were shrunk from) for the tracks of
+                ``pose_refine="tracks"`` to run on; the outputs stay at the input size. None (default): the
+                inputs, or the images predict itself shrank to its working size. Not with ``derotate``.
 
         Returns:
             :class:`FMDResult` at the input resolution, with ``valid`` / ``parallax_deg`` saying where the motion
@@ -543,6 +565,12 @@ class FMD(nn.Module):
             raise ValueError(f"derotate must be an int >= 0 (the number of derotated passes), got {derotate!r}")
         pose_known, view_mask = _check_inputs(source, targets, K, T_tgt_src, pose_known, view_mask, None)
         _check_predict_inputs(source, targets, T_tgt_src, pose_known)
+        full = None
+        if track_images is not None:
+            if derotate:
+                raise ValueError("track_images cannot be combined with derotate (the derotated passes track the "
+                                 "turned targets)")
+            full = _check_track_images(track_images, targets.shape[0], targets.shape[1])
         if derotate:
             return self._predict_derotated(derotate, source, targets, K, T_tgt_src, pose_known, view_mask,
                                            precision, depth_scale, working_size, motion_prior, refine)
@@ -550,9 +578,9 @@ class FMD(nn.Module):
         size = _working_size(working_size, int(W), int(H), self.working_pixels)
         if size != (W, H):
             return self._predict_resized(size, source, targets, K, T_tgt_src, pose_known, view_mask, precision,
-                                         depth_scale, motion_prior, refine)
+                                         depth_scale, motion_prior, refine, full)
         return self._predict_native(source, targets, K, T_tgt_src, pose_known, view_mask, precision, depth_scale,
-                                    motion_prior, refine, None)
+                                    motion_prior, refine, full)
 
     def _predict_native(self, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                         T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor, view_mask: torch.Tensor | None,
@@ -604,8 +632,10 @@ class FMD(nn.Module):
     def _predict_resized(self, size: tuple[int, int], source: torch.Tensor, targets: torch.Tensor,
                          K: torch.Tensor, T_tgt_src: torch.Tensor | None, pose_known: torch.Tensor,
                          view_mask: torch.Tensor | None, precision: str | None, depth_scale: str,
-                         motion_prior: str | None = None, refine: str = "none") -> FMDResult:
-        """:meth:`predict` with the networks at ``size = (w, h)``, the outputs at the input size."""
+                         motion_prior: str | None = None, refine: str = "none",
+                         full: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> FMDResult:
+        """:meth:`predict` with the networks at ``size = (w, h)``, the outputs at the input size (the tracks on
+        ``full``, default the inputs)."""
         import torch.nn.functional as F
 
         B, N, _, H, W = targets.shape
@@ -621,7 +651,7 @@ class FMD(nn.Module):
 
         r = self._predict_native(shrink(source), shrink(targets.flatten(0, 1)).unflatten(0, (B, N)),
                                  fmgeo.scale_intrinsics(K, sx, sy), T_tgt_src, pose_known, view_mask, precision,
-                                 depth_scale, motion_prior, refine, (source, targets, K))
+                                 depth_scale, motion_prior, refine, full or (source, targets, K))
         vec = torch.tensor([1.0 / sx, 1.0 / sy], dtype=r.flows.dtype, device=r.flows.device).view(1, 2, 1, 1)
         flows = (grow(r.flows.flatten(0, 1)) * vec).unflatten(0, (B, N))
         valid = grow(r.valid.to(r.depth.dtype)) > 0.5 if r.valid is not None else None

@@ -342,21 +342,29 @@ def _observability_from(reason: str | None, info: dict, config: Any) -> dict[str
 
 def network_pass(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                  precision: str | None = None, motion_prior: str | None = None,
-                 derotate: int = 0) -> dict[str, torch.Tensor]:
-    """The network's own poses and flow of one source (:meth:`fmnet.FMD.predict`, no known pose).
+                 derotate: int = 0, full: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+                 ) -> dict[str, torch.Tensor]:
+    """The network's poses and flow of one source (:meth:`fmnet.FMD.predict`, no known pose: its default pose, the
+    corner tracks' on its flow).
 
     Args:
         model: an :class:`fmnet.FMD`.
         source: ``(3, h, w)``; ``targets``: ``(N, 3, h, w)``; ``K``: ``(3, 3)`` of these pixels.
+        full: the same views at their own resolution ``(source (3, H, W), targets (N, 3, H, W), K (3, 3))`` for
+            the tracks (``FMD.predict``'s ``track_images``; not with ``derotate``); None: the tracks run on the
+            network-size images.
 
     Returns:
         ``{"flows": (N, 2, h, w), "R": (N, 3, 3), "t": (N, 3), "K_net": (3, 3)}`` on the CPU (the ``network``
         argument of :func:`auto_poses`).
     """
+    from fmnet.pipeline.predict import track_images
+
     device = next(model.parameters()).device
     res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device),
                         precision=precision, working_size=None, motion_prior=motion_prior,
-                        derotate=derotate)  # the pipeline chose the size
+                        derotate=derotate, track_images=track_images(full, device, derotate)
+                        )  # the pipeline chose the size
     return {"flows": res.flows[0].float().cpu(), "R": res.R[0].double().cpu(), "t": res.t[0].double().cpu(),
             "K_net": K.detach().double().cpu()}
 
@@ -446,7 +454,8 @@ def auto_job(model, source_net: torch.Tensor, targets_net: torch.Tensor, K_net: 
 
     def first() -> dict:
         if "v" not in cache:
-            cache["v"] = network_pass(model, source_net, targets_net, K_net, precision, motion_prior, derotate)
+            full = None if source_full is source_net else (source_full, targets_full, K_full)
+            cache["v"] = network_pass(model, source_net, targets_net, K_net, precision, motion_prior, derotate, full)
         return cache["v"]
 
     records = auto_poses(source_full, targets_full, K_full, network=first, config=config)

@@ -20,10 +20,20 @@ __all__ = ["predict_views", "translation_scales"]
 log = logging.getLogger("fmnet.pipeline")
 
 
+def track_images(full: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None, device: torch.device,
+                  derotate: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """``FMD.predict``'s ``track_images`` from one source's full-resolution views (None with derotated passes)."""
+    if full is None or derotate:
+        return None
+    src, tgt, K = full
+    return (src[None].float().to(device), tgt[None].float().to(device), K[None].float().to(device))
+
+
 def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.Tensor,
                   baseline: float | None = None, T_known: torch.Tensor | None = None,
                   known: torch.Tensor | None = None, precision: str | None = None,
-                  motion_prior: str | None = None, derotate: int = 0
+                  motion_prior: str | None = None, derotate: int = 0,
+                  full: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Run ``model.predict`` on one source and put all its outputs on one scale.
 
@@ -41,6 +51,8 @@ def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.T
             :meth:`fmnet.FMD.predict` takes it.
         motion_prior: :meth:`fmnet.FMD.predict`'s (None or ``"forward"``), for the targets without a known pose.
         derotate: :meth:`fmnet.FMD.predict`'s, where some target has no known pose (0 = off).
+        full: the same views at their own resolution ``(source (3, H, W), targets (N, 3, H, W), K (3, 3))``, where
+            the corner tracks of predict's pose run (``FMD.predict``'s ``track_images``); None: on these images.
 
     Returns:
         ``(depth (1, H, W) float32, flows (N, 2, H, W) float32, T_tgt_src (N, 4, 4) float64)`` on the CPU.
@@ -62,6 +74,7 @@ def predict_views(model, source: torch.Tensor, targets: torch.Tensor, K: torch.T
         derotate = 0  # every pose is given: nothing to turn back
     res = model.predict(source[None].to(device), targets[None].to(device), K[None].float().to(device),
                         precision=precision, working_size=None, motion_prior=motion_prior, derotate=derotate,
+                        track_images=track_images(full, device, derotate),
                         **extra)  # the pipeline chose the size
     depth, flows = res.depth[0].float().cpu(), res.flows[0].float().cpu()
     R, t = res.R[0].double().cpu(), res.t[0].double().cpu()

@@ -178,9 +178,10 @@ def _run_job(plan: _Plan, k: int) -> SourceResult:
         pose_records = [r.to_dict() for r in records]
     else:
         T_known, known, scale = plan.poses.for_job(k, source_t, targets_t, K_net)
+        full = None if (W, H) == (net_w, net_h) else (src_full, tgt_full, K_full)
         depth, flows, T = predict_views(plan.model, source_t, targets_t, K_net, baseline=options.baseline or scale,
                                         T_known=T_known, known=known, precision=options.precision,
-                                        motion_prior=options.motion_prior, derotate=options.derotate)
+                                        motion_prior=options.motion_prior, derotate=options.derotate, full=full)
         given = plan.poses.origin
         pose_records = [{"pose_source": given if T_known is not None and (known is None or bool(known[i]))
                          else "network"} for i in range(len(tgts))]

@@ -256,3 +256,57 @@ class TestPredictPoseRefine:
         x = torch.rand(1, 3, 64, 64)
         with pytest.raises(ValueError, match="pose_refine"):
             m.predict(x, x[:, None], make_K(1, 64, 64), pose_refine="klt")
+
+
+class TestTrackImages:
+    def test_tracks_at_the_full_size_of_shrunk_inputs(self):
+        import torch.nn.functional as F
+
+        p = render_pair(H=256, W=320, seed=3, texture_freq=4.0)
+        small = lambda x: F.interpolate(x, size=(128, 160), mode="bilinear", align_corners=False,  # noqa: E731
+                                        antialias=True).clamp(0, 1)
+        s_src, s_tgt = small(p.source), small(p.targets[:, 0])[:, None]
+        K_small = fmgeo.scale_intrinsics(p.K, 0.5, 0.5)
+        m = fmnet.load()
+        plain = m.predict(s_src, s_tgt, K_small, pose_refine="tracks", precision="fp32")
+        full = m.predict(s_src, s_tgt, K_small, pose_refine="tracks", precision="fp32",
+                         track_images=(p.source, p.targets, p.K))
+        assert full.depth.shape[-2:] == (128, 160) and full.flows.shape[-2:] == (128, 160)
+        assert int(full.track_inliers[0, 0]) > int(plain.track_inliers[0, 0])  # more pixels, more corners
+        R_gt = p.T_tgt_src[0, 0, :3, :3]
+        assert _rot_err_deg(full.R[0, 0], R_gt) < 0.3
+        assert torch.equal(plain.flows, full.flows)  # the networks saw the same inputs
+
+    def test_errors(self):
+        p = render_pair(H=64, W=96, num_targets=2, seed=1)
+        m = fmnet.load()
+        with pytest.raises(ValueError, match="track_images must be a"):
+            m.predict(p.source, p.targets, p.K, track_images=(p.source, p.targets))
+        with pytest.raises(ValueError, match=r"track_images: targets must be \(B, N"):
+            m.predict(p.source, p.targets, p.K, track_images=(p.source, p.targets[:, :1], p.K))
+        with pytest.raises(ValueError, match="track_images: K"):
+            m.predict(p.source, p.targets, p.K, track_images=(p.source, p.targets, p.K[0]))
+        with pytest.raises(ValueError, match="derotate"):
+            m.predict(p.source, p.targets, p.K, derotate=1, track_images=(p.source, p.targets, p.K))
+
+    def test_pipeline_tracks_at_the_images_own_size(self, monkeypatch):
+        import fmnet.tracks
+        from fmnet.pipeline import predict_views
+
+        seen = []
+        orig = fmnet.tracks.tracks_from_flow
+
+        def spy(source, target, flow, **kw):
+            seen.append(tuple(source.shape[-2:]))
+            return orig(source, target, flow, **kw)
+
+        monkeypatch.setattr(fmnet.tracks, "tracks_from_flow", spy)
+        p = render_pair(H=256, W=320, seed=3, texture_freq=4.0)
+        import torch.nn.functional as F
+
+        src = F.interpolate(p.source, size=(128, 160), mode="bilinear", antialias=True).clamp(0, 1)[0]
+        tgt = F.interpolate(p.targets[:, 0], size=(128, 160), mode="bilinear", antialias=True).clamp(0, 1)
+        K = fmgeo.scale_intrinsics(p.K, 0.5, 0.5)[0]
+        predict_views(fmnet.load(), src, tgt, K, full=(p.source[0], p.targets[0], p.K[0]))
+        predict_views(fmnet.load(), src, tgt, K)
+        assert seen == [(256, 320), (128, 160)]
