@@ -4,7 +4,10 @@ The networks run at a working size (about 320x256) and their flow is off by 1-3 
 what limits the pose solved from it. Lucas-Kanade (Bouguet's pyramidal form, translation only, as in OpenCV's
 ``calcOpticalFlowPyrLK``) refines the flow at corners of the source at the images' own resolution, started at
 ``corner + flow``, so the network keeps doing the large-motion matching and the tracks add the sub-pixel accuracy.
-Plain torch (``grid_sample``), no OpenCV: :meth:`fmnet.FMD.predict` uses it (``pose_refine="tracks"``).
+In plain torch (``grid_sample``), so it needs no OpenCV and runs on any device; where OpenCV is installed the
+Lucas-Kanade steps run in ``cv2.calcOpticalFlowPyrLK`` instead (``backend="auto"``; the same corners and checks,
+end points within a few thousandths of a pixel, several times faster). :meth:`fmnet.FMD.predict` uses it
+(``pose_refine="tracks"``).
 """
 
 from __future__ import annotations
@@ -15,7 +18,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-__all__ = ["TrackPose", "Tracks", "corners_from_image", "grey_from_rgb", "pose_from_tracks", "tracks_from_flow"]
+__all__ = ["TRACK_BACKENDS", "TrackPose", "Tracks", "corners_from_image", "grey_from_rgb", "pose_from_tracks",
+           "tracks_from_flow"]
 
 _LUMA = (0.299, 0.587, 0.114)
 #: images of more pixels than this have their corners found on the first pyramid level at most this large
@@ -183,6 +187,39 @@ def _flow_at(flow: torch.Tensor, pts: torch.Tensor, H: int, W: int) -> torch.Ten
     return (v / torch.tensor([sx, sy], dtype=v.dtype, device=v.device)[:, None]).t()
 
 
+#: :func:`tracks_from_flow`'s ``backend`` values
+TRACK_BACKENDS = ("auto", "torch", "opencv")
+
+
+def _has_opencv() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("cv2") is not None
+
+
+def _u8(grey: torch.Tensor):
+    """``(1, 1, H, W)`` grey in [0, 1] -> a contiguous ``(H, W)`` uint8 numpy array."""
+    return (grey[0, 0].detach().float().clamp(0, 1) * 255.0).round().to(torch.uint8).cpu().numpy()
+
+
+def _lk_opencv(src, tgt, p0: torch.Tensor, p1: torch.Tensor, win: int, levels: int, iterations: int,
+               min_eig: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_lk` by ``cv2.calcOpticalFlowPyrLK`` on 8-bit images (``min_eig`` in this module's units)."""
+    import cv2
+    import numpy as np
+
+    if len(p0) == 0:
+        return p1.clone(), torch.zeros(0, dtype=torch.bool, device=p0.device)
+    a = np.array(p0.detach().float().cpu().numpy(), dtype=np.float32, copy=True)
+    b = np.array(p1.detach().float().cpu().numpy(), dtype=np.float32, copy=True)  # OpenCV writes into it
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, int(iterations), 0.01)
+    out, st, _ = cv2.calcOpticalFlowPyrLK(src, tgt, a, b, winSize=(win, win), maxLevel=int(levels), criteria=crit,
+                                          flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                          minEigThreshold=float(min_eig) * (1e-4 / 1.6e-6))
+    q = torch.from_numpy(out.reshape(-1, 2)).to(p0)
+    return q, torch.from_numpy(st.reshape(-1) == 1).to(p0.device)
+
+
 @dataclass
 class Tracks:
     """Corner tracks of one image pair: ``src (M, 2)`` and ``tgt (M, 2)`` pixels, ``fb_px (M,)`` round-trip error,
@@ -196,7 +233,7 @@ class Tracks:
 
 def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Tensor, max_corners: int = 500,
                      win: int = 15, levels: int | None = None, iterations: int = 10, fb_px: float = 0.5,
-                     max_dev_px: float | None = None, min_eig: float = 1.6e-6) -> Tracks:
+                     max_dev_px: float | None = None, min_eig: float = 1.6e-6, backend: str = "auto") -> Tracks:
     """Corners of ``source`` tracked into ``target`` by pyramidal Lucas-Kanade, started at ``corner + flow``.
 
     Corners are found at the images' size, or for images of more than :data:`CORNER_PIXELS` pixels on the first
@@ -221,6 +258,11 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
         fb_px: largest forward-backward error kept.
         max_dev_px: largest distance from ``corner + flow`` kept; None: ``8 max(1, r / 2)`` pixels.
         min_eig: least texture of a window.
+        backend: the Lucas-Kanade implementation: ``"torch"`` (this module's, any device), ``"opencv"``
+            (``cv2.calcOpticalFlowPyrLK`` on the images as 8-bit grey, the same corners, windows, levels, steps
+            and checks: 5-9x faster on a CPU, end points within 0.002-0.005 px of the torch tracker's,
+            ``bench/tracks_vs_opencv.py``) or ``"auto"`` (OpenCV where it is installed and the images are on the
+            CPU, else torch).
 
     Returns:
         :class:`Tracks` (float32 or float64, the images' dtype).
@@ -235,6 +277,9 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
         raise ValueError(f"flow must be (2, h, w), got {tuple(flow.shape)}")
     if win < 3 or win % 2 == 0:
         raise ValueError(f"win must be odd and >= 3, got {win}")
+    if backend not in TRACK_BACKENDS:
+        raise ValueError(f"backend must be one of {TRACK_BACKENDS}, got {backend!r}")
+    use_cv = backend == "opencv" or (backend == "auto" and source.device.type == "cpu" and _has_opencv())
     H, W = source.shape[-2:]
     r = max(1.0, H / flow.shape[-2], W / flow.shape[-1])
     levels = max(1, round(math.log2(r))) if levels is None else int(levels)
@@ -245,7 +290,7 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
     with torch.no_grad():
         gs, gt = grey_from_rgb(source[None]), grey_from_rgb(target[None])
         dt = gs.dtype
-        sp_all = _pyramid(gs, max(levels, corner_level))
+        sp_all = _pyramid(gs, corner_level if use_cv else max(levels, corner_level))
         f = 2 ** corner_level
         p0, _ = corners_from_image(sp_all[corner_level][0], max_corners=max_corners,
                                    border=-(-(win // 2 + 1) // f))
@@ -254,15 +299,22 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
             e = torch.zeros(0, 2, dtype=dt, device=gs.device)
             return Tracks(e, e.clone(), torch.zeros(0, dtype=dt, device=gs.device), 0)
         guess = p0 + _flow_at(flow.to(dt), p0, H, W)
-        sp, tp = sp_all[:levels + 1], _pyramid(gt, levels)
-        sg = [torch.cat(_gradients(x), 1) for x in sp]
-        tg = [torch.cat(_gradients(x), 1) for x in tp]
         corners = len(p0)
-        p1, ok = _lk(sp, tp, sg, p0, guess, win, iterations, 0.01, min_eig, max_dev_px)
+        if use_cv:
+            su, tu = _u8(gs), _u8(gt)
+            p1, ok = _lk_opencv(su, tu, p0, guess, win, levels, iterations, min_eig)
+        else:
+            sp, tp = sp_all[:levels + 1], _pyramid(gt, levels)
+            sg = [torch.cat(_gradients(x), 1) for x in sp]
+            p1, ok = _lk(sp, tp, sg, p0, guess, win, iterations, 0.01, min_eig, max_dev_px)
         inside = (p1[:, 0] >= 0) & (p1[:, 0] <= W - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= H - 1)
         keep = ok & inside & ((p1 - guess).norm(dim=1) < max_dev_px) & torch.isfinite(p1).all(dim=1)
         p0, p1 = p0[keep], p1[keep]  # the backward tracks of the forward ones that held (each point on its own)
-        back, okb = _lk(tp, sp, tg, p1, p0.clone(), win, iterations, 0.01, min_eig, max_dev_px)
+        if use_cv:
+            back, okb = _lk_opencv(tu, su, p1, p0.clone(), win, levels, iterations, min_eig)
+        else:
+            tg = [torch.cat(_gradients(x), 1) for x in tp]
+            back, okb = _lk(tp, sp, tg, p1, p0.clone(), win, iterations, 0.01, min_eig, max_dev_px)
         fb = (back - p0).norm(dim=1)
         keep = okb & (fb < fb_px)
         return Tracks(p0[keep], p1[keep], fb[keep], corners)

@@ -64,33 +64,36 @@ class TestCorners:
         assert len(flat) == 0
 
 
+_BACKENDS = ["torch", pytest.param("opencv", marks=pytest.mark.skipif(
+    __import__("importlib.util").util.find_spec("cv2") is None, reason="OpenCV is not installed"))]
+
+
+@pytest.mark.parametrize("backend", _BACKENDS)
 class TestTracksFromFlow:
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-    def test_subpixel_shift_from_a_wrong_flow(self, dtype):
+    def test_subpixel_shift_from_a_wrong_flow(self, dtype, backend):
         src = _texture(96, 128).to(dtype)
         dx, dy = 3.3, -1.7
         tgt = _shift(src, dx, dy)
         flow = torch.zeros(2, 96, 128, dtype=dtype)
         flow[0], flow[1] = dx + 1.6, dy - 1.2  # the flow's guess is off by 2 px
-        tr = tracks_from_flow(src, tgt, flow)
+        tr = tracks_from_flow(src, tgt, flow, backend=backend)
         assert len(tr.src) > 30 and tr.src.dtype == dtype
         err = (tr.tgt - tr.src - torch.tensor([dx, dy], dtype=dtype)).norm(dim=1)
         assert float(err.median()) < 0.05
         assert float(tr.fb_px.max()) < 0.5
-        # the guess alone is 2 px off: the tracks did the work
-        assert float(err.median()) < 0.05 * 2.0
 
-    def test_flow_at_a_smaller_size_is_scaled(self):
+    def test_flow_at_a_smaller_size_is_scaled(self, backend):
         src = _texture(96, 128)
         dx, dy = 4.0, 2.0
         tgt = _shift(src, dx, dy)
         small = torch.zeros(2, 48, 64)
         small[0], small[1] = dx / 2, dy / 2  # the same motion in pixels of a half-size image
-        tr = tracks_from_flow(src, tgt, small)
+        tr = tracks_from_flow(src, tgt, small, backend=backend)
         err = (tr.tgt - tr.src - torch.tensor([dx, dy])).norm(dim=1)
         assert len(tr.src) > 30 and float(err.median()) < 0.05
 
-    def test_large_image_from_a_coarse_flow(self):
+    def test_large_image_from_a_coarse_flow(self, backend):
         # > CORNER_PIXELS: corners on the first pyramid level; a flow at a quarter of the size: two pyramid levels
         # and a wider reach, so its 8 px (full-size) error is still tracked
         src = _texture(1024, 1152, seed=4)
@@ -98,31 +101,51 @@ class TestTracksFromFlow:
         tgt = _shift(src, dx, dy)
         coarse = torch.zeros(2, 256, 288)
         coarse[0], coarse[1] = (dx + 6.0) / 4, (dy - 5.0) / 4
-        tr = tracks_from_flow(src, tgt, coarse)
+        tr = tracks_from_flow(src, tgt, coarse, backend=backend)
         err = (tr.tgt - tr.src - torch.tensor([dx, dy])).norm(dim=1)
         assert len(tr.src) > 100 and float(err.median()) < 0.05
         assert bool((tr.src.round() == tr.src).all())  # corner positions: pixels of the full-size image
-        one = tracks_from_flow(src, tgt, coarse, levels=0, max_dev_px=4.0)  # no pyramid, a tight reach: lost
+        one = tracks_from_flow(src, tgt, coarse, levels=0, max_dev_px=4.0, backend=backend)  # no pyramid, a tight reach: lost
         assert len(one.src) < len(tr.src) / 4
 
-    def test_far_guess_is_dropped_not_trusted(self):
+    def test_far_guess_is_dropped_not_trusted(self, backend):
         src = _texture(96, 128)
         tgt = _shift(src, 2.0, 0.0)
         flow = torch.zeros(2, 96, 128)
         flow[0] = 40.0  # far outside the window's reach
-        tr = tracks_from_flow(src, tgt, flow)
+        tr = tracks_from_flow(src, tgt, flow, backend=backend)
         if len(tr.src):  # whatever survives must have passed the round trip and stay near the guess
             assert float(tr.fb_px.max()) < 0.5
             assert float((tr.tgt - tr.src - torch.tensor([40.0, 0.0])).norm(dim=1).max()) < 8.0
 
-    def test_bad_shapes(self):
+    def test_bad_shapes(self, backend):
         src = _texture(32, 32)
         with pytest.raises(ValueError, match="source and target"):
             tracks_from_flow(src, src[:, :16], torch.zeros(2, 32, 32))
         with pytest.raises(ValueError, match="flow must be"):
             tracks_from_flow(src, src, torch.zeros(3, 32, 32))
         with pytest.raises(ValueError, match="win"):
-            tracks_from_flow(src, src, torch.zeros(2, 32, 32), win=4)
+            tracks_from_flow(src, src, torch.zeros(2, 32, 32), win=4, backend=backend)
+        with pytest.raises(ValueError, match="backend"):
+            tracks_from_flow(src, src, torch.zeros(2, 32, 32), backend="cuda")
+
+
+@pytest.mark.skipif(__import__("importlib.util").util.find_spec("cv2") is None, reason="OpenCV is not installed")
+def test_backends_agree():
+    """The same corners tracked by the torch steps and by OpenCV's end within hundredths of a pixel."""
+    src = _texture(120, 160, seed=5)
+    tgt = _shift(src, 2.6, 1.3)
+    flow = torch.zeros(2, 120, 160)
+    flow[0], flow[1] = 1.0, 2.5
+    a = tracks_from_flow(src, tgt, flow, backend="torch")
+    b = tracks_from_flow(src, tgt, flow, backend="opencv")
+    assert a.corners == b.corners > 30
+    common = {tuple(x) for x in a.src.tolist()} & {tuple(x) for x in b.src.tolist()}
+    assert len(common) > 0.9 * min(len(a.src), len(b.src))
+    ia = {tuple(x): i for i, x in enumerate(a.src.tolist())}
+    ib = {tuple(x): i for i, x in enumerate(b.src.tolist())}
+    d = torch.stack([(a.tgt[ia[k]] - b.tgt[ib[k]]).norm() for k in common])
+    assert float(d.median()) < 0.02
 
 
 def _synthetic_tracks(M: int, outliers: float, noise_px: float, seed: int = 0):
