@@ -3,7 +3,9 @@
 For real pairs of the shared sets (7-Scenes, HoloLens, KITTI, the NeRF fox; the first frames of each, one pair per
 set at its own size), the shipped network's flow (``FMD.predict(pose_refine="none")``) starts both trackers:
 
-- ``fmnet.tracks.tracks_from_flow`` (predict's defaults: 500 corners, 15x15 windows, 10 steps a level);
+- ``fmnet.tracks.tracks_from_flow`` (predict's defaults: 500 corners, 15x15 windows, 10 steps a level) with its
+  torch steps (``backend="torch"``) and with OpenCV's (``backend="opencv"``, predict's where OpenCV is installed:
+  its own corners, OpenCV's Lucas-Kanade);
 - OpenCV: ``goodFeaturesToTrack`` (500 corners, quality 0.005, min distance 3, block 7) and
   ``calcOpticalFlowPyrLK`` forward and back (15x15, the same levels, 10 steps or 0.01 px, started at corner + flow),
   with the same checks (round trip 0.5 px, reach, inside the image).
@@ -86,9 +88,9 @@ def main() -> int:
     fox = make_dataset("nerf", REAL / "nerf_fox_instant_ngp", num_views=2, size=(1080, 1920))[0] \
         if (REAL / "nerf_fox_instant_ngp").is_dir() else None
     print(f"tracking from the shipped network's flow, {args.threads} thread(s), median of {args.rounds} rounds")
-    print("| pair | fmnet.tracks ms | OpenCV ms | ratio | tracks kept (fmnet / OpenCV) | end points apart on OpenCV's "
-          "corners, median / p90 px |")
-    print("|---|---:|---:|---:|---|---|")
+    print("| pair | fmnet.tracks, torch ms | fmnet.tracks, opencv ms | OpenCV alone ms | torch / OpenCV alone | "
+          "tracks kept (torch / OpenCV alone) | end points apart on OpenCV's corners, median / p90 px |")
+    print("|---|---:|---:|---:|---:|---|---|")
     for name, (fa, fb, fx, fy, cx, cy) in PAIRS.items():
         if fx is None:
             if fox is None:
@@ -114,15 +116,18 @@ def main() -> int:
         levels = max(1, round(np.log2(ratio)))
         reach = 8.0 * max(1.0, ratio / 2.0)
         ga, gb, fl = _grey_u8(a), _grey_u8(b), small.numpy()
-        t_t, t_c = [], []
+        t_t, t_o, t_c = [], [], []
         for _ in range(args.rounds + 1):
             t0 = time.perf_counter()
-            tr = T.tracks_from_flow(a, b, small)
+            tr = T.tracks_from_flow(a, b, small, backend="torch")
             t_t.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            T.tracks_from_flow(a, b, small, backend="opencv")
+            t_o.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             c0, c1 = _opencv(ga, gb, fl, levels, reach)
             t_c.append(time.perf_counter() - t0)
-        mt, mc = statistics.median(t_t[1:]) * 1e3, statistics.median(t_c[1:]) * 1e3
+        mt, mo, mc = (statistics.median(v[1:]) * 1e3 for v in (t_t, t_o, t_c))
         # both trackers from OpenCV's corners: fmnet's LK through its internal function
         pts = torch.from_numpy(c0).float()
         gs, gt = T.grey_from_rgb(a[None]), T.grey_from_rgb(b[None])
@@ -131,7 +136,7 @@ def main() -> int:
         guess = pts + T._flow_at(small, pts, H, W)
         mine, _ = T._lk(sp, tp, sg, pts, guess, 15, 10, 0.01, 1.6e-6, reach)
         d = (mine - torch.from_numpy(c1)).norm(dim=1)
-        print(f"| {name} | {mt:.0f} | {mc:.0f} | {mt / mc:.2f} | {len(tr.src)} / {len(c0)} | "
+        print(f"| {name} | {mt:.0f} | {mo:.0f} | {mc:.0f} | {mt / mc:.2f} | {len(tr.src)} / {len(c0)} | "
               f"{float(d.median()):.3f} / {float(d.quantile(0.9)):.3f} |")
     return 0
 

@@ -406,7 +406,7 @@ class FMD(nn.Module):
         #: pixel count :meth:`predict` (``working_size="auto"``) shrinks larger inputs to; None = never
         self.working_pixels: int | None = WORKING_PIXELS
         #: :meth:`predict`'s ``pose_refine`` when it is None: ``"tracks"`` (since 2026-12-25: the pose solved on
-        #: corner tracks at the input's resolution; on the 44 held-out real pairs 0.38x the rotation and 0.47x the
+        #: corner tracks at the input's resolution; on the 44 held-out real pairs 0.38x the rotation and 0.49x the
         #: translation error of the network's own pose, docs/results.md) or ``"none"``
         self.default_pose_refine = "tracks"
 
