@@ -192,9 +192,12 @@ TRACK_BACKENDS = ("auto", "torch", "opencv")
 
 
 def _has_opencv() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("cv2") is not None
+    """Whether OpenCV imports (the core install has no OpenCV: the torch steps run there)."""
+    try:
+        import cv2  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _u8(grey: torch.Tensor):
