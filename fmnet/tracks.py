@@ -366,7 +366,7 @@ def pose_from_tracks(src_px: torch.Tensor, tgt_px: torch.Tensor, K: torch.Tensor
         ValueError: shapes that do not match, or fewer than 8 tracks.
     """
     import fmgeo
-    from fmgeo.essential import _skew
+    from kornia.geometry.epipolar import cross_product_matrix as _skew
 
     if src_px.dim() != 2 or src_px.shape[-1] != 2 or src_px.shape != tgt_px.shape:
         raise ValueError(f"src_px and tgt_px must be (M, 2) of one shape, got {tuple(src_px.shape)} and "
