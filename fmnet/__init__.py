@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # the names as type checkers and IDEs see them
     from fmnet.padding import InputPadder
     from fmnet.pose_head import PoseHead
     from fmnet.pyramid import FeaturePyramid
-    from fmnet.tracks import corners_from_image, pose_from_tracks, tracks_from_flow
+    from fmnet.tracks import corners_from_image, pose_from_tracks, tracks_from_flow, tracks_from_flows
     from fmnet.pipeline import (PipelineOptions, SourceResult, iter_pipeline, load_model, make_jobs, predict_views,
                                 run_pipeline)
 
@@ -41,6 +41,7 @@ _LAZY = {
     "PoseHead": "fmnet.pose_head",
     "FeaturePyramid": "fmnet.pyramid",
     "corners_from_image": "fmnet.tracks", "pose_from_tracks": "fmnet.tracks", "tracks_from_flow": "fmnet.tracks",
+    "tracks_from_flows": "fmnet.tracks",
     "ReconstructOptions": "fmnet.reconstruct",
 }
 
@@ -68,6 +69,7 @@ __all__ = [
     "flow_through_homography",
     "corners_from_image",
     "tracks_from_flow",
+    "tracks_from_flows",
     "pose_from_tracks",
     "save_checkpoint",
     "read_checkpoint",

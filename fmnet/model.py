@@ -732,17 +732,19 @@ def _refine_with_tracks(source: torch.Tensor, targets: torch.Tensor, K: torch.Te
 
     Returns ``R (B, N, 3, 3)``, ``t (B, N, 3)`` (the network's where the tracks do not decide) and the inlier
     counts ``(B, N)``."""
-    from fmnet.tracks import pose_from_tracks, tracks_from_flow
+    from fmnet.tracks import pose_from_tracks, tracks_from_flows
 
     B, N = flows.shape[:2]
     R, t = R.clone(), t.clone()
     counts = torch.zeros(B, N, dtype=torch.int64, device=R.device)
     for b in range(B):
-        for n in range(N):
-            if (pose_known is not None and bool(pose_known[b, n])) or (
-                    view_mask is not None and not bool(view_mask[b, n])):
-                continue
-            tr = tracks_from_flow(source[b], targets[b, n], flows[b, n].detach())
+        todo = [n for n in range(N) if not ((pose_known is not None and bool(pose_known[b, n])) or (
+            view_mask is not None and not bool(view_mask[b, n])))]
+        if not todo:
+            continue
+        # the source's corners and pyramid once for all its targets
+        tracks = tracks_from_flows(source[b], targets[b, todo], flows[b, todo].detach())
+        for n, tr in zip(todo, tracks):
             if len(tr.src) < MIN_TRACK_INLIERS:
                 continue
             tp = pose_from_tracks(tr.src, tr.tgt, K[b], init=(R[b, n].detach(), t[b, n].detach()))

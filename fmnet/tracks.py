@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 
 __all__ = ["TRACK_BACKENDS", "TrackPose", "Tracks", "corners_from_image", "grey_from_rgb", "pose_from_tracks",
-           "tracks_from_flow"]
+           "tracks_from_flow", "tracks_from_flows"]
 
 _LUMA = (0.299, 0.587, 0.114)
 #: images of more pixels than this have their corners found on the first pyramid level at most this large
@@ -276,51 +276,79 @@ def tracks_from_flow(source: torch.Tensor, target: torch.Tensor, flow: torch.Ten
     if source.dim() != 3 or source.shape != target.shape or source.shape[0] not in (1, 3):
         raise ValueError(f"source and target must be (3, H, W) or (1, H, W) of one shape, got "
                          f"{tuple(source.shape)} and {tuple(target.shape)}")
-    if flow.dim() != 3 or flow.shape[0] != 2 or min(flow.shape[-2:]) < 2:
-        raise ValueError(f"flow must be (2, h, w), got {tuple(flow.shape)}")
+    return tracks_from_flows(source, target[None], flow[None], max_corners, win, levels, iterations, fb_px,
+                             max_dev_px, min_eig, backend)[0]
+
+
+def tracks_from_flows(source: torch.Tensor, targets: torch.Tensor, flows: torch.Tensor, max_corners: int = 500,
+                      win: int = 15, levels: int | None = None, iterations: int = 10, fb_px: float = 0.5,
+                      max_dev_px: float | None = None, min_eig: float = 1.6e-6,
+                      backend: str = "auto") -> list[Tracks]:
+    """:func:`tracks_from_flow` of one source into several targets: the source's corners, pyramid and gradients
+    are computed once. ``targets (N, C, H, W)``, ``flows (N, 2, h, w)`` (one size); one :class:`Tracks` per target,
+    each equal to :func:`tracks_from_flow`'s for that target.
+
+    Raises:
+        ValueError: shapes that do not match, ``win`` even or below 3, an unknown ``backend``, ``levels < 0``.
+    """
+    if source.dim() != 3 or source.shape[0] not in (1, 3) or targets.dim() != 4 or \
+            tuple(targets.shape[1:]) != tuple(source.shape):
+        raise ValueError(f"source must be (3, H, W) or (1, H, W) and targets (N, ...) of its shape, got "
+                         f"{tuple(source.shape)} and {tuple(targets.shape)}")
+    if flows.dim() != 4 or flows.shape[0] != targets.shape[0] or flows.shape[1] != 2 or min(flows.shape[-2:]) < 2:
+        raise ValueError(f"flow must be (2, h, w) per target, got {tuple(flows.shape)} for {targets.shape[0]} "
+                         "target(s)")
     if win < 3 or win % 2 == 0:
         raise ValueError(f"win must be odd and >= 3, got {win}")
     if backend not in TRACK_BACKENDS:
         raise ValueError(f"backend must be one of {TRACK_BACKENDS}, got {backend!r}")
     use_cv = backend == "opencv" or (backend == "auto" and source.device.type == "cpu" and _has_opencv())
     H, W = source.shape[-2:]
-    r = max(1.0, H / flow.shape[-2], W / flow.shape[-1])
+    r = max(1.0, H / flows.shape[-2], W / flows.shape[-1])
     levels = max(1, round(math.log2(r))) if levels is None else int(levels)
     max_dev_px = 8.0 * max(1.0, r / 2.0) if max_dev_px is None else float(max_dev_px)
     if levels < 0:
         raise ValueError(f"levels must be >= 0, got {levels}")
     corner_level = max(0, math.ceil(0.5 * math.log2(H * W / CORNER_PIXELS))) if H * W > CORNER_PIXELS else 0
     with torch.no_grad():
-        gs, gt = grey_from_rgb(source[None]), grey_from_rgb(target[None])
+        gs = grey_from_rgb(source[None])
         dt = gs.dtype
         sp_all = _pyramid(gs, corner_level if use_cv else max(levels, corner_level))
         f = 2 ** corner_level
-        p0, _ = corners_from_image(sp_all[corner_level][0], max_corners=max_corners,
-                                   border=-(-(win // 2 + 1) // f))
-        p0 = p0 * f
-        if len(p0) == 0:
+        corners0, _ = corners_from_image(sp_all[corner_level][0], max_corners=max_corners,
+                                         border=-(-(win // 2 + 1) // f))
+        corners0 = corners0 * f
+        if len(corners0) == 0:
             e = torch.zeros(0, 2, dtype=dt, device=gs.device)
-            return Tracks(e, e.clone(), torch.zeros(0, dtype=dt, device=gs.device), 0)
-        guess = p0 + _flow_at(flow.to(dt), p0, H, W)
-        corners = len(p0)
+            return [Tracks(e, e.clone(), torch.zeros(0, dtype=dt, device=gs.device), 0) for _ in range(len(targets))]
         if use_cv:
-            su, tu = _u8(gs), _u8(gt)
-            p1, ok = _lk_opencv(su, tu, p0, guess, win, levels, iterations, min_eig)
+            su = _u8(gs)
         else:
-            sp, tp = sp_all[:levels + 1], _pyramid(gt, levels)
+            sp = sp_all[:levels + 1]
             sg = [torch.cat(_gradients(x), 1) for x in sp]
-            p1, ok = _lk(sp, tp, sg, p0, guess, win, iterations, 0.01, min_eig, max_dev_px)
-        inside = (p1[:, 0] >= 0) & (p1[:, 0] <= W - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= H - 1)
-        keep = ok & inside & ((p1 - guess).norm(dim=1) < max_dev_px) & torch.isfinite(p1).all(dim=1)
-        p0, p1 = p0[keep], p1[keep]  # the backward tracks of the forward ones that held (each point on its own)
-        if use_cv:
-            back, okb = _lk_opencv(tu, su, p1, p0.clone(), win, levels, iterations, min_eig)
-        else:
-            tg = [torch.cat(_gradients(x), 1) for x in tp]
-            back, okb = _lk(tp, sp, tg, p1, p0.clone(), win, iterations, 0.01, min_eig, max_dev_px)
-        fb = (back - p0).norm(dim=1)
-        keep = okb & (fb < fb_px)
-        return Tracks(p0[keep], p1[keep], fb[keep], corners)
+        out = []
+        for target, flow in zip(targets, flows):
+            gt = grey_from_rgb(target[None])
+            p0 = corners0
+            guess = p0 + _flow_at(flow.to(dt), p0, H, W)
+            if use_cv:
+                tu = _u8(gt)
+                p1, ok = _lk_opencv(su, tu, p0, guess, win, levels, iterations, min_eig)
+            else:
+                tp = _pyramid(gt, levels)
+                p1, ok = _lk(sp, tp, sg, p0, guess, win, iterations, 0.01, min_eig, max_dev_px)
+            inside = (p1[:, 0] >= 0) & (p1[:, 0] <= W - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= H - 1)
+            keep = ok & inside & ((p1 - guess).norm(dim=1) < max_dev_px) & torch.isfinite(p1).all(dim=1)
+            p0, p1 = p0[keep], p1[keep]  # the backward tracks of the forward ones that held (each on its own)
+            if use_cv:
+                back, okb = _lk_opencv(tu, su, p1, p0.clone(), win, levels, iterations, min_eig)
+            else:
+                tg = [torch.cat(_gradients(x), 1) for x in tp]
+                back, okb = _lk(tp, sp, tg, p1, p0.clone(), win, iterations, 0.01, min_eig, max_dev_px)
+            fb = (back - p0).norm(dim=1)
+            keep = okb & (fb < fb_px)
+            out.append(Tracks(p0[keep], p1[keep], fb[keep], len(corners0)))
+        return out
 
 
 @dataclass

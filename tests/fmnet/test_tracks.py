@@ -130,6 +130,22 @@ class TestTracksFromFlow:
             tracks_from_flow(src, src, torch.zeros(2, 32, 32), backend="cuda")
 
 
+@pytest.mark.parametrize("backend", _BACKENDS)
+def test_several_targets_equal_one_at_a_time(backend):
+    from fmnet.tracks import tracks_from_flows
+
+    src = _texture(96, 128, seed=6)
+    tgts = torch.stack([_shift(src, 2.0, 1.0), _shift(src, -3.5, 0.5)])
+    flows = torch.zeros(2, 2, 48, 64)  # at half the size
+    flows[0, 0], flows[1, 0] = 1.5, -1.0
+    many = tracks_from_flows(src, tgts, flows, backend=backend)
+    for tr, tg, fl in zip(many, tgts, flows):
+        one = tracks_from_flow(src, tg, fl, backend=backend)
+        assert torch.equal(tr.src, one.src) and torch.equal(tr.tgt, one.tgt) and tr.corners == one.corners
+    with pytest.raises(ValueError, match="per target"):
+        tracks_from_flows(src, tgts, flows[:1], backend=backend)
+
+
 @pytest.mark.skipif(__import__("importlib.util").util.find_spec("cv2") is None, reason="OpenCV is not installed")
 def test_backends_agree():
     """The same corners tracked by the torch steps and by OpenCV's end within hundredths of a pixel."""
@@ -317,13 +333,13 @@ class TestTrackImages:
         from fmnet.pipeline import predict_views
 
         seen = []
-        orig = fmnet.tracks.tracks_from_flow
+        orig = fmnet.tracks.tracks_from_flows
 
-        def spy(source, target, flow, **kw):
+        def spy(source, targets, flows, **kw):
             seen.append(tuple(source.shape[-2:]))
-            return orig(source, target, flow, **kw)
+            return orig(source, targets, flows, **kw)
 
-        monkeypatch.setattr(fmnet.tracks, "tracks_from_flow", spy)
+        monkeypatch.setattr(fmnet.tracks, "tracks_from_flows", spy)
         p = render_pair(H=256, W=320, seed=3, texture_freq=4.0)
         import torch.nn.functional as F
 
